@@ -1,0 +1,73 @@
+"""Accuracy against analytic mean curvature and against the paper's Table 1."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from torch_lbo import mean_curvature, mean_curvature_normal
+from torch_lbo.experiments import (
+    SURFACES,
+    TABLE1_INTERVALS,
+    graph_vertices,
+    grid_points,
+    max_curvature_error,
+    regular_grid,
+    table1_points,
+)
+
+# Table 1 of Li, Xu & Zhang (2015), "Our discretization", meshes 1 and 2.
+PAPER_TABLE1 = {
+    "F1": (0.000060, 0.000020),
+    "F2": (0.106606, 0.034988),
+    "F3": (0.817050, 0.267496),
+    "F4": (0.945236, 0.290051),
+    "F5": (5.284975, 2.730238),
+    "F6": (4.084806, 3.381458),
+}
+
+
+@pytest.mark.parametrize("radius", [2.0, 2000.0])
+def test_sphere_defaults_within_one_percent(radius):
+    m = trimesh.creation.icosphere(subdivisions=5, radius=radius)  # 10,242 vertices
+    rows = np.random.default_rng(0).choice(len(m.vertices), 300, replace=False)
+    h = mean_curvature(m.vertices, m.faces, rows=rows).numpy()
+    rel = np.abs(h * radius - 1.0)
+    assert rel.max() < 0.01, rel.max()
+    assert np.all(h > 0)  # outward faces: H = +1/R
+
+
+def test_sphere_error_decreases_under_refinement():
+    errs = []
+    for sub in (3, 4, 5):
+        m = trimesh.creation.icosphere(subdivisions=sub, radius=2.0)
+        rows = np.arange(0, len(m.vertices), max(1, len(m.vertices) // 150))
+        h = mean_curvature(m.vertices, m.faces, rows=rows).numpy()
+        errs.append(np.abs(h * 2.0 - 1.0).max())
+    assert errs[0] > errs[1] > errs[2], errs
+
+
+@pytest.mark.parametrize("level", [0, 1])
+@pytest.mark.parametrize("name", list(PAPER_TABLE1))
+def test_paper_table1(name, level):
+    uv, faces = regular_grid(TABLE1_INTERVALS[level])
+    rows = grid_points(uv, table1_points())
+    surface = SURFACES[name]
+    hn = mean_curvature_normal(graph_vertices(surface, uv), faces, preset="regular", scale=1.0, rows=rows)
+    err = max_curvature_error(hn.numpy(), surface, uv[rows])
+    paper = PAPER_TABLE1[name][level]
+    # The paper prints 6 decimals: F1's 0.000060 is itself only known to +-0.5e-6.
+    tol = max(0.01 * paper, 0.5e-6)
+    assert abs(err - paper) <= tol, (name, level, err, paper)
+
+
+def test_exact_surface_curvatures():
+    # F1 is a sphere of radius sqrt(18); F2 at the origin has H = 2 along +z.
+    uv = np.array([[0.0, 0.0], [0.3, -0.7], [1.0, 1.0]])
+    np.testing.assert_allclose(SURFACES["F1"].abs_mean_curvature(uv[:, 0], uv[:, 1]), 1 / np.sqrt(18), rtol=1e-12)
+    hn = SURFACES["F2"].mean_curvature_normal(np.array([0.0]), np.array([0.0]))
+    np.testing.assert_allclose(hn, [[0.0, 0.0, 2.0]], atol=1e-14)
+    # F6 at a saddle point (0, 0): H = 0; at (pi/10, pi/10) a peak with f_uu = f_vv = -25
+    assert abs(SURFACES["F6"].abs_mean_curvature(np.array([0.0]), np.array([0.0]))[0]) < 1e-12
+    np.testing.assert_allclose(
+        SURFACES["F6"].mean_curvature_normal(np.array([np.pi / 10]), np.array([np.pi / 10])), [[0, 0, -25.0]], atol=1e-9
+    )

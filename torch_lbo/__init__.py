@@ -1,0 +1,19 @@
+"""torch_lbo: a pointwise-convergent localized Laplace-Beltrami operator for PyTorch.
+
+The operator is eq. (14) of X. Li, G. Xu, Y. J. Zhang, "Localized discrete Laplace-Beltrami
+operator over triangular mesh", Computer Aided Geometric Design 39 (2015) 67-82.
+"""
+
+from ._version import __version__
+from .curvature import mean_curvature, mean_curvature_normal
+from .module import LocalizedLBO, localized_lbo
+from .operator import PRESETS
+
+__all__ = [
+    "__version__",
+    "LocalizedLBO",
+    "localized_lbo",
+    "mean_curvature",
+    "mean_curvature_normal",
+    "PRESETS",
+]

@@ -1,0 +1,80 @@
+"""Command line: ``torch-lbo demo`` (and the subcommands later issues add)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger("torch_lbo")
+
+
+def _demo(args: argparse.Namespace) -> int:
+    import trimesh
+
+    from .curvature import mean_curvature
+    from .module import LocalizedLBO
+
+    radius = args.radius
+    mesh = trimesh.creation.icosphere(subdivisions=args.subdivisions, radius=radius)
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    print(f"torch-lbo demo: icosphere of radius {radius:g}, {len(v)} vertices, {len(f)} faces")
+    print(f"operator: preset={args.preset!r}, geodesic={args.geodesic!r}, scale='auto'")
+    start = time.perf_counter()
+    op = LocalizedLBO(v, f, preset=args.preset, geodesic=args.geodesic, progress=True)
+    built = time.perf_counter() - start
+    h = mean_curvature(v, f, operator=op).numpy()
+    rel = np.abs(h * radius - 1.0)
+    print(f"build: {built:.2f} s, {op.nnz} nonzeros, mean ball {op.ball_sizes.mean():.0f} vertices")
+    print(f"mean curvature H (exact 1/R = {1 / radius:.6g}):")
+    print(f"  relative error  max {rel.max():.3%}   mean {rel.mean():.3%}   median {np.median(rel):.3%}")
+    if args.out:
+        try:
+            import matplotlib
+
+            matplotlib.use("Agg")
+            import matplotlib.pyplot as plt
+        except ImportError:
+            print("matplotlib is not installed: no picture (pip install 'torch-lbo[plot]')")
+            return 0
+        fig = plt.figure(figsize=(6, 5))
+        ax = fig.add_subplot(projection="3d")
+        sc = ax.scatter(v[:, 0], v[:, 1], v[:, 2], c=rel * 100, s=4, cmap="viridis")
+        ax.set_box_aspect((1, 1, 1))
+        ax.set_title(f"|H R - 1| (%), {len(v)} vertices, preset {args.preset}")
+        fig.colorbar(sc, ax=ax, shrink=0.7, label="relative error of H (%)")
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out, dpi=120, bbox_inches="tight")
+        plt.close(fig)
+        print(f"picture: {out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="torch-lbo", description="Localized Laplace-Beltrami operator tools")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log what the library does")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    demo = sub.add_parser("demo", help="build the operator on a generated sphere and check its mean curvature")
+    demo.add_argument("--subdivisions", type=int, default=4, help="icosphere subdivisions (4: 2,562 vertices)")
+    demo.add_argument("--radius", type=float, default=1.0)
+    demo.add_argument("--preset", default="unstructured", choices=["unstructured", "regular"])
+    demo.add_argument("--geodesic", default="exact", choices=["exact", "heat", "euclidean"])
+    demo.add_argument("--out", default="torch_lbo_demo.png", help="picture of the error ('' for none)")
+    demo.set_defaults(run=_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s")
+    return int(args.run(args))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

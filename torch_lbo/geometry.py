@@ -1,0 +1,81 @@
+"""Per-face and per-vertex geometric quantities of a triangle mesh (NumPy, float64).
+
+All functions take validated arrays (see :func:`torch_lbo.mesh_checks.check_mesh`):
+``vertices`` (V, 3) float64 and ``faces`` (F, 3) int64.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+__all__ = [
+    "face_areas",
+    "one_ring_areas",
+    "unique_edges",
+    "mean_edge_lengths",
+    "vertex_normals",
+    "vertex_components",
+]
+
+
+def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area of each triangle, shape (F,)."""
+    e1 = vertices[faces[:, 1]] - vertices[faces[:, 0]]
+    e2 = vertices[faces[:, 2]] - vertices[faces[:, 0]]
+    return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+
+
+def one_ring_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """A(p): total area of the triangles incident to each vertex, shape (V,).
+
+    Eq. (14) of Li, Xu & Zhang (2015) weights vertex p by A(p)/3, the barycentric lumped mass.
+    """
+    a = face_areas(vertices, faces)
+    return np.bincount(faces.ravel(), weights=np.repeat(a, 3), minlength=vertices.shape[0])
+
+
+def unique_edges(faces: np.ndarray) -> np.ndarray:
+    """Undirected edges, shape (E, 2) with ``edges[:, 0] < edges[:, 1]``."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e.sort(axis=1)
+    return np.unique(e, axis=0)
+
+
+def mean_edge_lengths(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """d_x: mean 3-D length of the edges incident to each vertex, shape (V,).
+
+    This is the paper's "local mesh size around x, the average distance between x and its one
+    ring neighbor vertices" (Section 5), the d of t = beta * d**gamma.
+    """
+    e = unique_edges(faces)
+    length = np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1)
+    n = vertices.shape[0]
+    total = np.bincount(e.ravel(), weights=np.repeat(length, 2), minlength=n)
+    count = np.bincount(e.ravel(), minlength=n)
+    return total / np.maximum(count, 1)
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unit vertex normals, the area-weighted mean of incident face normals, shape (V, 3).
+
+    Orientation follows the faces' winding (right-hand rule): on a closed mesh whose faces are
+    ordered counter-clockwise seen from outside, the normals point outward.
+    """
+    e1 = vertices[faces[:, 1]] - vertices[faces[:, 0]]
+    e2 = vertices[faces[:, 2]] - vertices[faces[:, 0]]
+    fn = np.cross(e1, e2)  # length = 2 * area, so the sum is area weighted
+    n = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(n, faces[:, k], fn)
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return n / np.where(norm > 0, norm, 1.0)
+
+
+def vertex_components(n_vertices: int, faces: np.ndarray) -> np.ndarray:
+    """Connected-component label of each vertex (edge connectivity), shape (V,) int64."""
+    e = unique_edges(faces)
+    adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n_vertices, n_vertices))
+    _, labels = connected_components(adj, directed=False)
+    return labels.astype(np.int64)

@@ -1,0 +1,166 @@
+"""Input validation at the door: every public entry point calls :func:`check_mesh`.
+
+Each failure is a ``TypeError`` (wrong kind of object or dtype) or a ``ValueError`` (wrong shape
+or value) whose message names the argument, echoes what was given and says how to fix it, in the
+style of robust-laplacian ("`faces` should have shape (F,3), got (3,1024)").
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = ["check_mesh", "as_numpy", "check_rows"]
+
+
+def as_numpy(x: Any, name: str) -> np.ndarray:
+    """Convert a tensor or array-like to a NumPy array without copying when possible."""
+    try:
+        import torch
+
+        if isinstance(x, torch.Tensor):
+            return x.detach().cpu().numpy()
+    except ImportError:  # pragma: no cover - torch is a hard dependency
+        pass
+    try:
+        return np.asarray(x)
+    except Exception as exc:  # ragged lists and the like
+        raise TypeError(
+            f"`{name}` must be a tensor or array of numbers, got {type(x).__name__} ({exc})"
+        ) from exc
+
+
+def _check_vertices(vertices: Any) -> np.ndarray:
+    v = as_numpy(vertices, "vertices")
+    if v.dtype == bool or not (np.issubdtype(v.dtype, np.floating) or np.issubdtype(v.dtype, np.integer)):
+        raise TypeError(
+            f"`vertices` must hold real numbers (float32/float64), got dtype {v.dtype}"
+        )
+    if v.ndim != 2 or v.shape[1] != 3:
+        hint = ""
+        if v.ndim == 2 and v.shape[0] == 3:
+            hint = "; it looks transposed: pass `vertices.T`"
+        elif v.ndim == 3:
+            hint = "; batches of meshes are built one mesh at a time"
+        raise ValueError(f"`vertices` should have shape (V,3), got {tuple(v.shape)}{hint}")
+    if v.shape[0] < 3:
+        raise ValueError(f"`vertices` should hold at least 3 vertices, got {v.shape[0]}")
+    v = v.astype(np.float64, copy=False)
+    bad = ~np.isfinite(v).all(axis=1)
+    if bad.any():
+        idx = np.flatnonzero(bad)
+        raise ValueError(
+            f"`vertices` contains NaN or inf in {idx.size} row(s), first at index "
+            f"{idx[:5].tolist()}: clean or drop those vertices before building the operator"
+        )
+    return np.ascontiguousarray(v)
+
+
+def _check_faces(faces: Any, n_vertices: int) -> np.ndarray:
+    f = as_numpy(faces, "faces")
+    if f.dtype == bool or not np.issubdtype(f.dtype, np.integer):
+        if np.issubdtype(f.dtype, np.floating) and f.size and np.all(np.isfinite(f)) and np.all(f == np.round(f)):
+            hint = ": they look like whole numbers, convert with `faces.long()` / `faces.astype(np.int64)`"
+        else:
+            hint = ""
+        raise TypeError(f"`faces` must be an integer array of vertex indices, got dtype {f.dtype}{hint}")
+    if f.ndim != 2 or f.shape[1] != 3:
+        hint = ""
+        if f.ndim == 2 and f.shape[0] == 3:
+            hint = "; it looks transposed: pass `faces.T`"
+        elif f.ndim == 2 and f.shape[1] == 4:
+            hint = "; quads are not supported: split each quad into two triangles"
+        raise ValueError(f"`faces` should have shape (F,3), got {tuple(f.shape)}{hint}")
+    if f.shape[0] == 0:
+        raise ValueError("`faces` is empty: the operator needs at least one triangle")
+    f = f.astype(np.int64, copy=False)
+    lo, hi = int(f.min()), int(f.max())
+    if lo < 0 or hi >= n_vertices:
+        raise ValueError(
+            f"`faces` indices must lie in [0, {n_vertices - 1}] for {n_vertices} vertices, "
+            f"got range [{lo}, {hi}]" + ("; 1-based indices? subtract 1" if lo >= 1 and hi == n_vertices else "")
+        )
+    return np.ascontiguousarray(f)
+
+
+def check_mesh(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Validate a triangle mesh and return it as contiguous float64 / int64 NumPy arrays.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float tensor or array
+    faces : (F, 3) integer tensor or array, indices into ``vertices``
+
+    Returns
+    -------
+    vertices : (V, 3) float64 ndarray
+    faces : (F, 3) int64 ndarray
+
+    Raises
+    ------
+    TypeError
+        Wrong dtype (complex or boolean vertices, non-integer faces).
+    ValueError
+        Wrong shape, NaN/inf coordinates, out-of-range indices, repeated indices in a face,
+        zero-area faces, or vertices that no face references.
+    """
+    v = _check_vertices(vertices)
+    f = _check_faces(faces, v.shape[0])
+
+    repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
+    if repeated.any():
+        idx = np.flatnonzero(repeated)
+        raise ValueError(
+            f"`faces` has {idx.size} triangle(s) that repeat a vertex index (first: face "
+            f"{idx[0]} = {f[idx[0]].tolist()}): remove degenerate faces first "
+            "(e.g. trimesh's `mesh.update_faces(mesh.nondegenerate_faces())`)"
+        )
+
+    e1 = v[f[:, 1]] - v[f[:, 0]]
+    e2 = v[f[:, 2]] - v[f[:, 0]]
+    double_area = np.linalg.norm(np.cross(e1, e2), axis=1)
+    # Relative test: an area tiny compared with the squared edge lengths of its own triangle is
+    # a needle/cap that makes A(p) and the geodesics meaningless at that face.
+    scale = np.maximum((e1 * e1).sum(1), (e2 * e2).sum(1))
+    flat = double_area <= 1e-12 * scale
+    if flat.any():
+        idx = np.flatnonzero(flat)
+        raise ValueError(
+            f"`faces` has {idx.size} zero-area (collinear) triangle(s), first: face {idx[0]} = "
+            f"{f[idx[0]].tolist()}: remove them before building the operator "
+            "(e.g. trimesh's `mesh.update_faces(mesh.nondegenerate_faces())`)"
+        )
+
+    used = np.zeros(v.shape[0], dtype=bool)
+    used[f.ravel()] = True
+    if not used.all():
+        idx = np.flatnonzero(~used)
+        raise ValueError(
+            f"`vertices` has {idx.size} vertex/vertices that no face references (first: "
+            f"{idx[:5].tolist()}): they have no area and no neighbours; drop them first "
+            "(e.g. trimesh's `mesh.remove_unreferenced_vertices()`)"
+        )
+    return v, f
+
+
+def check_rows(rows: Any, n_vertices: int) -> np.ndarray | None:
+    """Validate the optional ``rows=`` argument: 1-D integer vertex indices in range."""
+    if rows is None:
+        return None
+    r = as_numpy(rows, "rows")
+    if r.ndim == 0:
+        r = r.reshape(1)
+    if r.dtype == bool or not np.issubdtype(r.dtype, np.integer):
+        raise TypeError(f"`rows` must be integer vertex indices, got dtype {r.dtype}")
+    if r.ndim != 1:
+        raise ValueError(f"`rows` should have shape (R,), got {tuple(r.shape)}")
+    if r.size == 0:
+        raise ValueError("`rows` is empty: pass None for all rows or at least one vertex index")
+    r = r.astype(np.int64, copy=False)
+    lo, hi = int(r.min()), int(r.max())
+    if lo < 0 or hi >= n_vertices:
+        raise ValueError(
+            f"`rows` indices must lie in [0, {n_vertices - 1}] for {n_vertices} vertices, got range [{lo}, {hi}]"
+        )
+    return np.ascontiguousarray(r)

@@ -1,0 +1,224 @@
+"""The public operator: :class:`LocalizedLBO`, a ``torch.nn.Module``, and :func:`localized_lbo`."""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from .geodesics import BACKENDS, truncated_distances
+from .mesh_checks import check_mesh, check_rows
+from .operator import assemble, resolve_parameters
+
+__all__ = ["LocalizedLBO", "localized_lbo"]
+
+log = logging.getLogger(__name__)
+
+
+class LocalizedLBO(torch.nn.Module):
+    r"""Localized discrete Laplace-Beltrami operator of Li, Xu & Zhang (2015), eq. (14).
+
+    For every row vertex x, over the vertices p of its geodesic ball d(p, x) <= r_x,
+
+    .. math::
+        (L f)(x) = \frac{1}{4\pi t_x^2} \sum_{p} \frac{A(p)}{3}
+                   e^{-d(p,x)^2 / (4 t_x)} \, (f(p) - f(x)),
+
+    with A(p) the area of p's one-ring. L approximates :math:`\Delta = \mathrm{div}\,\nabla`
+    (negative semi-definite, so that :math:`\Delta \mathbf{x} = 2\mathbf{H}`, the mean curvature
+    normal) and converges pointwise as the mesh is refined. The operator is built once, in
+    float64, at construction; calling the module applies it.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float tensor or array
+    faces : (F, 3) integer tensor or array
+        Counter-clockwise seen from outside for outward normals (only the sign of
+        :func:`torch_lbo.mean_curvature` depends on it).
+    preset : {"unstructured", "regular"}
+        The law t_x = beta d_x^gamma of Section 5, d_x the mean length of the edges at x:
+        ``"unstructured"`` (beta, gamma) = (0.0568, 0.9215), eq. (21), converges on general
+        meshes and is the default; ``"regular"`` (0.2601, 1.7947), eq. (20), has t ~ d^1.8 and
+        converges only on true three-directional lattices (see docs/operator.md).
+    beta, gamma : float, optional
+        A law of your own instead of the preset (both or neither).
+    t : float or (V,) array, optional
+        Kernel times in mesh units squared, instead of any law.
+    r : float or (V,) array, optional
+        Truncation radii in mesh units, instead of eq. (22).
+    eta : float
+        Truncation error threshold of eq. (22).
+    scale : "auto" or float
+        The length unit in which the presets (and eq. (22)) are applied,
+        t = scale^2 beta (d/scale)^gamma. ``1.0`` is the paper's convention (its tables use it).
+        ``"auto"`` uses sqrt(area / 4 pi) (:func:`torch_lbo.operator.reference_length`), so that
+        scaling the mesh by s scales L by exactly 1/s^2 and Lx by 1/s.
+    geodesic : {"exact", "heat", "euclidean"}
+        How d(p, x) is computed (:mod:`torch_lbo.geodesics`). ``"exact"`` polyhedral geodesics
+        are the default and the only backend with which the operator converges.
+    rows : (R,) integer array, optional
+        Build only these rows: the operator is (R, V) and costs only those rows' work.
+    dtype : torch.dtype
+        dtype of the stored matrix (the build itself is always float64).
+    progress : bool, optional
+        tqdm progress bar; by default shown for builds of 2,000 rows or more.
+
+    Attributes
+    ----------
+    matrix : torch sparse COO tensor, shape (V, V) or (R, V), coalesced
+        The operator, a buffer (``.to()`` and ``state_dict`` carry it).
+    t : (V,) float64 tensor, kernel time of every vertex
+    r : (R,) float64 tensor, truncation radius of every built row
+    rows : (R,) int64 tensor, the built rows (``arange(V)`` without ``rows=``)
+    scale : float, the length unit the presets were applied in
+    build_seconds : float, wall time of the build
+
+    Examples
+    --------
+    >>> import trimesh, torch
+    >>> from torch_lbo import LocalizedLBO
+    >>> m = trimesh.creation.icosphere(subdivisions=3)
+    >>> op = LocalizedLBO(m.vertices, m.faces)
+    >>> Lx = op(torch.as_tensor(m.vertices))            # (V, 3), about -2 x on the unit sphere
+    """
+
+    matrix: torch.Tensor
+    t: torch.Tensor
+    r: torch.Tensor
+    rows: torch.Tensor
+
+    def __init__(
+        self,
+        vertices: Any,
+        faces: Any,
+        *,
+        preset: str = "unstructured",
+        beta: float | None = None,
+        gamma: float | None = None,
+        t: Any = None,
+        r: Any = None,
+        eta: float = 1e-4,
+        scale: Any = "auto",
+        geodesic: str = "exact",
+        rows: Any = None,
+        dtype: torch.dtype = torch.float64,
+        progress: bool | None = None,
+    ) -> None:
+        super().__init__()
+        start = time.perf_counter()
+        v, f = check_mesh(vertices, faces)
+        n = v.shape[0]
+        if geodesic not in BACKENDS:
+            raise ValueError(f"`geodesic` must be one of {BACKENDS}, got {geodesic!r}")
+        if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+            raise TypeError(f"`dtype` must be a floating torch.dtype, got {dtype!r}")
+        row_idx = check_rows(rows, n)
+        all_rows = row_idx is None
+        if all_rows:
+            row_idx = np.arange(n, dtype=np.int64)
+
+        params = resolve_parameters(
+            v, f, row_idx, preset=preset, beta=beta, gamma=gamma, t=t, r=r, eta=eta, scale=scale
+        )
+        balls = truncated_distances(v, f, row_idx, params.r, geodesic, progress=progress)
+        row_pos, values = assemble(balls, params, v, f)
+
+        shape = (len(row_idx), n)
+        indices = torch.stack([torch.from_numpy(row_pos), torch.from_numpy(balls.indices)])
+        matrix = torch.sparse_coo_tensor(
+            indices, torch.from_numpy(values), shape, is_coalesced=True, check_invariants=False
+        ).to(dtype)
+        self.register_buffer("matrix", matrix)
+        self.register_buffer("t", torch.from_numpy(params.t))
+        self.register_buffer("r", torch.from_numpy(params.r))
+        self.register_buffer("rows", torch.from_numpy(row_idx))
+        self._ball_sizes = balls.sizes
+        self.n_vertices = n
+        self.scale = params.scale
+        self.geodesic = geodesic
+        self.preset = preset if (t is None and beta is None) else None
+        self.all_rows = all_rows
+        self.build_seconds = time.perf_counter() - start
+        self._cast: dict[tuple[torch.dtype, torch.device], torch.Tensor] = {}
+        log.info(
+            "LocalizedLBO: %d x %d, %d nonzeros (mean ball %.1f vertices), %s geodesics, %.2f s",
+            shape[0], shape[1], values.size, balls.sizes.mean(), geodesic, self.build_seconds,
+        )
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(R, V): rows built by number of vertices."""
+        return tuple(self.matrix.shape)  # type: ignore[return-value]
+
+    @property
+    def nnz(self) -> int:
+        """Number of stored entries (diagonal included)."""
+        return int(self.matrix._nnz())
+
+    @property
+    def ball_sizes(self) -> np.ndarray:
+        """|V_r(x)| of every built row, the vertex itself included, shape (R,)."""
+        return self._ball_sizes
+
+    def _apply(self, fn, recurse=True):  # noqa: D401 - torch hook
+        # .to()/.cuda()/.double() replace the buffers: cached casts of the old matrix are stale.
+        self._cast = {}
+        return super()._apply(fn, recurse)
+
+    def _matrix_for(self, like: torch.Tensor) -> torch.Tensor:
+        m = self.matrix
+        if m.dtype == like.dtype and m.device == like.device:
+            return m
+        key = (like.dtype, like.device)
+        if key not in self._cast:
+            self._cast[key] = m.to(device=like.device, dtype=like.dtype)
+        return self._cast[key]
+
+    def forward(self, f: torch.Tensor) -> torch.Tensor:
+        """Apply the operator to vertex features.
+
+        Parameters
+        ----------
+        f : tensor of shape (V,), (V, C) or (B, V, C), floating point
+
+        Returns
+        -------
+        tensor of the same shape with R in place of V, in f's dtype and on f's device;
+        differentiable with respect to f.
+        """
+        if not isinstance(f, torch.Tensor):
+            raise TypeError(f"`f` must be a torch.Tensor, got {type(f).__name__}")
+        if not f.is_floating_point():
+            raise TypeError(f"`f` must be floating point, got {f.dtype}: use `f.double()` or `f.float()`")
+        n = self.n_vertices
+        vdim = {1: 0, 2: 0, 3: 1}.get(f.dim())
+        if vdim is None or f.shape[vdim] != n:
+            raise ValueError(
+                f"`f` should have shape (V,), (V,C) or (B,V,C) with V={n}, got {tuple(f.shape)}"
+            )
+        m = self._matrix_for(f)
+        if f.dim() == 1:
+            return torch.sparse.mm(m, f.unsqueeze(1)).squeeze(1)
+        if f.dim() == 2:
+            return torch.sparse.mm(m, f)
+        b, _, c = f.shape
+        flat = f.permute(1, 0, 2).reshape(n, b * c)
+        out = torch.sparse.mm(m, flat)
+        return out.reshape(-1, b, c).permute(1, 0, 2)
+
+    def extra_repr(self) -> str:
+        r, v = self.shape
+        law = f"preset={self.preset!r}" if self.preset else "custom t"
+        return f"shape=({r}, {v}), nnz={self.nnz}, {law}, scale={self.scale:.4g}, geodesic={self.geodesic!r}"
+
+
+def localized_lbo(vertices: Any, faces: Any, **options: Any) -> torch.Tensor:
+    """One call: the sparse COO operator of eq. (14), shape (V, V) or (R, V).
+
+    Takes the same keyword options as :class:`LocalizedLBO`; use the module to apply the operator
+    repeatedly or inside a network.
+    """
+    return LocalizedLBO(vertices, faces, **options).matrix
