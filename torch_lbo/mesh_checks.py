@@ -151,12 +151,12 @@ def check_rows(rows: Any, n_vertices: int) -> np.ndarray | None:
     r = as_numpy(rows, "rows")
     if r.ndim == 0:
         r = r.reshape(1)
+    if r.size == 0:
+        raise ValueError("`rows` is empty: pass None for all rows or at least one vertex index")
     if r.dtype == bool or not np.issubdtype(r.dtype, np.integer):
         raise TypeError(f"`rows` must be integer vertex indices, got dtype {r.dtype}")
     if r.ndim != 1:
         raise ValueError(f"`rows` should have shape (R,), got {tuple(r.shape)}")
-    if r.size == 0:
-        raise ValueError("`rows` is empty: pass None for all rows or at least one vertex index")
     r = r.astype(np.int64, copy=False)
     lo, hi = int(r.min()), int(r.max())
     if lo < 0 or hi >= n_vertices:

@@ -1,0 +1,146 @@
+"""Every input check: a clear error naming the argument, what was given, and the fix."""
+
+import numpy as np
+import pytest
+import torch
+
+from torch_lbo import LocalizedLBO, mean_curvature
+
+
+def build(v, f, **kw):
+    return LocalizedLBO(v, f, **kw)
+
+
+@pytest.fixture()
+def mesh(small_sphere):
+    v, f = small_sphere
+    return v.copy(), f.copy()
+
+
+def test_transposed_faces(mesh):
+    v, f = mesh
+    with pytest.raises(ValueError, match=r"`faces` should have shape \(F,3\), got \(3, 320\).*faces.T"):
+        build(v, f.T)
+
+
+def test_transposed_vertices(mesh):
+    v, f = mesh
+    with pytest.raises(ValueError, match=r"`vertices` should have shape \(V,3\), got \(3, 162\).*vertices.T"):
+        build(v.T, f)
+
+
+def test_quads(mesh):
+    v, f = mesh
+    with pytest.raises(ValueError, match="quads"):
+        build(v, np.column_stack([f, f[:, 0]]))
+
+
+def test_float_faces(mesh):
+    v, f = mesh
+    with pytest.raises(TypeError, match=r"`faces` must be an integer.*float64.*astype"):
+        build(v, f.astype(float))
+    with pytest.raises(TypeError, match="`faces` must be an integer"):
+        build(torch.as_tensor(v), torch.as_tensor(f).float())
+
+
+def test_bad_vertex_dtype(mesh):
+    v, f = mesh
+    with pytest.raises(TypeError, match="`vertices` must hold real numbers"):
+        build(v.astype(complex), f)
+    with pytest.raises(TypeError, match="`vertices` must hold real numbers"):
+        build(np.array([["a", "b", "c"]] * 4), f)
+
+
+def test_out_of_range(mesh):
+    v, f = mesh
+    with pytest.raises(ValueError, match=r"\[0, 161\].*got range \[1, 162\].*1-based"):
+        build(v, f + 1)
+    g = f.copy()
+    g[3, 1] = -4
+    with pytest.raises(ValueError, match=r"got range \[-4, 161\]"):
+        build(v, g)
+
+
+def test_nan_and_inf(mesh):
+    v, f = mesh
+    v[7, 2] = np.nan
+    v[9, 0] = np.inf
+    with pytest.raises(ValueError, match=r"NaN or inf in 2 row\(s\), first at index \[7, 9\]"):
+        build(v, f)
+
+
+def test_zero_area_and_repeated_indices(mesh):
+    v, f = mesh
+    g = f.copy()
+    g[5] = [g[5, 0], g[5, 0], g[5, 1]]
+    with pytest.raises(ValueError, match="repeat a vertex index.*face 5"):
+        build(v, g)
+    w = v.copy()
+    a, b, c = f[11]
+    w[c] = 0.5 * (w[a] + w[b])  # collinear
+    with pytest.raises(ValueError, match="zero-area.*face 11"):
+        build(w, f)
+
+
+def test_unreferenced_vertices(mesh):
+    v, f = mesh
+    v2 = np.vstack([v, [[5.0, 5.0, 5.0]]])
+    with pytest.raises(ValueError, match=r"1 vertex/vertices that no face references \(first: \[162\]\)"):
+        build(v2, f)
+
+
+def test_empty_and_tiny(mesh):
+    v, f = mesh
+    with pytest.raises(ValueError, match="`faces` is empty"):
+        build(v, np.zeros((0, 3), np.int64))
+    with pytest.raises(ValueError, match="at least 3 vertices"):
+        build(v[:2], f[:0])
+
+
+@pytest.mark.parametrize(
+    "kw, err, pattern",
+    [
+        ({"preset": "fast"}, ValueError, r"`preset` must be one of \('regular', 'unstructured'\), got 'fast'"),
+        ({"geodesic": "dijkstra"}, ValueError, r"`geodesic` must be one of .*'dijkstra'"),
+        ({"beta": 0.1}, ValueError, "`beta` and `gamma` go together"),
+        ({"beta": -0.1, "gamma": 1.0}, ValueError, "`beta` must be positive"),
+        ({"t": 0.01, "beta": 0.1, "gamma": 1.0}, ValueError, "either `t` or"),
+        ({"t": -1.0}, ValueError, "`t` must be positive"),
+        ({"t": np.ones(5)}, ValueError, r"`t` should be a scalar or have shape \(V,\) = \(162,\), got \(5,\)"),
+        ({"r": np.nan}, ValueError, "`r` must be positive and finite"),
+        ({"r": "big"}, TypeError, "`r` must be a positive number"),
+        ({"eta": 2.0}, ValueError, "`eta` .* must be < 1"),
+        ({"eta": 0.0}, ValueError, "`eta` must be positive"),
+        ({"scale": "mm"}, ValueError, "`scale` must be 'auto' or a positive length, got 'mm'"),
+        ({"scale": -1.0}, ValueError, "`scale` must be positive"),
+        ({"rows": [0, 162]}, ValueError, r"`rows` indices must lie in \[0, 161\].*\[0, 162\]"),
+        ({"rows": [0.5]}, TypeError, "`rows` must be integer"),
+        ({"rows": []}, ValueError, "`rows` is empty"),
+        ({"rows": [[0, 1]]}, ValueError, r"`rows` should have shape \(R,\)"),
+        ({"dtype": torch.int64}, TypeError, "`dtype` must be a floating"),
+    ],
+)
+def test_parameter_checks(mesh, kw, err, pattern):
+    v, f = mesh
+    with pytest.raises(err, match=pattern):
+        build(v, f, **kw)
+
+
+def test_forward_checks(small_sphere):
+    v, f = small_sphere
+    op = LocalizedLBO(v, f, rows=[0, 1])
+    with pytest.raises(ValueError, match=r"`f` should have shape \(V,\), \(V,C\) or \(B,V,C\) with V=162, got \(161, 3\)"):
+        op(torch.zeros(161, 3))
+    with pytest.raises(ValueError, match="got \\(1, 2, 162, 3\\)"):
+        op(torch.zeros(1, 2, 162, 3))
+    with pytest.raises(TypeError, match="floating point"):
+        op(torch.zeros(162, dtype=torch.int64))
+    with pytest.raises(TypeError, match="torch.Tensor"):
+        op(np.zeros(162))
+
+
+def test_operator_mismatch(small_sphere):
+    v, f = small_sphere
+    op = LocalizedLBO(v, f, rows=[0])
+    with pytest.raises(ValueError, match="either `operator` or operator options"):
+        mean_curvature(v, f, operator=op, preset="regular")
