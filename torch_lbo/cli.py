@@ -41,12 +41,14 @@ def _demo(args: argparse.Namespace) -> int:
         except ImportError:
             print("matplotlib is not installed: no picture (pip install 'torch-lbo[plot]')")
             return 0
-        fig = plt.figure(figsize=(6, 5))
-        ax = fig.add_subplot(projection="3d")
-        sc = ax.scatter(v[:, 0], v[:, 1], v[:, 2], c=rel * 100, s=4, cmap="viridis")
-        ax.set_box_aspect((1, 1, 1))
-        ax.set_title(f"|H R - 1| (%), {len(v)} vertices, preset {args.preset}")
-        fig.colorbar(sc, ax=ax, shrink=0.7, label="relative error of H (%)")
+        fig = plt.figure(figsize=(11, 4.8))
+        panels = [(h, "mean curvature H", "H"), (rel * 100, "|H R - 1| (%)", "relative error of H (%)")]
+        for k, (values, title, label) in enumerate(panels):
+            ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+            sc = ax.scatter(v[:, 0], v[:, 1], v[:, 2], c=values, s=4, cmap="viridis")
+            ax.set_box_aspect((1, 1, 1))
+            ax.set_title(f"{title}, {len(v)} vertices")
+            fig.colorbar(sc, ax=ax, shrink=0.7, label=label)
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(out, dpi=120, bbox_inches="tight")
