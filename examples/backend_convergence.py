@@ -31,7 +31,7 @@ def main() -> None:
     ap.add_argument("--backends", nargs="+", default=["exact", "heat", "euclidean"])
     args = ap.parse_args()
     surface = SURFACES[args.surface]
-    print(f"| backend | " + " | ".join(f"mesh {k + 1}" for k in range(args.levels)) + " |")
+    print("| backend | " + " | ".join(f"mesh {k + 1}" for k in range(args.levels)) + " |")
     print("|" + "---|" * (1 + args.levels))
     for backend in args.backends:
         cells = []

@@ -61,9 +61,7 @@ def test_shapes_and_dtypes(op_and_mesh, shape, dtype):
     out = op(f.to(dtype))
     assert out.shape == full and out.dtype == dtype
     dense = op.matrix.to_dense()
-    if f.dim() == 1:
-        ref = dense @ f
-    elif f.dim() == 2:
+    if f.dim() == 1 or f.dim() == 2:
         ref = dense @ f
     else:
         ref = torch.einsum("rv,bvc->brc", dense, f)

@@ -10,10 +10,10 @@ from .module import LocalizedLBO, localized_lbo
 from .operator import PRESETS
 
 __all__ = [
-    "__version__",
+    "PRESETS",
     "LocalizedLBO",
+    "__version__",
     "localized_lbo",
     "mean_curvature",
     "mean_curvature_normal",
-    "PRESETS",
 ]

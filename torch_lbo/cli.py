@@ -57,6 +57,56 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _paper_tables(args: argparse.Namespace) -> int:
+    from .experiments import PAPER_TABLE1, SURFACES, TABLE1_METHODS, table1_errors
+
+    errors = table1_errors(levels=args.levels, methods=args.methods, progress=None)
+    lines = [
+        "Table 1 (regular meshes of [-3,3]^2, spacing 0.1/2^(k-1), 121 points, max | |Lx|/2 - |H| |)",
+        "",
+        "| surface | method | " + " | ".join(f"mesh {k}: ours / paper (ratio)" for k in args.levels) + " |",
+        "|" + "---|" * (2 + len(args.levels)),
+    ]
+    for s in SURFACES:
+        for m in args.methods:
+            cells = []
+            for k in args.levels:
+                ours = errors[(s, m)][k]
+                paper = PAPER_TABLE1[s][m][k - 1]
+                cells.append(f"{ours:.6f} / {paper:.6f} ({ours / paper:.3f})")
+            lines.append(f"| {s} | {m} | " + " | ".join(cells) + " |")
+    lines += ["", "Methods:"] + [f"- {m}: {TABLE1_METHODS[m]}" for m in args.methods]
+    text = "\n".join(lines)
+    print(text)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "table1.md").write_text(text + "\n")
+        print(f"\nmarkdown: {out / 'table1.md'}")
+        try:
+            import matplotlib
+
+            matplotlib.use("Agg")
+            import matplotlib.pyplot as plt
+        except ImportError:
+            print("matplotlib is not installed: no plots (pip install 'torch-lbo[plot]')")
+            return 0
+        h = [0.1 / 2 ** (k - 1) for k in args.levels]
+        for s in SURFACES:
+            fig, ax = plt.subplots(figsize=(4.5, 3.5))
+            for m in args.methods:
+                ax.loglog(h, [errors[(s, m)][k] for k in args.levels], "o-", label=f"{m} (ours)")
+                ax.loglog(h, [PAPER_TABLE1[s][m][k - 1] for k in args.levels], "x--", alpha=0.6, label=f"{m} (paper)")
+            ax.set_xlabel("grid spacing")
+            ax.set_ylabel("max | |Lx|/2 - |H| |")
+            ax.set_title(f"Table 1, {s}")
+            ax.legend(fontsize=7)
+            fig.savefig(out / f"table1_{s}.png", dpi=110, bbox_inches="tight")
+            plt.close(fig)
+        print(f"plots: {out}/table1_F*.png")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="torch-lbo", description="Localized Laplace-Beltrami operator tools")
     parser.add_argument("-v", "--verbose", action="store_true", help="log what the library does")
@@ -69,6 +119,13 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--geodesic", default="exact", choices=["exact", "heat", "euclidean"])
     demo.add_argument("--out", default="torch_lbo_demo.png", help="picture of the error ('' for none)")
     demo.set_defaults(run=_demo)
+
+    tables = sub.add_parser("paper-tables", help="reproduce the paper's Table 1 (paper values beside ours)")
+    tables.add_argument("--table", type=int, default=1, choices=[1], help="only Table 1 is implemented so far")
+    tables.add_argument("--levels", type=int, nargs="+", default=[1, 2, 3, 4, 5], choices=[1, 2, 3, 4, 5])
+    tables.add_argument("--methods", nargs="+", default=["ours", "cotan"], choices=["ours", "cotan", "mesh"])
+    tables.add_argument("--out", default="", help="directory for table1.md and the log-log plots")
+    tables.set_defaults(run=_paper_tables)
     return parser
 
 

@@ -8,22 +8,25 @@ no hand-derived expression to get wrong).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import torch
 
 __all__ = [
-    "Surface",
-    "SURFACES",
     "FITTING_SURFACES",
-    "regular_grid",
+    "PAPER_TABLE1",
+    "SURFACES",
+    "TABLE1_INTERVALS",
+    "TABLE1_METHODS",
+    "Surface",
     "graph_vertices",
     "grid_points",
     "max_curvature_error",
+    "regular_grid",
+    "table1_errors",
     "table1_points",
-    "TABLE1_INTERVALS",
 ]
 
 
@@ -161,3 +164,100 @@ def max_curvature_error(approx_normal: np.ndarray, surface: Surface, uv: np.ndar
 
 # One grid spacing in the paper's Table 1 is 0.1 / 2^k on [-3, 3]^2: n = 60 * 2^k.
 TABLE1_INTERVALS = tuple(60 * 2**k for k in range(5))
+
+
+#: Table 1 of the paper (regular meshes), max | |Lx|/2 - |H| | at meshes 1-5, per method.
+PAPER_TABLE1: dict[str, dict[str, tuple[float, ...]]] = {
+    "F1": {
+        "cotan": (0.235702,) * 5,
+        "mesh": (0.000411, 0.000468, 0.000430, 0.000416, 0.000412),
+        "pcd": (0.001552, 0.003481, 0.008454, 0.004977, 0.000901),
+        "ours": (0.000060, 0.000020, 0.000006, 0.000002, 0.000001),
+    },
+    "F2": {
+        "cotan": (1.508710, 1.524443, 1.528437, 1.529439, 1.529690),
+        "mesh": (0.137564, 0.147730, 0.150068, 0.150726, 0.150856),
+        "pcd": (0.128634, 0.043275, 0.010182, 0.010499, 0.004664),
+        "ours": (0.106606, 0.034988, 0.010797, 0.003247, 0.000966),
+    },
+    "F3": {
+        "cotan": (0.803238, 2.623072, 3.268838, 3.446476, 3.491986),
+        "mesh": (1.129171, 1.075224, 1.155793, 1.166884, 1.169671),
+        "pcd": (1.739820, 0.791107, 0.201265, 0.263039, 0.299344),
+        "ours": (0.817050, 0.267496, 0.070618, 0.019475, 0.005532),
+    },
+    "F4": {
+        "cotan": (2.396574, 2.519787, 2.554907, 2.564053, 2.566364),
+        "mesh": (1.219628, 1.192671, 1.185124, 1.183230, 1.182732),
+        "pcd": (0.848218, 0.241403, 0.058406, 0.024557, 0.015631),
+        "ours": (0.945236, 0.290051, 0.071237, 0.018535, 0.005268),
+    },
+    "F5": {
+        "cotan": (1.319973, 2.020372, 3.005013, 3.280313, 3.351187),
+        "mesh": (5.854427, 5.848452, 5.847980, 5.848257, 5.848202),
+        "pcd": (8.480840, 2.580990, 0.690788, 0.185750, 0.083480),
+        "ours": (5.284975, 2.730238, 1.152661, 0.406840, 0.128737),
+    },
+    "F6": {
+        "cotan": (4.168940, 4.634181, 6.063968, 6.596706, 6.744826),
+        "mesh": (4.185271, 3.726886, 3.770037, 3.780960, 3.783662),
+        "pcd": (5.389650, 5.944800, 6.644630, 1.852490, 0.580877),
+        "ours": (4.084806, 3.381458, 2.162143, 1.054748, 0.365619),
+    },
+}
+
+#: Methods of :func:`table1_errors`: name -> description of the parameters used.
+TABLE1_METHODS: dict[str, str] = {
+    "ours": "eq. (14), exact geodesics, preset 'regular', scale=1.0, eta=1e-4",
+    "cotan": "cotangent scheme, mixed Voronoi mass (Meyer et al. 2003), no edge flips",
+    "mesh": "mesh Laplacian (Belkin et al. 2008): eq. (14) with chord distances, same t and r as 'ours'",
+}
+
+
+def _table1_operator(method: str, vertices: np.ndarray, faces: np.ndarray, rows: np.ndarray, progress):
+    from .baselines import CotanLaplacian, MeshLaplacian
+    from .module import LocalizedLBO
+
+    if method == "ours":
+        return LocalizedLBO(vertices, faces, preset="regular", scale=1.0, rows=rows, progress=progress)
+    if method == "cotan":
+        return CotanLaplacian(vertices, faces, rows=rows)
+    if method == "mesh":
+        return MeshLaplacian(vertices, faces, preset="regular", scale=1.0, rows=rows, progress=progress)
+    raise ValueError(f"unknown method {method!r}: choose from {sorted(TABLE1_METHODS)}")
+
+
+def table1_errors(
+    levels: list[int] | tuple[int, ...] = (1, 2, 3, 4, 5),
+    methods: list[str] | tuple[str, ...] = ("ours", "cotan"),
+    surfaces: list[str] | tuple[str, ...] = tuple(SURFACES),
+    progress: bool | None = None,
+) -> dict[tuple[str, str], dict[int, float]]:
+    """Table 1's metric for each (surface, method) at each mesh level (1-based).
+
+    Regular meshes of [-3, 3]^2 with 60 * 2^(k-1) intervals per side (spacing 0.1 / 2^(k-1)),
+    evaluated at the 121 points (i/5, j/5); only those rows are built.
+    """
+    from tqdm.auto import tqdm
+
+    for m in methods:
+        if m not in TABLE1_METHODS:
+            raise ValueError(f"unknown method {m!r}: choose from {sorted(TABLE1_METHODS)}")
+    out: dict[tuple[str, str], dict[int, float]] = {}
+    jobs = [(k, s, m) for k in levels for s in surfaces for m in methods]
+    grids: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    with tqdm(total=len(jobs), desc="Table 1", disable=progress is False) as bar:
+        for k, s, m in jobs:
+            if k not in grids:
+                grids.clear()
+                uv, faces = regular_grid(TABLE1_INTERVALS[k - 1])
+                grids[k] = (uv, faces, grid_points(uv, table1_points()))
+            uv, faces, rows = grids[k]
+            surface = SURFACES[s]
+            vertices = graph_vertices(surface, uv)
+            op = _table1_operator(m, vertices, faces, rows, False)
+            hn = op(torch.from_numpy(vertices)).numpy() / 2.0
+            out.setdefault((s, m), {})[k] = max_curvature_error(hn, surface, uv[rows])
+            bar.set_postfix_str(f"mesh {k} {s} {m}")
+            bar.update(1)
+    return out

@@ -12,11 +12,11 @@ from scipy.sparse.csgraph import connected_components
 
 __all__ = [
     "face_areas",
+    "mean_edge_lengths",
     "one_ring_areas",
     "unique_edges",
-    "mean_edge_lengths",
-    "vertex_normals",
     "vertex_components",
+    "vertex_normals",
 ]
 
 

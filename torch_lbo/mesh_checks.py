@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["check_mesh", "as_numpy", "check_rows"]
+__all__ = ["as_numpy", "check_mesh", "check_rows"]
 
 
 def as_numpy(x: Any, name: str) -> np.ndarray:

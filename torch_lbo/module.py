@@ -13,12 +13,90 @@ from .geodesics import BACKENDS, truncated_distances
 from .mesh_checks import check_mesh, check_rows
 from .operator import assemble, resolve_parameters
 
-__all__ = ["LocalizedLBO", "localized_lbo"]
+__all__ = ["LocalizedLBO", "SparseOperator", "localized_lbo"]
 
 log = logging.getLogger(__name__)
 
 
-class LocalizedLBO(torch.nn.Module):
+class SparseOperator(torch.nn.Module):
+    """A fixed sparse (R, V) operator on vertex functions, applied as ``op(f)``.
+
+    Subclasses register the buffers ``matrix`` (sparse COO, (R, V)) and ``rows`` ((R,) int64)
+    and set ``n_vertices``. Shared by :class:`LocalizedLBO` and the baselines, so that every
+    operator of the library is called the same way.
+    """
+
+    matrix: torch.Tensor
+    rows: torch.Tensor
+    n_vertices: int
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._cast: dict[tuple[torch.dtype, torch.device], torch.Tensor] = {}
+
+    def _register_operator(self, matrix: torch.Tensor, rows: np.ndarray, n_vertices: int) -> None:
+        self.register_buffer("matrix", matrix)
+        self.register_buffer("rows", torch.from_numpy(rows))
+        self.n_vertices = n_vertices
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(R, V): rows built by number of vertices."""
+        return tuple(self.matrix.shape)  # type: ignore[return-value]
+
+    @property
+    def nnz(self) -> int:
+        """Number of stored entries (diagonal included)."""
+        return int(self.matrix._nnz())
+
+    def _apply(self, fn, recurse=True):
+        # .to()/.cuda()/.double() replace the buffers: cached casts of the old matrix are stale.
+        self._cast = {}
+        return super()._apply(fn, recurse)
+
+    def _matrix_for(self, like: torch.Tensor) -> torch.Tensor:
+        m = self.matrix
+        if m.dtype == like.dtype and m.device == like.device:
+            return m
+        key = (like.dtype, like.device)
+        if key not in self._cast:
+            self._cast[key] = m.to(device=like.device, dtype=like.dtype)
+        return self._cast[key]
+
+    def forward(self, f: torch.Tensor) -> torch.Tensor:
+        """Apply the operator to vertex features.
+
+        Parameters
+        ----------
+        f : tensor of shape (V,), (V, C) or (B, V, C), floating point
+
+        Returns
+        -------
+        tensor of the same shape with R in place of V, in f's dtype and on f's device;
+        differentiable with respect to f.
+        """
+        if not isinstance(f, torch.Tensor):
+            raise TypeError(f"`f` must be a torch.Tensor, got {type(f).__name__}")
+        if not f.is_floating_point():
+            raise TypeError(f"`f` must be floating point, got {f.dtype}: use `f.double()` or `f.float()`")
+        n = self.n_vertices
+        vdim = {1: 0, 2: 0, 3: 1}.get(f.dim())
+        if vdim is None or f.shape[vdim] != n:
+            raise ValueError(
+                f"`f` should have shape (V,), (V,C) or (B,V,C) with V={n}, got {tuple(f.shape)}"
+            )
+        m = self._matrix_for(f)
+        if f.dim() == 1:
+            return torch.sparse.mm(m, f.unsqueeze(1)).squeeze(1)
+        if f.dim() == 2:
+            return torch.sparse.mm(m, f)
+        b, _, c = f.shape
+        flat = f.permute(1, 0, 2).reshape(n, b * c)
+        out = torch.sparse.mm(m, flat)
+        return out.reshape(-1, b, c).permute(1, 0, 2)
+
+
+class LocalizedLBO(SparseOperator):
     r"""Localized discrete Laplace-Beltrami operator of Li, Xu & Zhang (2015), eq. (14).
 
     For every row vertex x, over the vertices p of its geodesic ball d(p, x) <= r_x,
@@ -131,83 +209,24 @@ class LocalizedLBO(torch.nn.Module):
         matrix = torch.sparse_coo_tensor(
             indices, torch.from_numpy(values), shape, is_coalesced=True, check_invariants=False
         ).to(dtype)
-        self.register_buffer("matrix", matrix)
+        self._register_operator(matrix, row_idx, n)
         self.register_buffer("t", torch.from_numpy(params.t))
         self.register_buffer("r", torch.from_numpy(params.r))
-        self.register_buffer("rows", torch.from_numpy(row_idx))
         self._ball_sizes = balls.sizes
-        self.n_vertices = n
         self.scale = params.scale
         self.geodesic = geodesic
         self.preset = preset if (t is None and beta is None) else None
         self.all_rows = all_rows
         self.build_seconds = time.perf_counter() - start
-        self._cast: dict[tuple[torch.dtype, torch.device], torch.Tensor] = {}
         log.info(
             "LocalizedLBO: %d x %d, %d nonzeros (mean ball %.1f vertices), %s geodesics, %.2f s",
             shape[0], shape[1], values.size, balls.sizes.mean(), geodesic, self.build_seconds,
         )
 
     @property
-    def shape(self) -> tuple[int, int]:
-        """(R, V): rows built by number of vertices."""
-        return tuple(self.matrix.shape)  # type: ignore[return-value]
-
-    @property
-    def nnz(self) -> int:
-        """Number of stored entries (diagonal included)."""
-        return int(self.matrix._nnz())
-
-    @property
     def ball_sizes(self) -> np.ndarray:
         """|V_r(x)| of every built row, the vertex itself included, shape (R,)."""
         return self._ball_sizes
-
-    def _apply(self, fn, recurse=True):  # noqa: D401 - torch hook
-        # .to()/.cuda()/.double() replace the buffers: cached casts of the old matrix are stale.
-        self._cast = {}
-        return super()._apply(fn, recurse)
-
-    def _matrix_for(self, like: torch.Tensor) -> torch.Tensor:
-        m = self.matrix
-        if m.dtype == like.dtype and m.device == like.device:
-            return m
-        key = (like.dtype, like.device)
-        if key not in self._cast:
-            self._cast[key] = m.to(device=like.device, dtype=like.dtype)
-        return self._cast[key]
-
-    def forward(self, f: torch.Tensor) -> torch.Tensor:
-        """Apply the operator to vertex features.
-
-        Parameters
-        ----------
-        f : tensor of shape (V,), (V, C) or (B, V, C), floating point
-
-        Returns
-        -------
-        tensor of the same shape with R in place of V, in f's dtype and on f's device;
-        differentiable with respect to f.
-        """
-        if not isinstance(f, torch.Tensor):
-            raise TypeError(f"`f` must be a torch.Tensor, got {type(f).__name__}")
-        if not f.is_floating_point():
-            raise TypeError(f"`f` must be floating point, got {f.dtype}: use `f.double()` or `f.float()`")
-        n = self.n_vertices
-        vdim = {1: 0, 2: 0, 3: 1}.get(f.dim())
-        if vdim is None or f.shape[vdim] != n:
-            raise ValueError(
-                f"`f` should have shape (V,), (V,C) or (B,V,C) with V={n}, got {tuple(f.shape)}"
-            )
-        m = self._matrix_for(f)
-        if f.dim() == 1:
-            return torch.sparse.mm(m, f.unsqueeze(1)).squeeze(1)
-        if f.dim() == 2:
-            return torch.sparse.mm(m, f)
-        b, _, c = f.shape
-        flat = f.permute(1, 0, 2).reshape(n, b * c)
-        out = torch.sparse.mm(m, flat)
-        return out.reshape(-1, b, c).permute(1, 0, 2)
 
     def extra_repr(self) -> str:
         r, v = self.shape

@@ -26,12 +26,12 @@ from .mesh_checks import as_numpy
 
 __all__ = [
     "PRESETS",
-    "reference_length",
-    "kernel_times",
-    "truncation_radii",
     "OperatorParameters",
-    "resolve_parameters",
     "assemble",
+    "kernel_times",
+    "reference_length",
+    "resolve_parameters",
+    "truncation_radii",
 ]
 
 log = logging.getLogger(__name__)
