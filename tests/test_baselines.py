@@ -68,3 +68,25 @@ def test_mesh_laplacian_sphere():
     assert np.abs(np.linalg.norm(hn, axis=1) / 0.5 - 1).max() < 0.02
     with pytest.raises(ValueError, match="Euclidean distances by definition"):
         MeshLaplacian(m.vertices, m.faces, geodesic="exact")
+
+
+def test_pcd_laplacian_sphere_and_plane():
+    from torch_lbo.baselines import PCDLaplacian
+
+    m = trimesh.creation.icosphere(subdivisions=4, radius=2.0)
+    rows = np.arange(0, len(m.vertices), 40)
+    op = PCDLaplacian(m.vertices, m.faces, rows=rows)
+    hn = op(torch.as_tensor(m.vertices)).numpy() / 2
+    assert np.abs(np.linalg.norm(hn, axis=1) / 0.5 - 1).max() < 0.05
+    # On a planar Delaunay mesh the projected ball's Delaunay triangulation is the mesh itself,
+    # so the PCD weights are A(p)/3 and chords are geodesics: PCD equals eq. (14), up to the
+    # hull triangles of the ball's edge, where the kernel weight is ~e^-20.
+    from torch_lbo import LocalizedLBO
+    from torch_lbo.experiments import unstructured_grid
+
+    uv, faces = unstructured_grid(-1, 1, spacing=0.08)
+    plane = np.column_stack([uv, np.zeros(len(uv))])
+    inner = np.flatnonzero((np.abs(uv) < 0.3).all(1))
+    pcd = PCDLaplacian(plane, faces, rows=inner, scale=1.0).matrix.to_dense()
+    ours = LocalizedLBO(plane, faces, rows=inner, scale=1.0).matrix.to_dense()
+    assert torch.allclose(pcd, ours, rtol=0, atol=1e-5 * ours.abs().max())

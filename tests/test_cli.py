@@ -18,7 +18,7 @@ def test_console_script_help():
 
 
 def test_paper_tables_level1(tmp_path, capsys):
-    assert main(["paper-tables", "--levels", "1", "--methods", "ours", "cotan", "--out", str(tmp_path)]) == 0
+    assert main(["paper-tables", "--table", "1", "--levels", "1", "--methods", "ours", "cotan", "--out", str(tmp_path)]) == 0
     text = capsys.readouterr().out
-    assert "0.106606 / 0.106606 (1.000)" in text  # F2, ours, mesh 1
+    assert "0.106606 / 0.106606 (=)" in text  # F2, ours, mesh 1
     assert (tmp_path / "table1.md").exists() and (tmp_path / "table1_F3.png").exists()

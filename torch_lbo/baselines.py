@@ -120,3 +120,64 @@ class MeshLaplacian(LocalizedLBO):
             raise ValueError("MeshLaplacian uses Euclidean distances by definition: do not pass `geodesic`")
         options["geodesic"] = "euclidean"
         super().__init__(vertices, faces, **options)
+
+
+class PCDLaplacian(SparseOperator):
+    """PCD Laplacian of Belkin, Sun & Wang (2009), as Li, Xu & Zhang (2015) describe it.
+
+    The vertices are treated as a point cloud. For each row x, the points within Euclidean
+    distance r_x are projected onto the tangent plane at x, estimated by PCA of the ball with
+    the kernel's weights exp(-|p - x|^2 / 4t); a Delaunay triangulation of the projected points
+    gives each point the area weight mu_p (a third of its incident triangles' area), and
+
+        (L f)(x) = 1 / (4 pi t^2) sum_p mu_p exp(-|p - x|^2 / 4t) (f(p) - f(x)).
+
+    ``faces`` are used only to derive t and r exactly as :class:`LocalizedLBO` does (same options),
+    so that the comparison isolates the discretization.
+    """
+
+    def __init__(self, vertices: Any, faces: Any, *, rows: Any = None, progress: bool | None = None, **options: Any):
+        from scipy.spatial import Delaunay, QhullError, cKDTree
+
+        from .geodesics import _progress
+        from .operator import resolve_parameters
+
+        super().__init__()
+        v, f = check_mesh(vertices, faces)
+        n = v.shape[0]
+        row_idx = check_rows(rows, n)
+        row_idx = np.arange(n, dtype=np.int64) if row_idx is None else row_idx
+        params = resolve_parameters(v, f, row_idx, **options)
+        tree = cKDTree(v)
+        out_rows, out_cols, out_vals = [], [], []
+        with _progress(len(row_idx), "PCD Laplacian", progress) as bar:
+            for i, (x, r) in enumerate(zip(row_idx.tolist(), params.r.tolist())):
+                t = params.t[x]
+                nb = np.asarray(tree.query_ball_point(v[x], r), dtype=np.int64)
+                rel = v[nb] - v[x]
+                k = np.exp(-(rel**2).sum(1) / (4 * t))
+                centred = rel - (k[:, None] * rel).sum(0) / k.sum()
+                _, vecs = np.linalg.eigh((k[:, None] * centred).T @ centred)
+                plane = rel @ vecs[:, 1:]  # the two largest principal directions span the plane
+                mu = np.zeros(len(nb))
+                try:
+                    tri = Delaunay(plane).simplices
+                    a, b, c = plane[tri[:, 0]], plane[tri[:, 1]], plane[tri[:, 2]]
+                    area = 0.5 * np.abs((b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0])
+                    mu = np.bincount(tri.ravel(), weights=np.repeat(area / 3, 3), minlength=len(nb))
+                except QhullError:  # fewer than 3 points, or all collinear: an empty row
+                    pass
+                w = mu * k / (4 * np.pi * t**2)
+                w[nb == x] = 0.0
+                w[nb == x] = -w.sum()
+                out_rows.append(np.full(len(nb), i, dtype=np.int64))
+                out_cols.append(nb)
+                out_vals.append(w)
+                bar.update(1)
+        index = torch.from_numpy(np.stack([np.concatenate(out_rows), np.concatenate(out_cols)]))
+        matrix = torch.sparse_coo_tensor(
+            index, torch.from_numpy(np.concatenate(out_vals)), (len(row_idx), n), check_invariants=False
+        ).coalesce()
+        self._register_operator(matrix, row_idx, n)
+        self.register_buffer("t", torch.from_numpy(params.t))
+        self.register_buffer("r", torch.from_numpy(params.r))

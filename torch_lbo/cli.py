@@ -57,32 +57,51 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _paper_tables(args: argparse.Namespace) -> int:
-    from .experiments import PAPER_TABLE1, SURFACES, TABLE1_METHODS, table1_errors
+TABLE_TITLES = {
+    1: "Table 1: regular meshes of [-3,3]^2, spacing 0.1/2^(k-1), 121 points",
+    2: "Table 2: unstructured meshes (Delaunay of a jittered point set, 1-to-4 refined), all vertices in [-1,1]^2",
+}
 
-    errors = table1_errors(levels=args.levels, methods=args.methods, progress=None)
+
+def format_table(table: int, errors: dict, levels: list[int], methods: list[str]) -> str:
+    """Markdown: ours / paper (ratio) per cell; '=' marks equality at the paper's printed digits."""
+    from .experiments import METHODS, PAPER_TABLES, SURFACES
+
+    paper = PAPER_TABLES[table]
     lines = [
-        "Table 1 (regular meshes of [-3,3]^2, spacing 0.1/2^(k-1), 121 points, max | |Lx|/2 - |H| |)",
+        f"{TABLE_TITLES[table]}; metric max | |Lx|/2 - |H| |",
         "",
-        "| surface | method | " + " | ".join(f"mesh {k}: ours / paper (ratio)" for k in args.levels) + " |",
-        "|" + "---|" * (2 + len(args.levels)),
+        "| surface | method | " + " | ".join(f"mesh {k}: ours / paper (ratio)" for k in levels) + " |",
+        "|" + "---|" * (2 + len(levels)),
     ]
     for s in SURFACES:
-        for m in args.methods:
+        for m in methods:
+            if (s, m) not in errors:
+                continue
             cells = []
-            for k in args.levels:
-                ours = errors[(s, m)][k]
-                paper = PAPER_TABLE1[s][m][k - 1]
-                cells.append(f"{ours:.6f} / {paper:.6f} ({ours / paper:.3f})")
+            for k in levels:
+                ours, theirs = errors[(s, m)][k], paper[s][m][k - 1]
+                same = "=" if f"{ours:.6f}" == f"{theirs:.6f}" else f"{ours / theirs:.3f}"
+                cells.append(f"{ours:.6g} / {theirs:.6f} ({same})")
             lines.append(f"| {s} | {m} | " + " | ".join(cells) + " |")
-    lines += ["", "Methods:"] + [f"- {m}: {TABLE1_METHODS[m]}" for m in args.methods]
-    text = "\n".join(lines)
-    print(text)
-    if args.out:
+    lines += ["", "Methods:"] + [f"- {m}: {METHODS[m]}" for m in methods]
+    return "\n".join(lines)
+
+
+def _paper_tables(args: argparse.Namespace) -> int:
+    from .experiments import PAPER_TABLES, SURFACES, paper_table_errors
+
+    tables = [args.table] if args.table else [1, 2]
+    for table in tables:
+        errors = paper_table_errors(table, levels=args.levels, methods=args.methods, surfaces=args.surfaces)
+        text = format_table(table, errors, args.levels, args.methods)
+        print(text + "\n")
+        if not args.out:
+            continue
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "table1.md").write_text(text + "\n")
-        print(f"\nmarkdown: {out / 'table1.md'}")
+        _atomic_write(out / f"table{table}.md", text + "\n")
+        print(f"markdown: {out / f'table{table}.md'}")
         try:
             import matplotlib
 
@@ -90,21 +109,44 @@ def _paper_tables(args: argparse.Namespace) -> int:
             import matplotlib.pyplot as plt
         except ImportError:
             print("matplotlib is not installed: no plots (pip install 'torch-lbo[plot]')")
-            return 0
-        h = [0.1 / 2 ** (k - 1) for k in args.levels]
-        for s in SURFACES:
+            continue
+        x = [2.0 ** -(k - 1) for k in args.levels]
+        for s in args.surfaces:
             fig, ax = plt.subplots(figsize=(4.5, 3.5))
             for m in args.methods:
-                ax.loglog(h, [errors[(s, m)][k] for k in args.levels], "o-", label=f"{m} (ours)")
-                ax.loglog(h, [PAPER_TABLE1[s][m][k - 1] for k in args.levels], "x--", alpha=0.6, label=f"{m} (paper)")
-            ax.set_xlabel("grid spacing")
+                line = ax.loglog(x, [errors[(s, m)][k] for k in args.levels], "o-", label=f"{m} (ours)")
+                paper = [PAPER_TABLES[table][s][m][k - 1] for k in args.levels]
+                ax.loglog(x, paper, "x--", color=line[0].get_color(), alpha=0.6, label=f"{m} (paper)")
+            ax.set_xlabel("relative mesh size (mesh 1 = 1)")
             ax.set_ylabel("max | |Lx|/2 - |H| |")
-            ax.set_title(f"Table 1, {s}")
-            ax.legend(fontsize=7)
-            fig.savefig(out / f"table1_{s}.png", dpi=110, bbox_inches="tight")
+            ax.set_title(f"Table {table}, {s} = {SURFACES[s].formula}", fontsize=9)
+            ax.legend(fontsize=6)
+            fig.savefig(out / f"table{table}_{s}.png", dpi=110, bbox_inches="tight")
             plt.close(fig)
-        print(f"plots: {out}/table1_F*.png")
+        print(f"plots: {out}/table{table}_F*.png")
     return 0
+
+
+def _fit_parameters(args: argparse.Namespace) -> int:
+    from .experiments import fit_time_law, paper_t_grid
+    from .operator import PRESETS
+
+    grid = paper_t_grid() if args.grid == "paper" else None
+    for mesh_type in args.mesh_types:
+        fit = fit_time_law(mesh_type, levels=args.levels, t_grid=grid)
+        beta, gamma = PRESETS[mesh_type]
+        print(f"{mesh_type}: fitted t = {fit.beta:.4g} d^{fit.gamma:.4f}   (paper: {beta} d^{gamma})")
+        for name, ts in fit.best_t.items():
+            cells = ", ".join(f"d={d:.4g}: t={t:.3g} (err {e:.2g})" for d, t, e in zip(fit.d, ts, fit.best_error[name]))
+            print(f"  {name}: {cells}")
+    return 0
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    """Write through a temporary file and rename, so a crash never leaves half a file."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -120,12 +162,22 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="torch_lbo_demo.png", help="picture of the error ('' for none)")
     demo.set_defaults(run=_demo)
 
-    tables = sub.add_parser("paper-tables", help="reproduce the paper's Table 1 (paper values beside ours)")
-    tables.add_argument("--table", type=int, default=1, choices=[1], help="only Table 1 is implemented so far")
+    tables = sub.add_parser("paper-tables", help="reproduce the paper's Tables 1 and 2 (paper values beside ours)")
+    tables.add_argument("--table", type=int, default=0, choices=[1, 2], help="one table (default: both)")
     tables.add_argument("--levels", type=int, nargs="+", default=[1, 2, 3, 4, 5], choices=[1, 2, 3, 4, 5])
-    tables.add_argument("--methods", nargs="+", default=["ours", "cotan"], choices=["ours", "cotan", "mesh"])
-    tables.add_argument("--out", default="", help="directory for table1.md and the log-log plots")
+    tables.add_argument("--methods", nargs="+", default=["ours", "cotan", "mesh", "pcd"],
+                        choices=["ours", "cotan", "mesh", "pcd"])
+    tables.add_argument("--surfaces", nargs="+", default=["F1", "F2", "F3", "F4", "F5", "F6"],
+                        choices=["F1", "F2", "F3", "F4", "F5", "F6"])
+    tables.add_argument("--out", default="", help="directory for tableN.md and the log-log plots")
     tables.set_defaults(run=_paper_tables)
+
+    fit = sub.add_parser("fit-parameters", help="the Section 5 fitting of t = beta d^gamma on B0-B2")
+    fit.add_argument("--mesh-types", nargs="+", default=["regular", "unstructured"], choices=["regular", "unstructured"])
+    fit.add_argument("--levels", type=int, default=4)
+    fit.add_argument("--grid", default="log", choices=["log", "paper"],
+                     help="t grid: 1,500 log-spaced values in [1e-6, 0.1], or the paper's j*1e-4, j=1..1000")
+    fit.set_defaults(run=_fit_parameters)
     return parser
 
 
