@@ -11,6 +11,7 @@ import torch
 
 from .geodesics import BACKENDS, truncated_distances
 from .mesh_checks import check_mesh, check_rows
+from .sparse_apply import CSRPair, csr_matmul
 from .operator import assemble, resolve_parameters
 
 __all__ = ["LocalizedLBO", "SparseOperator", "localized_lbo"]
@@ -32,7 +33,7 @@ class SparseOperator(torch.nn.Module):
 
     def __init__(self) -> None:
         super().__init__()
-        self._cast: dict[tuple[torch.dtype, torch.device], torch.Tensor] = {}
+        self._cast: dict[tuple[torch.dtype, torch.device], CSRPair | torch.Tensor] = {}
 
     def _register_operator(self, matrix: torch.Tensor, rows: np.ndarray, n_vertices: int) -> None:
         self.register_buffer("matrix", matrix)
@@ -54,14 +55,23 @@ class SparseOperator(torch.nn.Module):
         self._cast = {}
         return super()._apply(fn, recurse)
 
-    def _matrix_for(self, like: torch.Tensor) -> torch.Tensor:
-        m = self.matrix
-        if m.dtype == like.dtype and m.device == like.device:
-            return m
-        key = (like.dtype, like.device)
-        if key not in self._cast:
-            self._cast[key] = m.to(device=like.device, dtype=like.dtype)
-        return self._cast[key]
+    def _apply_2d(self, x: torch.Tensor) -> torch.Tensor:
+        """(V, K) -> (R, K) in x's dtype and on x's device, differentiable in x.
+
+        On the CPU through a CSR pair (the matrix and its transpose, int32 indices): forward and
+        backward are the same kernel, ~10-40x faster than COO ``torch.sparse.mm`` (see
+        docs/performance.md). Elsewhere through COO ``torch.sparse.mm``. Casts are made once per
+        (dtype, device) and cached until the module is moved.
+        """
+        key = (x.dtype, x.device)
+        cached = self._cast.get(key)
+        if cached is None:
+            m = self.matrix.to(device=x.device, dtype=x.dtype)
+            cached = CSRPair.from_coo(m) if x.device.type == "cpu" else m
+            self._cast[key] = cached
+        if isinstance(cached, CSRPair):
+            return csr_matmul(cached, x)
+        return torch.sparse.mm(cached, x)
 
     def forward(self, f: torch.Tensor) -> torch.Tensor:
         """Apply the operator to vertex features.
@@ -85,14 +95,13 @@ class SparseOperator(torch.nn.Module):
             raise ValueError(
                 f"`f` should have shape (V,), (V,C) or (B,V,C) with V={n}, got {tuple(f.shape)}"
             )
-        m = self._matrix_for(f)
         if f.dim() == 1:
-            return torch.sparse.mm(m, f.unsqueeze(1)).squeeze(1)
+            return self._apply_2d(f.unsqueeze(1)).squeeze(1)
         if f.dim() == 2:
-            return torch.sparse.mm(m, f)
+            return self._apply_2d(f)
         b, _, c = f.shape
         flat = f.permute(1, 0, 2).reshape(n, b * c)
-        out = torch.sparse.mm(m, flat)
+        out = self._apply_2d(flat)
         return out.reshape(-1, b, c).permute(1, 0, 2)
 
 
