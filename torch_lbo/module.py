@@ -11,8 +11,8 @@ import torch
 
 from .geodesics import BACKENDS, truncated_distances
 from .mesh_checks import check_mesh, check_rows
-from .sparse_apply import CSRPair, csr_matmul
 from .operator import assemble, resolve_parameters
+from .sparse_apply import CSRPair, csr_matmul
 
 __all__ = ["LocalizedLBO", "SparseOperator", "localized_lbo"]
 

@@ -11,6 +11,7 @@ Only the dense input is differentiable: the operator is a constant of the comput
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -131,7 +132,10 @@ class CSRPair:
             coo = coo.coalesce()
         n_rows, n_cols = coo.shape
         index_dtype = _index_dtype(coo._nnz(), n_rows, n_cols)
-        a = coo.detach().to_sparse_csr()
+        with warnings.catch_warnings():
+            # torch's once-per-process "CSR support is in beta" notice says nothing actionable.
+            warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
+            a = coo.detach().to_sparse_csr()
         a = _csr(a.crow_indices().to(index_dtype), a.col_indices().to(index_dtype), a.values(), (n_rows, n_cols))
         return cls(a, _transpose_csr(a))
 
