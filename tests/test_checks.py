@@ -144,3 +144,37 @@ def test_operator_mismatch(small_sphere):
     op = LocalizedLBO(v, f, rows=[0])
     with pytest.raises(ValueError, match="either `operator` or operator options"):
         mean_curvature(v, f, operator=op, preset="regular")
+
+
+def test_duplicate_faces(mesh):
+    v, f = mesh
+    with pytest.raises(ValueError, match=r"1 duplicate triangle\(s\).*unique"):
+        build(v, np.vstack([f, f[4:5, [1, 2, 0]]]))
+
+
+def test_non_manifold_edge_refused_for_exact_only():
+    from torch_lbo.experiments import regular_grid
+
+    uv, f = regular_grid(8, -1, 1)
+    v = np.column_stack([uv, np.zeros(len(uv))])
+    i = 40
+    v2 = np.vstack([v, (v[i] + v[i + 1]) / 2 + [0, 0, 0.1]])
+    f2 = np.vstack([f, [[i, i + 1, len(v)]]])  # a fin on an interior edge
+    with pytest.raises(ValueError, match=r"non-manifold edge.*\[40, 41\].*geodesic='heat' or 'euclidean'"):
+        build(v2, f2)
+    for backend in ("heat", "euclidean"):
+        op = build(v2, f2, geodesic=backend)
+        assert torch.isfinite(op.matrix.values()).all()
+
+
+def test_inconsistent_orientation(small_sphere):
+    from torch_lbo import mean_curvature_normal
+
+    v, f = small_sphere
+    g = f.copy()
+    g[::5] = g[::5][:, [0, 2, 1]]
+    with pytest.raises(ValueError, match="not consistently oriented.*fix_winding"):
+        mean_curvature(v, g)
+    # the operator and the mean curvature normal do not depend on orientation
+    assert torch.equal(build(v, g).matrix.to_dense(), build(v, f).matrix.to_dense())
+    assert torch.allclose(mean_curvature_normal(v, g), mean_curvature_normal(v, f))

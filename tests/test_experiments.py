@@ -70,3 +70,15 @@ def test_table2_our_error_falls_on_the_first_levels():
     errors = paper_table_errors(2, levels=[1, 2], methods=["ours"], surfaces=["F1", "F2"], progress=False)
     for s in ("F1", "F2"):
         assert errors[(s, "ours")][2] < 0.8 * errors[(s, "ours")][1], errors
+
+
+def test_table2_mesh1_points_are_the_same_at_every_level():
+    from torch_lbo.experiments import evaluation_rows, paper_mesh
+
+    uv1, _ = paper_mesh(2, 1)
+    uv2, _ = paper_mesh(2, 2)
+    r1, r2 = evaluation_rows(2, uv1, "mesh1"), evaluation_rows(2, uv2, "mesh1")
+    assert np.array_equal(r1, r2) and np.allclose(uv1[r1], uv2[r2])
+    assert len(evaluation_rows(2, uv2)) > 3 * len(r2)
+    with pytest.raises(ValueError, match="`points`"):
+        evaluation_rows(2, uv1, "some")

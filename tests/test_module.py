@@ -171,3 +171,14 @@ def test_components_never_mix():
         m = LocalizedLBO(v, f, geodesic=backend).matrix.coalesce()
         i, j = m.indices()
         assert torch.all((i < n) == (j < n)), backend
+
+
+@pytest.mark.parametrize("backend", ["exact", "heat", "euclidean"])
+def test_bitwise_identical_for_any_number_of_workers(backend):
+    m = trimesh.creation.icosphere(subdivisions=3)  # 642 rows: above the parallel threshold
+    ops = [LocalizedLBO(m.vertices, m.faces, geodesic=backend, workers=w) for w in (1, 2, 3)]
+    for op in ops[1:]:
+        assert torch.equal(op.matrix.indices(), ops[0].matrix.indices())
+        assert torch.equal(op.matrix.values(), ops[0].matrix.values())
+    with pytest.raises(ValueError, match="`workers` must be >= 1"):
+        LocalizedLBO(m.vertices, m.faces, workers=0)

@@ -63,13 +63,14 @@ TABLE_TITLES = {
 }
 
 
-def format_table(table: int, errors: dict, levels: list[int], methods: list[str]) -> str:
+def format_table(table: int, errors: dict, levels: list[int], methods: list[str], points: str = "all") -> str:
     """Markdown: ours / paper (ratio) per cell; '=' marks equality at the paper's printed digits."""
     from .experiments import METHODS, PAPER_TABLES, SURFACES
 
     paper = PAPER_TABLES[table]
+    where = " (at the vertices of mesh 1 only)" if table == 2 and points == "mesh1" else ""
     lines = [
-        f"{TABLE_TITLES[table]}; metric max | |Lx|/2 - |H| |",
+        f"{TABLE_TITLES[table]}{where}; metric max | |Lx|/2 - |H| |",
         "",
         "| surface | method | " + " | ".join(f"mesh {k}: ours / paper (ratio)" for k in levels) + " |",
         "|" + "---|" * (2 + len(levels)),
@@ -93,15 +94,18 @@ def _paper_tables(args: argparse.Namespace) -> int:
 
     tables = [args.table] if args.table else [1, 2]
     for table in tables:
-        errors = paper_table_errors(table, levels=args.levels, methods=args.methods, surfaces=args.surfaces)
-        text = format_table(table, errors, args.levels, args.methods)
+        errors = paper_table_errors(
+            table, levels=args.levels, methods=args.methods, surfaces=args.surfaces, points=args.points
+        )
+        text = format_table(table, errors, args.levels, args.methods, args.points)
         print(text + "\n")
         if not args.out:
             continue
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        _atomic_write(out / f"table{table}.md", text + "\n")
-        print(f"markdown: {out / f'table{table}.md'}")
+        stem = f"table{table}" + ("_mesh1" if table == 2 and args.points == "mesh1" else "")
+        _atomic_write(out / f"{stem}.md", text + "\n")
+        print(f"markdown: {out / f'{stem}.md'}")
         try:
             import matplotlib
 
@@ -121,9 +125,9 @@ def _paper_tables(args: argparse.Namespace) -> int:
             ax.set_ylabel("max | |Lx|/2 - |H| |")
             ax.set_title(f"Table {table}, {s} = {SURFACES[s].formula}", fontsize=9)
             ax.legend(fontsize=6)
-            fig.savefig(out / f"table{table}_{s}.png", dpi=110, bbox_inches="tight")
+            fig.savefig(out / f"{stem}_{s}.png", dpi=110, bbox_inches="tight")
             plt.close(fig)
-        print(f"plots: {out}/table{table}_F*.png")
+        print(f"plots: {out}/{stem}_F*.png")
     return 0
 
 
@@ -169,6 +173,8 @@ def build_parser() -> argparse.ArgumentParser:
                         choices=["ours", "cotan", "mesh", "pcd"])
     tables.add_argument("--surfaces", nargs="+", default=["F1", "F2", "F3", "F4", "F5", "F6"],
                         choices=["F1", "F2", "F3", "F4", "F5", "F6"])
+    tables.add_argument("--points", default="all", choices=["all", "mesh1"],
+                        help="Table 2: every vertex in [-1,1]^2 (the paper's) or mesh 1's vertices at every level")
     tables.add_argument("--out", default="", help="directory for tableN.md and the log-log plots")
     tables.set_defaults(run=_paper_tables)
 

@@ -13,14 +13,16 @@ from typing import Any
 import torch
 
 from .geometry import vertex_normals
-from .mesh_checks import check_mesh
+from .mesh_checks import check_mesh, check_orientation
 from .module import LocalizedLBO
 
 __all__ = ["mean_curvature", "mean_curvature_normal"]
 
 
-def _mesh_and_operator(vertices, faces, operator, options):
+def _mesh_and_operator(vertices, faces, operator, options, *, oriented=False):
     v, f = check_mesh(vertices, faces)
+    if oriented:
+        check_orientation(f)
     if operator is None:
         operator = LocalizedLBO(v, f, **options)
     elif options:
@@ -60,9 +62,9 @@ def mean_curvature(
 
     n is the unit area-weighted vertex normal of the faces' winding; with outward-oriented faces
     a sphere of radius R gets H = +1/R, a saddle about 0. Same arguments as
-    :func:`mean_curvature_normal`.
+    :func:`mean_curvature_normal`. Raises ``ValueError`` on inconsistently oriented faces.
     """
-    v, f, operator = _mesh_and_operator(vertices, faces, operator, operator_options)
+    v, f, operator = _mesh_and_operator(vertices, faces, operator, operator_options, oriented=True)
     hn = _curvature_normal(v, operator)
     n = torch.from_numpy(vertex_normals(v, f)).to(hn.device)[operator.rows.to(hn.device)]
     return -(hn * n).sum(dim=1)

@@ -334,11 +334,22 @@ def paper_mesh(table: int, level: int) -> tuple[np.ndarray, np.ndarray]:
     raise ValueError(f"`table` must be 1 or 2, got {table!r}")
 
 
-def evaluation_rows(table: int, uv: np.ndarray) -> np.ndarray:
-    """Rows where a table is evaluated: the 121 points (Table 1) or every vertex in [-1, 1]^2."""
+def evaluation_rows(table: int, uv: np.ndarray, points: str = "all") -> np.ndarray:
+    """Rows where a table is evaluated.
+
+    Table 1: the 121 points (i/5, j/5). Table 2: with ``points="all"`` every vertex in
+    [-1, 1]^2 (the paper's choice), with ``points="mesh1"`` only the vertices of mesh 1 in
+    [-1, 1]^2 (refinement keeps them, with their indices), so that every level is measured at
+    the same points.
+    """
     if table == 1:
         return grid_points(uv, table1_points())
-    return np.flatnonzero((np.abs(uv) <= 1.0 + 1e-12).all(axis=1))
+    if points not in ("all", "mesh1"):
+        raise ValueError(f"`points` must be 'all' or 'mesh1', got {points!r}")
+    inside = (np.abs(uv) <= 1.0 + 1e-12).all(axis=1)
+    if points == "mesh1":
+        inside[len(unstructured_grid()[0]):] = False
+    return np.flatnonzero(inside)
 
 
 def method_operator(method: str, table: int, vertices: np.ndarray, faces: np.ndarray, rows: np.ndarray):
@@ -364,13 +375,15 @@ def paper_table_errors(
     methods: list[str] | tuple[str, ...] = ("ours", "cotan"),
     surfaces: list[str] | tuple[str, ...] = tuple(SURFACES),
     progress: bool | None = None,
+    points: str = "all",
 ) -> dict[tuple[str, str], dict[int, float]]:
     """The paper's metric for each (surface, method) at each mesh level (1-based).
 
     Table 1: regular meshes of [-3, 3]^2 with 60 * 2^(k-1) intervals per side, evaluated at the
     121 points (i/5, j/5). Table 2: :func:`unstructured_grid` refined k-1 times by
     :func:`midpoint_subdivision`, evaluated at every vertex in [-1, 1]^2. Only those rows are
-    built. Returns ``{(surface, method): {level: error}}``.
+    built; ``points`` picks Table 2's points (:func:`evaluation_rows`).
+    Returns ``{(surface, method): {level: error}}``.
     """
     from tqdm.auto import tqdm
 
@@ -385,7 +398,7 @@ def paper_table_errors(
             if k not in mesh:
                 mesh.clear()
                 uv, faces = paper_mesh(table, k)
-                mesh[k] = (uv, faces, evaluation_rows(table, uv))
+                mesh[k] = (uv, faces, evaluation_rows(table, uv, points))
             uv, faces, rows = mesh[k]
             surface = SURFACES[s]
             vertices = graph_vertices(surface, uv)

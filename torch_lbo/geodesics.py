@@ -18,6 +18,9 @@ and never crosses between connected components, even when they touch in space.
 from __future__ import annotations
 
 import logging
+import multiprocessing as mp
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,7 +31,7 @@ from tqdm.auto import tqdm
 
 from .geometry import unique_edges, vertex_components
 
-__all__ = ["BACKENDS", "TruncatedBalls", "truncated_distances"]
+__all__ = ["BACKENDS", "TruncatedBalls", "default_workers", "truncated_distances"]
 
 log = logging.getLogger(__name__)
 
@@ -136,75 +139,132 @@ def _exact_on_patch(pv: np.ndarray, pf: np.ndarray, source: int, targets: np.nda
     return np.asarray(d, dtype=np.float64)
 
 
-def _exact(vertices, faces, sources, radii, labels, progress) -> TruncatedBalls:
-    tree = cKDTree(vertices)
-    e = unique_edges(faces)
-    # A shortest path of length <= r stays inside the Euclidean ball of radius r around the
-    # source, so every face it crosses has a vertex within r + (longest edge): that patch gives
-    # the same distances as the whole mesh for every vertex of the ball.
-    margin = float(np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1).max())
-    n = vertices.shape[0]
-    in_patch = np.zeros(n, dtype=bool)
-    # vertex -> incident faces, as CSR, to collect a patch's faces without scanning all faces
-    order = np.argsort(faces.ravel(), kind="stable")
-    vf_face = order // 3
-    vf_ptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(np.bincount(faces.ravel(), minlength=n), out=vf_ptr[1:])
+class _ExactBalls:
+    """Exact truncated balls, one local patch per source (see the module docstring)."""
 
-    cols_out, dist_out = [], []
-    with _progress(len(sources), "exact geodesics", progress) as bar:
-        for s, r in zip(sources.tolist(), radii.tolist()):
-            cand = np.asarray(tree.query_ball_point(vertices[s], r + margin), dtype=np.int64)
-            cand = cand[labels[cand] == labels[s]]
-            in_patch[cand] = True
-            pf = np.unique(vf_face[_csr_gather(vf_ptr, cand)])
-            pf = pf[in_patch[faces[pf]].all(axis=1)]
-            in_patch[cand] = False
-            pverts, pfaces = _connected_patch(faces[pf], s)
-            # Only vertices within Euclidean distance r can be within geodesic distance r.
-            near = np.linalg.norm(vertices[pverts] - vertices[s], axis=1) <= r
-            d = np.full(len(pverts), np.inf)
-            d[near] = _exact_on_patch(vertices[pverts], pfaces, int(np.searchsorted(pverts, s)), np.flatnonzero(near))
-            c, dd = _keep_sorted(pverts, np.asarray(d), r, s)
-            cols_out.append(c)
-            dist_out.append(dd)
-            bar.update(1)
-    return _pack(cols_out, dist_out)
+    desc = "exact geodesics"
 
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, labels: np.ndarray) -> None:
+        self.vertices, self.faces, self.labels = vertices, faces, labels
+        self.tree = cKDTree(vertices)
+        e = unique_edges(faces)
+        # A shortest path of length <= r stays inside the Euclidean ball of radius r around the
+        # source, so every face it crosses has all its vertices within r + (longest edge): that
+        # patch gives the same distances as the whole mesh for every vertex of the ball.
+        self.margin = float(np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1).max())
+        n = vertices.shape[0]
+        self.in_patch = np.zeros(n, dtype=bool)
+        # vertex -> incident faces, as CSR, to collect a patch's faces without scanning all faces
+        self.vf_face = np.argsort(faces.ravel(), kind="stable") // 3
+        self.vf_ptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(np.bincount(faces.ravel(), minlength=n), out=self.vf_ptr[1:])
 
-def _heat(vertices, faces, sources, radii, labels, progress) -> TruncatedBalls:
-    import potpourri3d as pp3d
-
-    solver = pp3d.MeshHeatMethodDistanceSolver(vertices, faces)
-    cols_out, dist_out = [], []
-    all_idx = np.arange(vertices.shape[0])
-    with _progress(len(sources), "heat-method geodesics", progress) as bar:
-        for s, r in zip(sources.tolist(), radii.tolist()):
-            d = np.asarray(solver.compute_distance(int(s)), dtype=np.float64)
-            same = labels == labels[s]
-            c, dd = _keep_sorted(all_idx[same], d[same], r, s)
-            cols_out.append(c)
-            dist_out.append(dd)
-            bar.update(1)
-    return _pack(cols_out, dist_out)
+    def ball(self, s: int, r: float) -> tuple[np.ndarray, np.ndarray]:
+        v, faces = self.vertices, self.faces
+        cand = np.asarray(self.tree.query_ball_point(v[s], r + self.margin), dtype=np.int64)
+        cand = cand[self.labels[cand] == self.labels[s]]
+        self.in_patch[cand] = True
+        pf = np.unique(self.vf_face[_csr_gather(self.vf_ptr, cand)])
+        pf = pf[self.in_patch[faces[pf]].all(axis=1)]
+        self.in_patch[cand] = False
+        pverts, pfaces = _connected_patch(faces[pf], s)
+        # Only vertices within Euclidean distance r can be within geodesic distance r.
+        near = np.linalg.norm(v[pverts] - v[s], axis=1) <= r
+        d = np.full(len(pverts), np.inf)
+        d[near] = _exact_on_patch(v[pverts], pfaces, int(np.searchsorted(pverts, s)), np.flatnonzero(near))
+        return _keep_sorted(pverts, d, r, s)
 
 
-def _euclidean(vertices, faces, sources, radii, labels, progress) -> TruncatedBalls:
-    tree = cKDTree(vertices)
-    cols_out, dist_out = [], []
-    with _progress(len(sources), "euclidean balls", progress) as bar:
-        for s, r in zip(sources.tolist(), radii.tolist()):
-            c = np.asarray(tree.query_ball_point(vertices[s], r), dtype=np.int64)
-            c = c[labels[c] == labels[s]]
-            d = np.linalg.norm(vertices[c] - vertices[s], axis=1)
-            c, d = _keep_sorted(c, d, r, s)
-            cols_out.append(c)
-            dist_out.append(d)
-            bar.update(1)
-    return _pack(cols_out, dist_out)
+class _HeatBalls:
+    """potpourri3d's heat method: one whole-mesh solve per source (factorization reused)."""
+
+    desc = "heat-method geodesics"
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, labels: np.ndarray) -> None:
+        import potpourri3d as pp3d
+
+        self.solver = pp3d.MeshHeatMethodDistanceSolver(vertices, faces)
+        self.labels = labels
+        self.all_idx = np.arange(vertices.shape[0])
+
+    def ball(self, s: int, r: float) -> tuple[np.ndarray, np.ndarray]:
+        d = np.asarray(self.solver.compute_distance(int(s)), dtype=np.float64)
+        same = self.labels == self.labels[s]
+        return _keep_sorted(self.all_idx[same], d[same], r, s)
 
 
-_IMPLEMENTATIONS = {"exact": _exact, "heat": _heat, "euclidean": _euclidean}
+class _EuclideanBalls:
+    """Chord-length balls from a KD-tree."""
+
+    desc = "euclidean balls"
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, labels: np.ndarray) -> None:
+        self.vertices, self.labels = vertices, labels
+        self.tree = cKDTree(vertices)
+
+    def ball(self, s: int, r: float) -> tuple[np.ndarray, np.ndarray]:
+        c = np.asarray(self.tree.query_ball_point(self.vertices[s], r), dtype=np.int64)
+        c = c[self.labels[c] == self.labels[s]]
+        d = np.linalg.norm(self.vertices[c] - self.vertices[s], axis=1)
+        return _keep_sorted(c, d, r, s)
+
+
+_IMPLEMENTATIONS = {"exact": _ExactBalls, "heat": _HeatBalls, "euclidean": _EuclideanBalls}
+
+# Fewer sources than this are not worth starting worker processes for.
+_PARALLEL_MIN_SOURCES = 400
+
+# The ball builder of the current parallel build, inherited by forked workers (never pickled:
+# the heat solver cannot be, and copying the mesh per task would cost more than the work).
+_WORKER_BALLS = None
+
+
+def _chunk_balls(sources: list[int], radii: list[float]) -> list[tuple[np.ndarray, np.ndarray]]:
+    return [_WORKER_BALLS.ball(s, r) for s, r in zip(sources, radii)]
+
+
+def _all_balls(builder, sources: np.ndarray, radii: np.ndarray, workers: int, progress: bool | None):
+    """The balls of every source, in source order, sequentially or over forked worker processes.
+
+    Each ball is computed by the same code from the same inputs whatever the split, so the result
+    is bitwise identical for any number of workers.
+    """
+    global _WORKER_BALLS
+    src, rad = sources.tolist(), radii.tolist()
+    results: list = [None] * len(src)
+    with _progress(len(src), builder.desc, progress) as bar:
+        if workers <= 1 or len(src) < _PARALLEL_MIN_SOURCES or "fork" not in mp.get_all_start_methods():
+            for i, (s, r) in enumerate(zip(src, rad)):
+                results[i] = builder.ball(s, r)
+                bar.update(1)
+            return results
+        size = max(16, len(src) // (workers * 16))
+        starts = list(range(0, len(src), size))
+        _WORKER_BALLS = builder
+        pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"))
+        try:
+            futures = {pool.submit(_chunk_balls, src[a : a + size], rad[a : a + size]): a for a in starts}
+            for fut in as_completed(futures):
+                a = futures[fut]
+                chunk = fut.result()
+                results[a : a + len(chunk)] = chunk
+                bar.update(len(chunk))
+        except BaseException:
+            # Ctrl-C or a failed chunk: drop the queued work and do not wait for the running one.
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        finally:
+            _WORKER_BALLS = None
+        pool.shutdown(wait=True)
+    return results
+
+
+def default_workers() -> int:
+    """Number of CPU cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
 
 
 def truncated_distances(
@@ -215,6 +275,7 @@ def truncated_distances(
     method: str = "exact",
     *,
     progress: bool | None = None,
+    workers: int | None = None,
 ) -> TruncatedBalls:
     """Distances from each source to every vertex within its radius.
 
@@ -227,6 +288,9 @@ def truncated_distances(
     method : {"exact", "heat", "euclidean"}
     progress : bool or None
         Show a tqdm bar; None shows it for builds of at least 2,000 sources.
+    workers : int or None
+        Worker processes (forked, so the mesh is shared, not copied); None uses every core
+        this process may use. The result does not depend on it, bit for bit.
 
     Returns
     -------
@@ -235,6 +299,11 @@ def truncated_distances(
     """
     if method not in _IMPLEMENTATIONS:
         raise ValueError(f"`geodesic` must be one of {BACKENDS}, got {method!r}")
+    workers = default_workers() if workers is None else int(workers)
+    if workers < 1:
+        raise ValueError(f"`workers` must be >= 1 or None, got {workers}")
     labels = vertex_components(vertices.shape[0], faces)
-    log.debug("truncated distances: %d sources, backend %s", len(sources), method)
-    return _IMPLEMENTATIONS[method](vertices, faces, np.asarray(sources), np.asarray(radii), labels, progress)
+    log.debug("truncated distances: %d sources, backend %s, %d workers", len(sources), method, workers)
+    builder = _IMPLEMENTATIONS[method](vertices, faces, labels)
+    balls = _all_balls(builder, np.asarray(sources), np.asarray(radii, dtype=np.float64), workers, progress)
+    return _pack([c for c, _ in balls], [d for _, d in balls])

@@ -132,6 +132,16 @@ def check_mesh(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarray]:
             "(e.g. trimesh's `mesh.update_faces(mesh.nondegenerate_faces())`)"
         )
 
+    key = np.sort(f, axis=1)
+    _, first, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
+    if (counts > 1).any():
+        dup = first[counts > 1]
+        raise ValueError(
+            f"`faces` has {int((counts - 1).sum())} duplicate triangle(s) (first: face {dup.min()} = "
+            f"{f[dup.min()].tolist()}): they count the same area twice; drop them first "
+            "(e.g. `np.unique(np.sort(faces, 1), axis=0)` or trimesh's `mesh.update_faces(mesh.unique_faces())`)"
+        )
+
     used = np.zeros(v.shape[0], dtype=bool)
     used[f.ravel()] = True
     if not used.all():
@@ -164,3 +174,43 @@ def check_rows(rows: Any, n_vertices: int) -> np.ndarray | None:
             f"`rows` indices must lie in [0, {n_vertices - 1}] for {n_vertices} vertices, got range [{lo}, {hi}]"
         )
     return np.ascontiguousarray(r)
+
+
+def _directed_edges(faces: np.ndarray) -> np.ndarray:
+    return np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+
+
+def check_manifold_edges(faces: np.ndarray) -> None:
+    """Refuse edges shared by more than two triangles (fins, T-junction sheets).
+
+    The exact geodesic code (MMP) assumes every edge has at most two faces and crashes the
+    process on such meshes, so :class:`LocalizedLBO` calls this for ``geodesic="exact"``.
+    """
+    e = np.sort(_directed_edges(faces), axis=1)
+    uniq, counts = np.unique(e, axis=0, return_counts=True)
+    bad = counts > 2
+    if bad.any():
+        first = uniq[np.argmax(bad)]
+        raise ValueError(
+            f"`faces` has {int(bad.sum())} non-manifold edge(s) shared by 3 or more triangles "
+            f"(first: edge {first.tolist()}, {int(counts[np.argmax(bad)])} triangles): exact geodesics need "
+            "a manifold mesh. Repair it (split or remove the extra sheets), or use geodesic='heat' or 'euclidean'"
+        )
+
+
+def check_orientation(faces: np.ndarray) -> None:
+    """Refuse inconsistently oriented faces, where a signed curvature would flip sign.
+
+    Two triangles that share an edge must traverse it in opposite directions. The operator itself
+    does not depend on orientation; only :func:`torch_lbo.mean_curvature` calls this.
+    """
+    d = _directed_edges(faces)
+    uniq, counts = np.unique(d, axis=0, return_counts=True)
+    bad = counts > 1
+    if bad.any():
+        raise ValueError(
+            f"`faces` are not consistently oriented ({int(bad.sum())} edge(s) traversed twice in the same "
+            f"direction, first: {uniq[np.argmax(bad)].tolist()}): the sign of H would be arbitrary. Fix the "
+            "winding (e.g. trimesh's `trimesh.repair.fix_winding(mesh)`), or use mean_curvature_normal, "
+            "which needs no orientation"
+        )

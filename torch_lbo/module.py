@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from .geodesics import BACKENDS, truncated_distances
-from .mesh_checks import check_mesh, check_rows
+from .mesh_checks import check_manifold_edges, check_mesh, check_rows
 from .operator import assemble, resolve_parameters
 from .sparse_apply import CSRPair, csr_matmul
 
@@ -152,6 +152,9 @@ class LocalizedLBO(SparseOperator):
         dtype of the stored matrix (the build itself is always float64).
     progress : bool, optional
         tqdm progress bar; by default shown for builds of 2,000 rows or more.
+    workers : int, optional
+        Processes for the geodesics (default: every core this process may use; builds of fewer
+        than 400 rows run in this process). The operator is bitwise identical for any value.
 
     Attributes
     ----------
@@ -193,6 +196,7 @@ class LocalizedLBO(SparseOperator):
         rows: Any = None,
         dtype: torch.dtype = torch.float64,
         progress: bool | None = None,
+        workers: int | None = None,
     ) -> None:
         super().__init__()
         start = time.perf_counter()
@@ -200,6 +204,8 @@ class LocalizedLBO(SparseOperator):
         n = v.shape[0]
         if geodesic not in BACKENDS:
             raise ValueError(f"`geodesic` must be one of {BACKENDS}, got {geodesic!r}")
+        if geodesic == "exact":
+            check_manifold_edges(f)
         if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
             raise TypeError(f"`dtype` must be a floating torch.dtype, got {dtype!r}")
         row_idx = check_rows(rows, n)
@@ -210,7 +216,7 @@ class LocalizedLBO(SparseOperator):
         params = resolve_parameters(
             v, f, row_idx, preset=preset, beta=beta, gamma=gamma, t=t, r=r, eta=eta, scale=scale
         )
-        balls = truncated_distances(v, f, row_idx, params.r, geodesic, progress=progress)
+        balls = truncated_distances(v, f, row_idx, params.r, geodesic, progress=progress, workers=workers)
         row_pos, values = assemble(balls, params, v, f)
 
         shape = (len(row_idx), n)
