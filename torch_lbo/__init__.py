@@ -6,6 +6,7 @@ operator over triangular mesh", Computer Aided Geometric Design 39 (2015) 67-82.
 
 from ._version import __version__
 from .curvature import mean_curvature, mean_curvature_normal
+from .mesh_io import LoadedMesh, load_mesh
 from .module import LocalizedLBO, localized_lbo
 from .operator import PRESETS
 
