@@ -79,3 +79,11 @@ def vertex_components(n_vertices: int, faces: np.ndarray) -> np.ndarray:
     adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n_vertices, n_vertices))
     _, labels = connected_components(adj, directed=False)
     return labels.astype(np.int64)
+
+
+def boundary_vertices(faces: np.ndarray) -> np.ndarray:
+    """Indices of the vertices on an edge that only one triangle uses, sorted, shape (B,)."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e.sort(axis=1)
+    uniq, counts = np.unique(e, axis=0, return_counts=True)
+    return np.unique(uniq[counts == 1])

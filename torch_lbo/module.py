@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from .geodesics import BACKENDS, truncated_distances
+from .geometry import boundary_vertices
 from .mesh_checks import check_manifold_edges, check_mesh, check_rows
 from .operator import assemble, resolve_parameters
 from .sparse_apply import CSRPair, csr_matmul
@@ -163,6 +164,8 @@ class LocalizedLBO(SparseOperator):
     t : (V,) float64 tensor, kernel time of every vertex
     r : (R,) float64 tensor, truncation radius of every built row
     rows : (R,) int64 tensor, the built rows (``arange(V)`` without ``rows=``)
+    reaches_boundary : (R,) bool tensor, rows whose ball contains a boundary vertex; there the
+        kernel is cut off on one side and the operator is biased (see docs/robustness.md)
     scale : float, the length unit the presets were applied in
     build_seconds : float, wall time of the build
 
@@ -228,6 +231,11 @@ class LocalizedLBO(SparseOperator):
         self.register_buffer("t", torch.from_numpy(params.t))
         self.register_buffer("r", torch.from_numpy(params.r))
         self._ball_sizes = balls.sizes
+        # A ball that contains a boundary vertex is cut by the boundary: its kernel is one-sided.
+        on_boundary = np.zeros(n, dtype=bool)
+        on_boundary[boundary_vertices(f)] = True
+        hits = np.bincount(row_pos, weights=on_boundary[balls.indices], minlength=len(row_idx))
+        self.register_buffer("reaches_boundary", torch.from_numpy(hits > 0))
         self.scale = params.scale
         self.geodesic = geodesic
         self.preset = preset if (t is None and beta is None) else None

@@ -1,0 +1,74 @@
+"""Awkward but valid input: boundaries, tiny and float32 meshes, needles, units on several meshes."""
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from torch_lbo import LocalizedLBO, load_mesh, mean_curvature_normal
+from torch_lbo.experiments import regular_grid
+
+
+def test_boundary_mask_and_bias_on_a_plane():
+    uv, faces = regular_grid(40, -1.0, 1.0)
+    v = np.column_stack([uv, np.zeros(len(uv))])
+    op = LocalizedLBO(v, faces, preset="regular", scale=1.0)
+    mask = op.reaches_boundary.numpy()
+    dist = 1.0 - np.abs(uv).max(axis=1)
+    assert mask[dist == 0].all()
+    assert not mask[dist > op.r.numpy()].any()
+    assert np.array_equal(mask, dist <= op.r.numpy() + 1e-12)  # flat: geodesic = Euclidean
+    lin = op(torch.from_numpy(uv[:, 0] + 2 * uv[:, 1])).numpy()  # Delta = 0
+    assert np.abs(lin[~mask]).max() < 1e-9
+    assert np.abs(lin[dist == 0]).min() > 1.0  # the one-sided kernel's first moment
+    closed = trimesh.creation.icosphere(subdivisions=2)
+    assert not LocalizedLBO(closed.vertices, closed.faces).reaches_boundary.any()
+
+
+def test_tiny_meshes():
+    tet = trimesh.creation.box()  # 8 vertices, 12 faces
+    op = LocalizedLBO(tet.vertices, tet.faces)
+    assert torch.isfinite(op.matrix.values()).all()
+    one = LocalizedLBO([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
+    assert op.shape == (8, 8) and one.shape == (3, 3)
+    assert torch.isfinite(one.matrix.values()).all()
+    assert torch.allclose(one.matrix.to_dense().sum(1), torch.zeros(3, dtype=torch.float64), atol=1e-12)
+
+
+def test_float32_input_gives_the_float64_build():
+    m = trimesh.creation.icosphere(subdivisions=2)
+    v32 = torch.as_tensor(m.vertices, dtype=torch.float32)
+    a = LocalizedLBO(v32, torch.as_tensor(m.faces, dtype=torch.int32))
+    b = LocalizedLBO(v32.double().numpy(), m.faces)
+    assert torch.equal(a.matrix.to_dense(), b.matrix.to_dense())
+    assert a(v32).dtype == torch.float32
+
+
+def test_needles_and_near_degenerate_triangles_stay_finite():
+    rng = np.random.default_rng(1)
+    uv, faces = regular_grid(12, -1.0, 1.0)
+    uv = uv.copy()
+    inner = np.flatnonzero((np.abs(uv) < 0.9).all(1))
+    # squeeze some interior vertices almost onto a neighbour: needles with area ~1e-10
+    for i in rng.choice(inner, 10, replace=False):
+        uv[i] = uv[i + 1] + 1e-5 * rng.standard_normal(2)
+    v = np.column_stack([uv, 0.2 * np.sin(3 * uv[:, 0])])
+    for backend in ("exact", "heat", "euclidean"):
+        op = LocalizedLBO(v, faces, geodesic=backend, scale=1.0)
+        assert torch.isfinite(op.matrix.values()).all(), backend
+        assert torch.isfinite(mean_curvature_normal(v, faces, operator=op)).all()
+
+
+@pytest.mark.parametrize("preset", ["unstructured", "regular"])
+def test_units_on_several_meshes(preset):
+    from pathlib import Path
+
+    bunny = load_mesh(Path(__file__).parent / "data" / "bunny_small.ply")
+    torus = trimesh.creation.torus(major_radius=1.0, minor_radius=0.35, major_sections=24, minor_sections=12)
+    meshes = [(bunny.vertices.numpy(), bunny.faces.numpy()), (np.asarray(torus.vertices), np.asarray(torus.faces))]
+    for v, f in meshes:
+        rows = np.arange(0, len(v), 37)
+        base = mean_curvature_normal(v, f, preset=preset, rows=rows).numpy()
+        for s in (1e-3, 250.0):
+            scaled = mean_curvature_normal(v * s, f, preset=preset, rows=rows).numpy() * s
+            np.testing.assert_allclose(scaled, base, rtol=1e-8, atol=1e-10 * np.abs(base).max())
