@@ -90,3 +90,17 @@ def test_pcd_laplacian_sphere_and_plane():
     pcd = PCDLaplacian(plane, faces, rows=inner, scale=1.0).matrix.to_dense()
     ours = LocalizedLBO(plane, faces, rows=inner, scale=1.0).matrix.to_dense()
     assert torch.allclose(pcd, ours, rtol=0, atol=1e-5 * ours.abs().max())
+
+
+@pytest.mark.parametrize("cls", ["mesh", "pcd"])
+def test_kernel_baselines_on_a_plane(cls):
+    from torch_lbo.baselines import PCDLaplacian
+    from torch_lbo.experiments import unstructured_grid
+
+    uv, faces = unstructured_grid(-1, 1, spacing=0.04)
+    plane = np.column_stack([uv, np.zeros(len(uv))])
+    inner = np.flatnonzero((np.abs(uv) < 0.3).all(1))  # balls (r < 0.55) stay off the boundary
+    op = (MeshLaplacian if cls == "mesh" else PCDLaplacian)(plane, faces, rows=inner, scale=1.0)
+    assert op.r.max() < 0.65
+    # Delta(u^2 + v^2) = 4 up to the quadrature error of the irregular mesh
+    assert (op(torch.as_tensor((uv**2).sum(1))) - 4).abs().max() < 0.15
