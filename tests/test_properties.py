@@ -9,7 +9,7 @@ from scipy.spatial import ConvexHull
 
 from torch_lbo import LocalizedLBO
 
-SETTINGS = dict(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = {"max_examples": 20, "deadline": None, "suppress_health_check": [HealthCheck.too_slow]}
 
 
 @st.composite

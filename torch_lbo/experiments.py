@@ -441,6 +441,7 @@ def fit_time_law(
     radius: float = math.sqrt(2) / 2,
     unstructured_spacing: float = 1 / 15,
     seed: int = 0,
+    tie_factor: float = 1.0,
     progress: bool | None = None,
 ) -> TimeLawFit:
     """The parameter fitting of Section 5 on the unit square with the surfaces B0-B2.
@@ -452,6 +453,12 @@ def fit_time_law(
     level and surface the t of the grid with the smallest error is kept, then
     ln t = ln beta + gamma ln d is solved in the least-squares sense. Geodesics are exact and
     the ball is the fixed r = sqrt(2)/2 of the paper.
+
+    The error as a function of t crosses zero more than once (|Lx|/2 - |H| changes sign), so
+    its global minimum can sit at a t far from the trend (on the regular B0 at d = 1/20 it is
+    t = 0.021 against ~1e-3 for the other surfaces). Section 5 takes the minimum; with
+    ``tie_factor`` > 1 the smallest t whose error is within that factor of the minimum is kept
+    instead (the theory wants t -> 0).
     """
     from tqdm.auto import tqdm
 
@@ -496,7 +503,7 @@ def fit_time_law(
                     lx = (kernel * mass[cols]) @ (v[cols] - v[points[j]])
                     err += np.abs(np.linalg.norm(lx, axis=1) / 2 - exact[j])
                 err /= len(points)
-                k = int(np.argmin(err))
+                k = int(np.flatnonzero(err <= tie_factor * err.min())[0]) if err.min() > 0 else int(np.argmin(err))
                 best_t[name][i], best_err[name][i] = grid[k], err[k]
                 bar.update(1)
     beta, gamma = fit_power_law(

@@ -113,7 +113,7 @@ def load_mesh(path: str | Path, *, merge_tolerance: float = 0.0) -> LoadedMesh:
 
     report = {
         "loaded_vertices": n_loaded,
-        "loaded_faces": int(len(f)),
+        "loaded_faces": len(f),
         "merged_vertices": int(n_loaded - len(first)),
         "unreferenced_vertices": int((~used).sum()),
         "degenerate_faces": int(degenerate.sum()),

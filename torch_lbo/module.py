@@ -12,7 +12,7 @@ import torch
 from .geodesics import BACKENDS, truncated_distances
 from .geometry import boundary_vertices
 from .mesh_checks import check_manifold_edges, check_mesh, check_rows
-from .operator import assemble, resolve_parameters
+from .operator import assemble, resolve_parameters, symmetric_assemble
 from .sparse_apply import CSRPair, csr_matmul
 
 __all__ = ["LocalizedLBO", "SparseOperator", "localized_lbo"]
@@ -153,6 +153,10 @@ class LocalizedLBO(SparseOperator):
         dtype of the stored matrix (the build itself is always float64).
     progress : bool, optional
         tqdm progress bar; by default shown for builds of 2,000 rows or more.
+    symmetric : bool
+        Build the symmetrizable variant L = M^-1 W (one time t_xp = sqrt(t_x t_p) per pair, the
+        union of the balls): W (sparse, symmetric) and M ((V,) lumped mass) become buffers and
+        :func:`torch_lbo.spectral.eigs` solves W psi = -lambda M psi. Needs every row.
     workers : int, optional
         Processes for the geodesics (default: every core this process may use; builds of fewer
         than 400 rows run in this process). The operator is bitwise identical for any value.
@@ -200,6 +204,7 @@ class LocalizedLBO(SparseOperator):
         dtype: torch.dtype = torch.float64,
         progress: bool | None = None,
         workers: int | None = None,
+        symmetric: bool = False,
     ) -> None:
         super().__init__()
         start = time.perf_counter()
@@ -212,6 +217,8 @@ class LocalizedLBO(SparseOperator):
         if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
             raise TypeError(f"`dtype` must be a floating torch.dtype, got {dtype!r}")
         row_idx = check_rows(rows, n)
+        if symmetric and row_idx is not None:
+            raise ValueError("`symmetric=True` needs every row (the union of the balls): do not pass `rows`")
         all_rows = row_idx is None
         if all_rows:
             row_idx = np.arange(n, dtype=np.int64)
@@ -220,21 +227,30 @@ class LocalizedLBO(SparseOperator):
             v, f, row_idx, preset=preset, beta=beta, gamma=gamma, t=t, r=r, eta=eta, scale=scale
         )
         balls = truncated_distances(v, f, row_idx, params.r, geodesic, progress=progress, workers=workers)
-        row_pos, values = assemble(balls, params, v, f)
-
         shape = (len(row_idx), n)
-        indices = torch.stack([torch.from_numpy(row_pos), torch.from_numpy(balls.indices)])
-        matrix = torch.sparse_coo_tensor(
-            indices, torch.from_numpy(values), shape, is_coalesced=True, check_invariants=False
-        ).to(dtype)
+        if symmetric:
+            w_rows, w_cols, w_vals, mass = symmetric_assemble(balls, params, v, f)
+            w_index = torch.from_numpy(np.stack([w_rows, w_cols]))
+            w_matrix = torch.sparse_coo_tensor(w_index, torch.from_numpy(w_vals), shape, is_coalesced=True,
+                                               check_invariants=False)
+            self.register_buffer("W", w_matrix.to(dtype))
+            self.register_buffer("M", torch.from_numpy(mass).to(dtype))
+            indices, values = w_index, torch.from_numpy(w_vals / mass[w_rows])
+        else:
+            row_pos, vals = assemble(balls, params, v, f)
+            indices = torch.stack([torch.from_numpy(row_pos), torch.from_numpy(balls.indices)])
+            values = torch.from_numpy(vals)
+        matrix = torch.sparse_coo_tensor(indices, values, shape, is_coalesced=True, check_invariants=False).to(dtype)
         self._register_operator(matrix, row_idx, n)
+        self.symmetric = symmetric
         self.register_buffer("t", torch.from_numpy(params.t))
         self.register_buffer("r", torch.from_numpy(params.r))
         self._ball_sizes = balls.sizes
         # A ball that contains a boundary vertex is cut by the boundary: its kernel is one-sided.
         on_boundary = np.zeros(n, dtype=bool)
         on_boundary[boundary_vertices(f)] = True
-        hits = np.bincount(row_pos, weights=on_boundary[balls.indices], minlength=len(row_idx))
+        ball_row = np.repeat(np.arange(len(row_idx)), balls.sizes)
+        hits = np.bincount(ball_row, weights=on_boundary[balls.indices], minlength=len(row_idx))
         self.register_buffer("reaches_boundary", torch.from_numpy(hits > 0))
         self.scale = params.scale
         self.geodesic = geodesic
@@ -243,7 +259,7 @@ class LocalizedLBO(SparseOperator):
         self.build_seconds = time.perf_counter() - start
         log.info(
             "LocalizedLBO: %d x %d, %d nonzeros (mean ball %.1f vertices), %s geodesics, %.2f s",
-            shape[0], shape[1], values.size, balls.sizes.mean(), geodesic, self.build_seconds,
+            shape[0], shape[1], self.nnz, balls.sizes.mean(), geodesic, self.build_seconds,
         )
 
     @property

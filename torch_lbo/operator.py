@@ -31,6 +31,7 @@ __all__ = [
     "kernel_times",
     "reference_length",
     "resolve_parameters",
+    "symmetric_assemble",
     "truncation_radii",
 ]
 
@@ -219,3 +220,56 @@ def assemble(
     row_sum = np.bincount(row_index, weights=w, minlength=len(params.rows))
     w[diag] = -row_sum[row_index[diag]]
     return row_index, w
+
+
+def symmetric_assemble(
+    balls: TruncatedBalls,
+    params: OperatorParameters,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The symmetrizable variant of eq. (14): L = M^-1 W with W symmetric, M diagonal positive.
+
+    Eq. (14) reads L = C (K A - diag(K a)) with C = diag(1 / (4 pi t_x^2)), A = diag(a),
+    a_p = A(p)/3 and K_xp = exp(-d^2 / 4 t_x). With one time per pair, t_xp = sqrt(t_x t_p),
+    the normalised kernel G_xp = exp(-d^2 / 4 t_xp) / (4 pi t_xp^2) is symmetric, and on the
+    union of the balls (d_xp from either row; their mean where both rows have it, which only
+    differs for the heat backend)
+
+        W_xp = a_x G_xp a_p (x != p),   W_xx = -sum_p W_xp,   M = diag(a)
+
+    give (M^-1 W f)(x) = sum_p G_xp a_p (f(p) - f(x)), eq. (14) with t_xp in place of t_x.
+    W is symmetric with non-negative off-diagonal and zero row sums, so -W is positive
+    semi-definite and W psi = -lambda M psi has real eigenvalues lambda >= 0 and M-orthogonal
+    eigenvectors.
+
+    Returns
+    -------
+    rows, cols : (nnz,) int64, COO indices of W (coalesced, row-major)
+    values : (nnz,) float64, entries of W
+    mass : (V,) float64, the diagonal of M
+    """
+    import scipy.sparse as sp
+
+    n = vertices.shape[0]
+    mass = one_ring_areas(vertices, faces) / 3.0
+    i = params.rows[np.repeat(np.arange(len(params.rows)), balls.sizes)]
+    j, d = balls.indices, balls.distances
+    off = i != j
+    i, j, d = i[off], j[off], d[off]
+    both_i, both_j = np.concatenate([i, j]), np.concatenate([j, i])
+    dist_sum = sp.csr_matrix((np.concatenate([d, d]), (both_i, both_j)), shape=(n, n))
+    count = sp.csr_matrix((np.ones(2 * len(d)), (both_i, both_j)), shape=(n, n))
+    dist_sum.sort_indices()
+    count.sort_indices()  # same pattern as dist_sum: built from the same (row, col) pairs
+    rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(dist_sum.indptr))
+    cols = dist_sum.indices.astype(np.int64)
+    dist = dist_sum.data / count.data
+    txp = np.sqrt(params.t[rows] * params.t[cols])
+    w = mass[rows] * mass[cols] * np.exp(-(dist**2) / (4.0 * txp)) / (4.0 * math.pi * txp**2)
+    diag = -np.bincount(rows, weights=w, minlength=n)
+    # interleave the diagonal into the row-major order
+    all_rows = np.concatenate([rows, np.arange(n)])
+    all_cols = np.concatenate([cols, np.arange(n)])
+    order = np.lexsort((all_cols, all_rows))
+    return all_rows[order], all_cols[order], np.concatenate([w, diag])[order], mass
