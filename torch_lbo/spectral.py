@@ -72,7 +72,27 @@ def _m_orthonormalize(vecs: np.ndarray, mass: np.ndarray) -> np.ndarray:
     return np.linalg.solve(chol, vecs.T).T
 
 
-def eigs(operator: Any, k: int, *, heat_correction: bool = True, tol: float = 1e-10) -> Eigenbasis:
+def _shift_invert(a: sp.csr_matrix, m: sp.csc_matrix, sigma: float, bar) -> Any:
+    """(A - sigma M)^-1 as a LinearOperator over one sparse LU, counting solves on ``bar``."""
+    from scipy.sparse.linalg import LinearOperator, splu
+
+    lu = splu((a - sigma * m).tocsc())
+
+    def solve(x):
+        bar.update(1)
+        return lu.solve(np.asarray(x, dtype=np.float64))
+
+    return LinearOperator(a.shape, matvec=solve, dtype=np.float64)
+
+
+def eigs(
+    operator: Any,
+    k: int,
+    *,
+    heat_correction: bool = True,
+    tol: float = 1e-10,
+    progress: bool | None = None,
+) -> Eigenbasis:
     """The k smallest eigenpairs of -Delta from a symmetrizable operator.
 
     Solves -W psi = lambda M psi by ARPACK in shift-invert mode around a small negative shift
@@ -90,6 +110,9 @@ def eigs(operator: Any, k: int, *, heat_correction: bool = True, tol: float = 1e
         correction, lambda = -ln(1 - t mu) / t with t the mass-weighted mean of t_x, which is
         exact for a uniform t on a flat surface. Ignored for the cotangent Laplacian.
     tol : float, ARPACK tolerance
+    progress : bool or None
+        A tqdm counter of ARPACK's shift-invert solves (ARPACK gives no total to count towards);
+        None shows it for k >= 100.
 
     Returns
     -------
@@ -103,10 +126,14 @@ def eigs(operator: Any, k: int, *, heat_correction: bool = True, tol: float = 1e
     start = time.perf_counter()
     scale = float(np.abs(a.diagonal() / mass).max())
     sigma = -1e-8 * scale
-    try:
-        from scipy.sparse.linalg import eigsh
+    from scipy.sparse.linalg import eigsh
+    from tqdm.auto import tqdm
 
-        vals, vecs = eigsh(a.tocsc(), k=k, M=m, sigma=sigma, which="LM", tol=tol)
+    try:
+        disable = (k < 100) if progress is None else not progress
+        with tqdm(desc=f"eigs (k={k})", unit="solve", disable=disable, leave=False) as bar:
+            opinv = _shift_invert(a, m, sigma, bar)
+            vals, vecs = eigsh(a.tocsc(), k=k, M=m, sigma=sigma, which="LM", tol=tol, OPinv=opinv)
     except (RuntimeError, ValueError, np.linalg.LinAlgError) as exc:  # ARPACK no convergence, singular factor
         log.warning("eigsh shift-invert failed (%s); falling back", exc)
         if n <= 3000:
