@@ -3,9 +3,10 @@
 Compares, on a random operator shaped like a mesh operator (rows of ~nnz-per-row random columns
 near the diagonal, so that neighbouring rows touch neighbouring features):
 
-- ``coo``: ``torch.sparse.mm`` on the coalesced COO matrix (what ``SparseOperator`` does today);
+- ``coo``: ``torch.sparse.mm`` on the coalesced COO matrix (what ``SparseOperator`` uses off the CPU);
 - ``csr-autograd``: ``torch.mm`` on an int32 CSR matrix, backward left to autograd;
-- ``csrpair``: :func:`torch_lbo.sparse_apply.csr_matmul`, backward through the stored transpose.
+- ``csrpair``: :func:`torch_lbo.sparse_apply.csr_matmul`, backward through the stored transpose
+  (what ``SparseOperator`` uses on the CPU).
 
 and puts them next to a memory-bandwidth floor measured in the same run: the time to stream the
 bytes the product must touch at least once (CSR indices and values, dense input, dense output) at
