@@ -39,11 +39,11 @@ def closed_meshes(draw):
 
 @settings(**SETTINGS)
 @given(mesh=closed_meshes(), backend=st.sampled_from(["exact", "heat", "euclidean"]),
-       preset=st.sampled_from(["unstructured", "regular"]))
-def test_random_valid_meshes(mesh, backend, preset):
+       preset=st.sampled_from(["unstructured", "regular"]), correction=st.sampled_from([None, "quartic"]))
+def test_random_valid_meshes(mesh, backend, preset, correction):
     v, f = mesh
     try:
-        op = LocalizedLBO(v, f, geodesic=backend, preset=preset, workers=1)
+        op = LocalizedLBO(v, f, geodesic=backend, preset=preset, correction=correction, workers=1)
     except ValueError as exc:  # a hull can have needle faces flagged as zero-area: a clear refusal
         assert "zero-area" in str(exc)
         return
@@ -51,7 +51,8 @@ def test_random_valid_meshes(mesh, backend, preset):
     assert torch.isfinite(m).all()
     scale = m.diagonal().abs().max()
     assert (m.sum(1).abs() <= 1e-10 * scale).all()
-    assert (m - torch.diag(m.diagonal()) >= 0).all()
+    if correction is None:  # corrected weights may be negative by design
+        assert (m - torch.diag(m.diagonal()) >= 0).all()
     out = op(torch.as_tensor(v))
     assert torch.isfinite(out).all()
 

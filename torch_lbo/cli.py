@@ -81,7 +81,11 @@ def format_table(table: int, errors: dict, levels: list[int], methods: list[str]
                 continue
             cells = []
             for k in levels:
-                ours, theirs = errors[(s, m)][k], paper[s][m][k - 1]
+                ours = errors[(s, m)][k]
+                if m not in paper[s]:  # a method of ours that the paper does not have
+                    cells.append(f"{ours:.6g} / - (-)")
+                    continue
+                theirs = paper[s][m][k - 1]
                 same = "=" if f"{ours:.6f}" == f"{theirs:.6f}" else f"{ours / theirs:.3f}"
                 cells.append(f"{ours:.6g} / {theirs:.6f} ({same})")
             lines.append(f"| {s} | {m} | " + " | ".join(cells) + " |")
@@ -119,8 +123,9 @@ def _paper_tables(args: argparse.Namespace) -> int:
             fig, ax = plt.subplots(figsize=(4.5, 3.5))
             for m in args.methods:
                 line = ax.loglog(x, [errors[(s, m)][k] for k in args.levels], "o-", label=f"{m} (ours)")
-                paper = [PAPER_TABLES[table][s][m][k - 1] for k in args.levels]
-                ax.loglog(x, paper, "x--", color=line[0].get_color(), alpha=0.6, label=f"{m} (paper)")
+                if m in PAPER_TABLES[table][s]:
+                    paper = [PAPER_TABLES[table][s][m][k - 1] for k in args.levels]
+                    ax.loglog(x, paper, "x--", color=line[0].get_color(), alpha=0.6, label=f"{m} (paper)")
             ax.set_xlabel("relative mesh size (mesh 1 = 1)")
             ax.set_ylabel("max | |Lx|/2 - |H| |")
             ax.set_title(f"Table {table}, {s} = {SURFACES[s].formula}", fontsize=9)
@@ -170,7 +175,8 @@ def build_parser() -> argparse.ArgumentParser:
     tables.add_argument("--table", type=int, default=0, choices=[1, 2], help="one table (default: both)")
     tables.add_argument("--levels", type=int, nargs="+", default=[1, 2, 3, 4, 5], choices=[1, 2, 3, 4, 5])
     tables.add_argument("--methods", nargs="+", default=["ours", "cotan", "mesh", "pcd"],
-                        choices=["ours", "cotan", "mesh", "pcd"])
+                        choices=["ours", "cotan", "mesh", "pcd", "corrected"],
+                        help="'corrected' is the moment-corrected operator (docs/beyond.md); no paper values")
     tables.add_argument("--surfaces", nargs="+", default=["F1", "F2", "F3", "F4", "F5", "F6"],
                         choices=["F1", "F2", "F3", "F4", "F5", "F6"])
     tables.add_argument("--points", default="all", choices=["all", "mesh1"],

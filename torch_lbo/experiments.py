@@ -322,6 +322,8 @@ METHODS: dict[str, str] = {
     "mesh": "mesh Laplacian (Belkin et al. 2008): eq. (14) with chord distances, same t and r as 'ours'",
     "pcd": "PCD Laplacian (Belkin et al. 2009): weighted-PCA tangent plane, ball projected and "
     "Delaunay-triangulated in it for the weights, chord distances, same t and r as 'ours'",
+    "corrected": "eq. (14) with quartic moment correction (quadratic fallback), half the table preset's t, "
+    "r = 6 sqrt(t), exact geodesics, scale=1.0 (docs/beyond.md)",
 }
 
 
@@ -366,6 +368,8 @@ def method_operator(method: str, table: int, vertices: np.ndarray, faces: np.nda
         return MeshLaplacian(vertices, faces, preset=preset, scale=1.0, rows=rows, progress=False)
     if method == "pcd":
         return PCDLaplacian(vertices, faces, preset=preset, scale=1.0, rows=rows, progress=False)
+    if method == "corrected":
+        return LocalizedLBO(vertices, faces, preset=preset, scale=1.0, rows=rows, correction="quartic", progress=False)
     raise ValueError(f"unknown method {method!r}: choose from {sorted(METHODS)}")
 
 

@@ -9,10 +9,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from .correction import CORRECTIONS
 from .geodesics import BACKENDS, truncated_distances
 from .geometry import boundary_vertices
 from .mesh_checks import check_manifold_edges, check_mesh, check_rows
-from .operator import assemble, resolve_parameters, symmetric_assemble
+from .operator import assemble, corrected_assemble, resolve_parameters, symmetric_assemble
 from .sparse_apply import CSRPair, csr_matmul
 
 __all__ = ["LocalizedLBO", "SparseOperator", "localized_lbo"]
@@ -153,6 +154,11 @@ class LocalizedLBO(SparseOperator):
         dtype of the stored matrix (the build itself is always float64).
     progress : bool, optional
         tqdm progress bar; by default shown for builds of 2,000 rows or more.
+    correction : {None, "quadratic", "quartic"}
+        Moment-corrected weights (docs/beyond.md): each row's weights are changed minimally so
+        that it is exact on the monomials of degree 1-2 (or 1-4) in tangent coordinates, with a
+        per-row fallback (``op.correction_level``: 0 as asked, 1 quadratic, 2 uncorrected). It
+        changes the defaults to half the law's t and r = 6 sqrt(t) (explicit ``t``/``r`` win).
     symmetric : bool
         Build the symmetrizable variant L = M^-1 W (one time t_xp = sqrt(t_x t_p) per pair, the
         union of the balls): W (sparse, symmetric) and M ((V,) lumped mass) become buffers and
@@ -205,6 +211,7 @@ class LocalizedLBO(SparseOperator):
         progress: bool | None = None,
         workers: int | None = None,
         symmetric: bool = False,
+        correction: str | None = None,
     ) -> None:
         super().__init__()
         start = time.perf_counter()
@@ -219,12 +226,20 @@ class LocalizedLBO(SparseOperator):
         row_idx = check_rows(rows, n)
         if symmetric and row_idx is not None:
             raise ValueError("`symmetric=True` needs every row (the union of the balls): do not pass `rows`")
+        if correction is not None:
+            if correction not in CORRECTIONS:
+                raise ValueError(f"`correction` must be None or one of {CORRECTIONS}, got {correction!r}")
+            if symmetric:
+                raise ValueError("`correction` and `symmetric=True` do not combine: corrected weights are not symmetric")
         all_rows = row_idx is None
         if all_rows:
             row_idx = np.arange(n, dtype=np.int64)
 
+        # The corrected operator's rule (docs/beyond.md): half the law's t, r = 6 sqrt(t).
+        law_factor, radius_rule = (0.5, 6.0) if correction is not None else (1.0, None)
         params = resolve_parameters(
-            v, f, row_idx, preset=preset, beta=beta, gamma=gamma, t=t, r=r, eta=eta, scale=scale
+            v, f, row_idx, preset=preset, beta=beta, gamma=gamma, t=t, r=r, eta=eta, scale=scale,
+            law_factor=law_factor, radius_in_sqrt_t=radius_rule,
         )
         balls = truncated_distances(v, f, row_idx, params.r, geodesic, progress=progress, workers=workers)
         shape = (len(row_idx), n)
@@ -237,12 +252,17 @@ class LocalizedLBO(SparseOperator):
             self.register_buffer("M", torch.from_numpy(mass).to(dtype))
             indices, values = w_index, torch.from_numpy(w_vals / mass[w_rows])
         else:
-            row_pos, vals = assemble(balls, params, v, f)
+            if correction is not None:
+                row_pos, vals, level = corrected_assemble(balls, params, v, f, correction)
+                self.register_buffer("correction_level", torch.from_numpy(level))
+            else:
+                row_pos, vals = assemble(balls, params, v, f)
             indices = torch.stack([torch.from_numpy(row_pos), torch.from_numpy(balls.indices)])
             values = torch.from_numpy(vals)
         matrix = torch.sparse_coo_tensor(indices, values, shape, is_coalesced=True, check_invariants=False).to(dtype)
         self._register_operator(matrix, row_idx, n)
         self.symmetric = symmetric
+        self.correction = correction
         self.register_buffer("t", torch.from_numpy(params.t))
         self.register_buffer("r", torch.from_numpy(params.r))
         self._ball_sizes = balls.sizes

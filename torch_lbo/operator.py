@@ -28,6 +28,7 @@ __all__ = [
     "PRESETS",
     "OperatorParameters",
     "assemble",
+    "corrected_assemble",
     "kernel_times",
     "reference_length",
     "resolve_parameters",
@@ -161,8 +162,14 @@ def resolve_parameters(
     r: Any = None,
     eta: float = 1e-4,
     scale: Any = "auto",
+    law_factor: float = 1.0,
+    radius_in_sqrt_t: float | None = None,
 ) -> OperatorParameters:
-    """Turn the user's options into per-vertex t and per-row r (see :class:`LocalizedLBO`)."""
+    """Turn the user's options into per-vertex t and per-row r (see :class:`LocalizedLBO`).
+
+    ``law_factor`` multiplies the t of a law (preset or beta/gamma, not a given ``t``);
+    ``radius_in_sqrt_t`` replaces eq. (22) by r = that * sqrt(t) when ``r`` is not given.
+    """
     n = vertices.shape[0]
     if isinstance(scale, str):
         if scale != "auto":
@@ -188,10 +195,12 @@ def resolve_parameters(
             used_beta, used_gamma = PRESETS[preset]
         else:
             used_beta, used_gamma = _positive_scalar(beta, "beta"), _positive_scalar(gamma, "gamma")
-        t_arr = kernel_times(mean_edge_lengths(vertices, faces), used_beta, used_gamma, scale_value)
+        t_arr = law_factor * kernel_times(mean_edge_lengths(vertices, faces), used_beta, used_gamma, scale_value)
 
     if r is not None:
         r_arr = _positive_per_vertex(r, "r", n)[rows]
+    elif radius_in_sqrt_t is not None:
+        r_arr = radius_in_sqrt_t * np.sqrt(t_arr[rows])
     else:
         r_arr = truncation_radii(vertices, faces, t_arr, eta, scale_value, rows)
     return OperatorParameters(t_arr, r_arr, rows, scale_value, used_beta, used_gamma)
@@ -273,3 +282,36 @@ def symmetric_assemble(
     all_cols = np.concatenate([cols, np.arange(n)])
     order = np.lexsort((all_cols, all_rows))
     return all_rows[order], all_cols[order], np.concatenate([w, diag])[order], mass
+
+
+def corrected_assemble(
+    balls: TruncatedBalls,
+    params: OperatorParameters,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    kind: str,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Eq. (14) with moment-corrected off-diagonal weights (:mod:`torch_lbo.correction`).
+
+    Returns
+    -------
+    row_index : (nnz,) int64, as :func:`assemble`
+    values : (nnz,) float64, corrected w'_xp off the diagonal, -sum of the row's w' on it
+    level : (R,) int8, per row: 0 corrected as asked, 1 fell back to quadratic, 2 uncorrected
+    """
+    from .correction import correct_weights
+    from .geometry import vertex_normals
+
+    row_index, w = assemble(balls, params, vertices, faces)
+    x = params.rows[row_index]
+    off = balls.indices != x
+    off_rows = row_index[off]
+    ptr = np.zeros(len(params.rows) + 1, dtype=np.int64)
+    np.cumsum(np.bincount(off_rows, minlength=len(params.rows)), out=ptr[1:])
+    rel = vertices[balls.indices[off]] - vertices[x[off]]
+    normals = vertex_normals(vertices, faces)[params.rows]
+    w_off, level = correct_weights(rel, w[off], ptr, normals, kind)
+    values = np.empty_like(w)
+    values[off] = w_off
+    values[~off] = -np.bincount(off_rows, weights=w_off, minlength=len(params.rows))[row_index[~off]]
+    return row_index, values, level
