@@ -44,9 +44,9 @@ def test_exact_in_its_own_frame_on_a_curved_surface():
     uv, faces = regular_grid(40, -1, 1)
     v = graph_vertices(SURFACES["F6"], uv * 0.3)
     rows = np.flatnonzero((np.abs(uv) < 0.4).all(1))[::7]
+    from torch_lbo.geodesics import truncated_distances
     from torch_lbo.geometry import vertex_normals
     from torch_lbo.operator import assemble, resolve_parameters
-    from torch_lbo.geodesics import truncated_distances
 
     p = resolve_parameters(v, faces, rows, preset="regular", scale=1.0, law_factor=0.5, radius_in_sqrt_t=6.0)
     balls = truncated_distances(v, faces, rows, p.r)

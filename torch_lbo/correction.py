@@ -14,7 +14,7 @@ on the cubics and quartics also removes the O(t) bias of the kernel's fourth mom
 
 Sets: ``"quadratic"`` (u, v, u^2, uv, v^2) and ``"quartic"`` (all 14 monomials of degree 1-4).
 A quartic row falls back to the quadratic set when its moment matrix is ill-conditioned or the
-correction is large (sum |w'| > 3 sum w); a quadratic row that still fails keeps eq. (14)'s
+correction is large (sum |w'| > 2 sum w); a quadratic row that still fails keeps eq. (14)'s
 weights. Corrected weights can be negative: the operator is no longer a positive kernel.
 """
 
@@ -32,8 +32,9 @@ CORRECTIONS = ("quadratic", "quartic")
 
 # A row whose moment matrix is worse conditioned than this (in kernel-width units) is not trusted.
 _MAX_CONDITION = 1e10
-# Fallback when the correction needs more than this much total |weight| relative to eq. (14).
-_MAX_L1_RATIO = 3.0
+# Fallback when the correction needs more than this much total |weight| relative to eq. (14):
+# 2 (not 3) measured best on the paper's surfaces, docs/beyond.md.
+_MAX_L1_RATIO = 2.0
 # Rows per batch of small solves: bounds the (rows, ball, monomials) work arrays.
 _CHUNK_ROWS = 8192
 
