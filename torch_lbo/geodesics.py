@@ -124,7 +124,11 @@ def _exact_on_patch(pv: np.ndarray, pf: np.ndarray, source: int, targets: np.nda
 
     alg = pg.PyGeodesicAlgorithmExact(pv, pf)
     try:
-        d, _ = alg.geodesicDistances(np.array([source], dtype=np.int32), targets.astype(np.int32))
+        # Propagating over the whole (small) patch is faster than with stop targets (0.33 ms
+        # against 0.52 ms on a 94-vertex patch): pygeodesic checks its stop list at every step.
+        d, _ = alg.geodesicDistances(np.array([source], dtype=np.int32), None)
+        if d is not None:
+            d = d[targets]
     except OverflowError:
         # pygeodesic leaves the best-source index of an unreached target uninitialised, and its
         # int32 output overflows on it at random: redo this patch with libigl's binding of the
@@ -149,11 +153,16 @@ class _ExactBalls:
         self.tree = cKDTree(vertices)
         e = unique_edges(faces)
         # A shortest path of length <= r stays inside the Euclidean ball of radius r around the
-        # source, so every face it crosses has all its vertices within r + (longest edge): that
-        # patch gives the same distances as the whole mesh for every vertex of the ball.
+        # source: the faces it crosses meet that ball, and all their vertices lie within
+        # r + (longest edge). Those faces give the same distances as the whole mesh for every
+        # vertex of the ball.
         self.margin = float(np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1).max())
+        # Bounding sphere of every face: a face can only carry a path of length <= r if it meets
+        # the Euclidean ball of radius r, i.e. if |centre - x| - radius <= r.
+        corners = vertices[faces]
+        self.face_centre = corners.mean(axis=1)
+        self.face_radius = np.linalg.norm(corners - self.face_centre[:, None], axis=2).max(axis=1)
         n = vertices.shape[0]
-        self.in_patch = np.zeros(n, dtype=bool)
         # vertex -> incident faces, as CSR, to collect a patch's faces without scanning all faces
         self.vf_face = np.argsort(faces.ravel(), kind="stable") // 3
         self.vf_ptr = np.zeros(n + 1, dtype=np.int64)
@@ -163,10 +172,9 @@ class _ExactBalls:
         v, faces = self.vertices, self.faces
         cand = np.asarray(self.tree.query_ball_point(v[s], r + self.margin), dtype=np.int64)
         cand = cand[self.labels[cand] == self.labels[s]]
-        self.in_patch[cand] = True
         pf = np.unique(self.vf_face[_csr_gather(self.vf_ptr, cand)])
-        pf = pf[self.in_patch[faces[pf]].all(axis=1)]
-        self.in_patch[cand] = False
+        reach = np.linalg.norm(self.face_centre[pf] - v[s], axis=1) - self.face_radius[pf]
+        pf = pf[reach <= r]
         pverts, pfaces = _connected_patch(faces[pf], s)
         # Only vertices within Euclidean distance r can be within geodesic distance r.
         near = np.linalg.norm(v[pverts] - v[s], axis=1) <= r

@@ -66,9 +66,11 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     e1 = vertices[faces[:, 1]] - vertices[faces[:, 0]]
     e2 = vertices[faces[:, 2]] - vertices[faces[:, 0]]
     fn = np.cross(e1, e2)  # length = 2 * area, so the sum is area weighted
-    n = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
+    idx = faces.ravel()
+    # bincount per coordinate: an order of magnitude faster than np.add.at on large meshes
+    n = np.stack(
+        [np.bincount(idx, weights=np.repeat(fn[:, c], 3), minlength=vertices.shape[0]) for c in range(3)], axis=1
+    )
     norm = np.linalg.norm(n, axis=1, keepdims=True)
     return n / np.where(norm > 0, norm, 1.0)
 
