@@ -1,0 +1,49 @@
+"""Cell-by-cell: the corrected operator against min(eq. (14), cotan), from paper-tables output.
+
+    torch-lbo paper-tables --table 1 --out docs/reproduction
+    torch-lbo paper-tables --table 1 --methods corrected --out docs/beyond
+    python examples/beyond_compare.py docs/reproduction/table1.md docs/beyond/table1.md
+
+Reads the markdown tables written by ``torch-lbo paper-tables`` (any number of files; later
+files add methods), and prints for every (surface, mesh) the corrected error, the best of
+'ours' (eq. (14)) and 'cotan', the ratio, and whether the corrected operator wins.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+
+
+def read_tables(paths: list[str]) -> dict[tuple[str, str], list[float]]:
+    cells: dict[tuple[str, str], list[float]] = {}
+    for path in paths:
+        for line in open(path):
+            m = re.match(r"\| (F\d) \| (\w+) \| (.*) \|$", line.strip())
+            if m:
+                values = [float(c.split("/")[0]) for c in m.group(3).split(" | ")]
+                cells[(m.group(1), m.group(2))] = values
+    return cells
+
+
+def main() -> None:
+    cells = read_tables(sys.argv[1:])
+    surfaces = sorted({s for s, _ in cells})
+    print("| surface | mesh | corrected | eq. (14) | cotan | corrected / min | wins |")
+    print("|---|---|---|---|---|---|---|")
+    wins = total = 0
+    for s in surfaces:
+        if (s, "corrected") not in cells:
+            continue
+        for k, c in enumerate(cells[(s, "corrected")]):
+            ours, cot = cells[(s, "ours")][k], cells[(s, "cotan")][k]
+            best = min(ours, cot)
+            win = c < best
+            wins += win
+            total += 1
+            print(f"| {s} | {k + 1} | {c:.3g} | {ours:.3g} | {cot:.3g} | {c / best:.3f} | {'yes' if win else '**no**'} |")
+    print(f"\ncorrected wins {wins} of {total} cells")
+
+
+if __name__ == "__main__":
+    main()
