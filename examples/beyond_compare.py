@@ -18,11 +18,12 @@ import sys
 def read_tables(paths: list[str]) -> dict[tuple[str, str], list[float]]:
     cells: dict[tuple[str, str], list[float]] = {}
     for path in paths:
-        for line in open(path):
-            m = re.match(r"\| (F\d) \| (\w+) \| (.*) \|$", line.strip())
-            if m:
-                values = [float(c.split("/")[0]) for c in m.group(3).split(" | ")]
-                cells[(m.group(1), m.group(2))] = values
+        with open(path) as fh:
+            for line in fh:
+                m = re.match(r"\| (F\d) \| (\w+) \| (.*) \|$", line.strip())
+                if m:
+                    values = [float(c.split("/")[0]) for c in m.group(3).split(" | ")]
+                    cells[(m.group(1), m.group(2))] = values
     return cells
 
 

@@ -10,6 +10,7 @@ exactly. For rows binned by their distance to the boundary in units of sqrt(t), 
 from __future__ import annotations
 
 import argparse
+import itertools
 
 import numpy as np
 import torch
@@ -35,7 +36,7 @@ def main() -> None:
     print("| distance / sqrt(t) | rows | flagged | max abs L u | max abs L(u^2+v^2) - 4 |")
     print("|---|---|---|---|---|")
     edges = [0, 0.5, 1, 2, 3, 4, 6, 8, 10, np.inf]
-    for lo, hi in zip(edges[:-1], edges[1:]):
+    for lo, hi in itertools.pairwise(edges):
         m = (s >= lo) & (s < hi)
         if m.any():
             print(f"| [{lo:g}, {hi:g}) | {m.sum()} | {flagged[m].mean():.0%} | {np.abs(lin[m]).max():.3g} | {np.abs(quad[m]).max():.3g} |")

@@ -14,8 +14,7 @@ import sys
 import numpy as np
 import torch
 
-import torch_lbo.correction as correction
-from torch_lbo import LocalizedLBO
+from torch_lbo import LocalizedLBO, correction
 from torch_lbo.baselines import CotanLaplacian
 from torch_lbo.experiments import SURFACES, TABLE_PRESETS, evaluation_rows, graph_vertices, paper_mesh
 

@@ -15,13 +15,13 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import matplotlib.tri  # noqa: E402
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
+import matplotlib.pyplot as plt
+import matplotlib.tri
+import numpy as np
+import torch
 
-from torch_lbo.experiments import SURFACES, TABLE_PRESETS, graph_vertices, paper_mesh  # noqa: E402
-from torch_lbo.module import LocalizedLBO  # noqa: E402
+from torch_lbo.experiments import SURFACES, TABLE_PRESETS, graph_vertices, paper_mesh
+from torch_lbo.module import LocalizedLBO
 
 
 def main() -> None:

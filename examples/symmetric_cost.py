@@ -12,11 +12,17 @@ from __future__ import annotations
 
 import argparse
 
-import numpy as np
 import torch
 
 from torch_lbo import LocalizedLBO
-from torch_lbo.experiments import SURFACES, TABLE_PRESETS, evaluation_rows, graph_vertices, max_curvature_error, paper_mesh
+from torch_lbo.experiments import (
+    SURFACES,
+    TABLE_PRESETS,
+    evaluation_rows,
+    graph_vertices,
+    max_curvature_error,
+    paper_mesh,
+)
 
 
 def main() -> None:

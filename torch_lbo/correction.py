@@ -36,7 +36,7 @@ _MAX_CONDITION = 1e10
 # 2 (not 3) measured best on the paper's surfaces, docs/beyond.md.
 _MAX_L1_RATIO = 2.0
 # Rows per batch of small solves: bounds the (rows, ball, monomials) work arrays.
-_CHUNK_ROWS = 8192
+_CHUNK_ROWS = 4096
 
 
 def monomial_exponents(kind: str) -> list[tuple[int, int]]:
@@ -72,6 +72,18 @@ def _padded(row_ptr: np.ndarray, rows: np.ndarray, *arrays: np.ndarray) -> tuple
     return (mask, idx) + tuple(pad(a) for a in arrays)
 
 
+def _rows_by_size(row_ptr: np.ndarray) -> np.ndarray:
+    """Rows ordered by their number of entries, so that each padded chunk wastes little."""
+    return np.argsort(np.diff(row_ptr), kind="stable")
+
+
+def _condition(gram: np.ndarray) -> np.ndarray:
+    """Condition numbers of a batch of symmetric positive semi-definite matrices, (R,)."""
+    ev = np.linalg.eigvalsh(gram)  # cheaper than the SVD behind np.linalg.cond
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(ev[:, 0] > 0, ev[:, -1] / ev[:, 0], np.inf)
+
+
 def _frame_from_normals(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     helper = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
     e1 = np.cross(n, helper)
@@ -102,7 +114,7 @@ def tangent_frames(
     """
     n = normals.copy()
     e1, e2 = _frame_from_normals(n)
-    all_rows = np.arange(len(n))
+    all_rows = _rows_by_size(row_ptr)
     for start in range(0, len(n), _CHUNK_ROWS):
         rows = all_rows[start : start + _CHUNK_ROWS]
         _, _, r, ww = _padded(row_ptr, rows, rel, w)
@@ -112,9 +124,10 @@ def tangent_frames(
         s = np.sqrt(np.maximum((ww * (u * u + v * v)).sum(1) / np.maximum(ww.sum(1), 1e-300), 1e-300))[:, None]
         us, vs = u / s, v / s
         basis = np.stack([us, vs, us * us, us * vs, vs * vs], axis=2)  # (R, B, 5)
-        gram = np.einsum("rbi,rb,rbj->rij", basis, ww, basis) + 1e-12 * np.eye(5)
-        rhs = np.einsum("rbi,rb,rb->ri", basis, ww, h / s)
-        ok = np.linalg.cond(gram) < _MAX_CONDITION
+        weighted = basis * ww[..., None]
+        gram = weighted.transpose(0, 2, 1) @ basis + 1e-12 * np.eye(5)
+        rhs = np.einsum("rbi,rb->ri", weighted, h / s)
+        ok = _condition(gram) < _MAX_CONDITION
         coef = np.zeros((len(rows), 5))
         coef[ok] = np.linalg.solve(gram[ok], rhs[ok][..., None])[..., 0]
         tilt = n[rows] - coef[:, :1] * e1[rows] - coef[:, 1:2] * e2[rows]
@@ -128,15 +141,23 @@ def _solve_rows(u, v, ww, mask, kind):
     exps = monomial_exponents(kind)
     s = np.sqrt(np.maximum((ww * (u * u + v * v)).sum(1) / np.maximum(ww.sum(1), 1e-300), 1e-300))
     us, vs = u / s[:, None], v / s[:, None]
-    phi = np.stack([us**a * vs**b for a, b in exps], axis=2)  # (R, B, m), scaled monomials
-    gram = np.einsum("rbi,rb,rbj->rij", phi, ww, phi)
-    resid = _targets(exps, s) - np.einsum("rbi,rb->ri", phi, ww)
-    cond = np.linalg.cond(gram)
+    top = max(a + b for a, b in exps)
+    pu, pv = [np.ones_like(us)], [np.ones_like(vs)]
+    for _ in range(top):
+        pu.append(pu[-1] * us)
+        pv.append(pv[-1] * vs)
+    phi = np.empty(us.shape + (len(exps),))  # (R, B, m), monomials in kernel-width units
+    for k, (a, b) in enumerate(exps):
+        np.multiply(pu[a], pv[b], out=phi[..., k])
+    weighted = phi * ww[..., None]
+    gram = weighted.transpose(0, 2, 1) @ phi  # batched BLAS: faster than a 3-operand einsum
+    resid = _targets(exps, s) - weighted.sum(axis=1)
+    cond = _condition(gram)
     ok = np.isfinite(cond) & (cond < _MAX_CONDITION)
     lam = np.zeros(resid.shape)
     if ok.any():
         lam[ok] = np.linalg.solve(gram[ok], resid[ok][..., None])[..., 0]
-    w_new = ww * (1.0 + np.einsum("rbi,ri->rb", phi, lam))
+    w_new = ww * (1.0 + (phi @ lam[..., None])[..., 0])
     w_new = np.where(mask, w_new, 0.0)
     too_big = np.abs(w_new).sum(1) > _MAX_L1_RATIO * ww.sum(1)
     failed = ~ok | too_big | ~np.isfinite(w_new).all(1)
@@ -167,7 +188,7 @@ def correct_weights(
     n, e1, e2 = tangent_frames(rel, w, row_ptr, normals)
     w_new = w.copy()
     level = np.zeros(len(n), dtype=np.int8)
-    all_rows = np.arange(len(n))
+    all_rows = _rows_by_size(row_ptr)
     for start in range(0, len(n), _CHUNK_ROWS):
         rows = all_rows[start : start + _CHUNK_ROWS]
         mask, idx, r, ww = _padded(row_ptr, rows, rel, w)

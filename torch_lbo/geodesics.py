@@ -24,8 +24,6 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
@@ -101,21 +99,15 @@ def _progress(total: int, desc: str, progress: bool | None):
     return tqdm(total=total, desc=desc, unit="vertex", disable=disable, leave=False)
 
 
-def _connected_patch(patch_faces: np.ndarray, source: int) -> tuple[np.ndarray, np.ndarray]:
-    """The faces of the patch edge-connected to ``source``, relabelled 0..P-1.
+def _relabel_patch(patch_faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The patch's global vertex indices (sorted) and its faces relabelled 0..P-1.
 
-    Returns the patch's global vertex indices (sorted) and its relabelled faces.
+    Parts of the patch not connected to the source are kept: their vertices are simply not
+    reached (distance inf). Filtering them out first cost a third of the build (a scipy
+    connected-components call per row) for no change in the result.
     """
     pverts, local = np.unique(patch_faces, return_inverse=True)
-    local = local.reshape(-1, 3)
-    e = np.concatenate([local[:, [0, 1]], local[:, [1, 2]]])
-    adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(len(pverts),) * 2)
-    _, lab = connected_components(adj, directed=False)
-    keep_lab = lab[np.searchsorted(pverts, source)]
-    if (lab != keep_lab).any():
-        keep = lab[local[:, 0]] == keep_lab
-        return _connected_patch(patch_faces[keep], source)
-    return pverts, local
+    return pverts, local.reshape(-1, 3)
 
 
 def _exact_on_patch(pv: np.ndarray, pf: np.ndarray, source: int, targets: np.ndarray) -> np.ndarray:
@@ -175,7 +167,7 @@ class _ExactBalls:
         pf = np.unique(self.vf_face[_csr_gather(self.vf_ptr, cand)])
         reach = np.linalg.norm(self.face_centre[pf] - v[s], axis=1) - self.face_radius[pf]
         pf = pf[reach <= r]
-        pverts, pfaces = _connected_patch(faces[pf], s)
+        pverts, pfaces = _relabel_patch(faces[pf])
         # Only vertices within Euclidean distance r can be within geodesic distance r.
         near = np.linalg.norm(v[pverts] - v[s], axis=1) <= r
         d = np.full(len(pverts), np.inf)
