@@ -37,6 +37,9 @@ def main() -> None:
         if (s, "corrected") not in cells:
             continue
         for k, c in enumerate(cells[(s, "corrected")]):
+            if k >= min(len(cells[(s, "ours")]), len(cells[(s, "cotan")])):
+                print(f"| {s} | {k + 1} | {c:.3g} | - | - | - | (not measured) |")
+                continue
             ours, cot = cells[(s, "ours")][k], cells[(s, "cotan")][k]
             best = min(ours, cot)
             win = c < best
