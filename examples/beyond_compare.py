@@ -2,7 +2,7 @@
 
     torch-lbo paper-tables --table 1 --out docs/reproduction
     torch-lbo paper-tables --table 1 --methods corrected --out docs/beyond
-    python examples/beyond_compare.py docs/reproduction/table1.md docs/beyond/table1.md
+    python examples/beyond_compare.py docs/reproduction/table1.md docs/beyond/table1.md [--plot PNG]
 
 Reads the markdown tables written by ``torch-lbo paper-tables`` (any number of files; later
 files add methods), and prints for every (surface, mesh) the corrected error, the best of
@@ -27,8 +27,36 @@ def read_tables(paths: list[str]) -> dict[tuple[str, str], list[float]]:
     return cells
 
 
+def plot(cells: dict[tuple[str, str], list[float]], path: str) -> None:
+    """One log-log panel per surface: eq. (14), cotan and corrected against the mesh level."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    surfaces = sorted({s for s, m in cells if m == "corrected"})
+    fig, axes = plt.subplots(1, len(surfaces), figsize=(3.2 * len(surfaces), 3.0), squeeze=False)
+    for ax, s in zip(axes[0], surfaces):
+        for m, style in (("ours", "o-"), ("cotan", "s--"), ("corrected", "^-")):
+            y = cells[(s, m)]
+            x = [2.0 ** -k for k in range(len(y))]
+            ax.loglog(x, y, style, label={"ours": "eq. (14)"}.get(m, m))
+        ax.set_title(s, fontsize=9)
+        ax.set_xlabel("relative mesh size", fontsize=8)
+    axes[0][0].set_ylabel("max | |Lx|/2 - |H| |", fontsize=8)
+    axes[0][0].legend(fontsize=7)
+    fig.savefig(path, dpi=100, bbox_inches="tight")
+    print(f"picture: {path}")
+
+
 def main() -> None:
-    cells = read_tables(sys.argv[1:])
+    args = sys.argv[1:]
+    png = None
+    if "--plot" in args:
+        i = args.index("--plot")
+        png = args[i + 1]
+        args = args[:i] + args[i + 2 :]
+    cells = read_tables(args)
     surfaces = sorted({s for s, _ in cells})
     print("| surface | mesh | corrected | eq. (14) | cotan | corrected / min | wins |")
     print("|---|---|---|---|---|---|---|")
@@ -47,6 +75,8 @@ def main() -> None:
             total += 1
             print(f"| {s} | {k + 1} | {c:.3g} | {ours:.3g} | {cot:.3g} | {c / best:.3f} | {'yes' if win else '**no**'} |")
     print(f"\ncorrected wins {wins} of {total} cells")
+    if png:
+        plot(cells, png)
 
 
 if __name__ == "__main__":
