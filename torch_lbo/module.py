@@ -290,7 +290,10 @@ class LocalizedLBO(SparseOperator):
     def extra_repr(self) -> str:
         r, v = self.shape
         law = f"preset={self.preset!r}" if self.preset else "custom t"
-        return f"shape=({r}, {v}), nnz={self.nnz}, {law}, scale={self.scale:.4g}, geodesic={self.geodesic!r}"
+        extra = (", symmetric=True" if self.symmetric else "") + (
+            f", correction={self.correction!r}" if self.correction else ""
+        )
+        return f"shape=({r}, {v}), nnz={self.nnz}, {law}, scale={self.scale:.4g}, geodesic={self.geodesic!r}{extra}"
 
 
 def localized_lbo(vertices: Any, faces: Any, **options: Any) -> torch.Tensor:
