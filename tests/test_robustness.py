@@ -72,3 +72,19 @@ def test_units_on_several_meshes(preset):
         for s in (1e-3, 250.0):
             scaled = mean_curvature_normal(v * s, f, preset=preset, rows=rows).numpy() * s
             np.testing.assert_allclose(scaled, base, rtol=1e-8, atol=1e-10 * np.abs(base).max())
+
+
+def test_memory_guard_refuses_before_the_work():
+    import time
+
+    from torch_lbo.memory import OperatorTooLarge, estimate_entries
+
+    m = trimesh.creation.icosphere(subdivisions=4)
+    op = LocalizedLBO(m.vertices, m.faces)
+    est = estimate_entries(np.asarray(m.vertices), op.rows.numpy(), op.r.numpy())
+    assert op.nnz <= est <= 1.5 * op.nnz  # an upper estimate, and a tight one on a sphere
+    t0 = time.perf_counter()
+    with pytest.raises(OperatorTooLarge, match=r"~.* entries .* GiB.*`rows=`.*`r=`.*`max_memory`"):
+        LocalizedLBO(m.vertices, m.faces, max_memory=1e6)
+    assert time.perf_counter() - t0 < op.build_seconds / 2  # refused before the geodesics
+    assert issubclass(OperatorTooLarge, MemoryError)

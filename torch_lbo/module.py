@@ -12,6 +12,7 @@ import torch
 from .correction import CORRECTIONS
 from .geodesics import BACKENDS, truncated_distances
 from .geometry import boundary_vertices
+from .memory import check_build_memory, estimate_entries
 from .mesh_checks import check_manifold_edges, check_mesh, check_rows
 from .operator import assemble, corrected_assemble, resolve_parameters, symmetric_assemble
 from .sparse_apply import CSRPair, csr_matmul
@@ -159,6 +160,10 @@ class LocalizedLBO(SparseOperator):
         that it is exact on the monomials of degree 1-2 (or 1-4) in tangent coordinates, with a
         per-row fallback (``op.correction_level``: 0 as asked, 1 quadratic, 2 uncorrected). It
         changes the defaults to half the law's t and r = 6 sqrt(t) (explicit ``t``/``r`` win).
+    max_memory : float, optional
+        Bytes the build may use at its peak (default: 80% of the memory available). The entries
+        are estimated from a sample of rows before any geodesic work; a build that would not fit
+        raises :class:`torch_lbo.memory.OperatorTooLarge` (a ``MemoryError``) naming the knobs.
     symmetric : bool
         Build the symmetrizable variant L = M^-1 W (one time t_xp = sqrt(t_x t_p) per pair, the
         union of the balls): W (sparse, symmetric) and M ((V,) lumped mass) become buffers and
@@ -212,6 +217,7 @@ class LocalizedLBO(SparseOperator):
         workers: int | None = None,
         symmetric: bool = False,
         correction: str | None = None,
+        max_memory: float | None = None,
     ) -> None:
         super().__init__()
         start = time.perf_counter()
@@ -241,6 +247,7 @@ class LocalizedLBO(SparseOperator):
             v, f, row_idx, preset=preset, beta=beta, gamma=gamma, t=t, r=r, eta=eta, scale=scale,
             law_factor=law_factor, radius_in_sqrt_t=radius_rule,
         )
+        check_build_memory(estimate_entries(v, row_idx, params.r, symmetric), max_memory)
         balls = truncated_distances(v, f, row_idx, params.r, geodesic, progress=progress, workers=workers)
         shape = (len(row_idx), n)
         if symmetric:
