@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -293,6 +294,19 @@ class LocalizedLBO(SparseOperator):
     def ball_sizes(self) -> np.ndarray:
         """|V_r(x)| of every built row, the vertex itself included, shape (R,)."""
         return self._ball_sizes
+
+    def save(self, path: str | Path) -> None:
+        """Write the operator to ``path`` atomically (see :mod:`torch_lbo.persistence`)."""
+        from .persistence import save_operator
+
+        save_operator(self, path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> LocalizedLBO:
+        """Read an operator written by :meth:`save`; ``ValueError`` on a corrupt or foreign file."""
+        from .persistence import load_operator
+
+        return load_operator(cls, path)
 
     def extra_repr(self) -> str:
         r, v = self.shape
