@@ -12,7 +12,7 @@ import torch
 
 from .correction import CORRECTIONS
 from .geodesics import BACKENDS, truncated_distances
-from .geometry import boundary_vertices
+from .geometry import boundary_vertices, one_ring_areas
 from .memory import check_build_memory, estimate_entries
 from .mesh_checks import check_manifold_edges, check_mesh, check_rows
 from .operator import assemble, corrected_assemble, resolve_parameters, symmetric_assemble
@@ -180,6 +180,7 @@ class LocalizedLBO(SparseOperator):
     t : (V,) float64 tensor, kernel time of every vertex
     r : (R,) float64 tensor, truncation radius of every built row
     rows : (R,) int64 tensor, the built rows (``arange(V)`` without ``rows=``)
+    mass : (V,) tensor, the lumped mass A(p)/3 (the M of <f, g>_M = sum_p M_p f(p) g(p))
     reaches_boundary : (R,) bool tensor, rows whose ball contains a boundary vertex; there the
         kernel is cut off on one side and the operator is biased (see docs/robustness.md)
     scale : float, the length unit the presets were applied in
@@ -273,6 +274,8 @@ class LocalizedLBO(SparseOperator):
         self.correction = correction
         self.register_buffer("t", torch.from_numpy(params.t))
         self.register_buffer("r", torch.from_numpy(params.r))
+        # the lumped mass A(p)/3 of eq. (14), for inner products <f, g>_M (regularizers, spectra)
+        self.register_buffer("mass", torch.from_numpy(one_ring_areas(v, f) / 3.0).to(dtype))
         self._ball_sizes = balls.sizes
         # A ball that contains a boundary vertex is cut by the boundary: its kernel is one-sided.
         on_boundary = np.zeros(n, dtype=bool)
