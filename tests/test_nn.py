@@ -67,3 +67,18 @@ def test_diffusion_block_trains(two_meshes):
         opt.step()
         first = loss.item() if first is None else first
     assert loss.item() < 0.5 * first
+
+
+def test_torch_compile_path(two_meshes):
+    v, f = two_meshes[0]
+    op = LocalizedLBO(v, f).compile_ready()
+    x = torch.randn(len(v), 3, dtype=torch.float64, requires_grad=True)
+    ref = op(x)
+    compiled = torch.compile(op, backend="aot_eager", fullgraph=True)
+    out = compiled(x)
+    assert torch.allclose(out, ref, rtol=1e-12, atol=1e-12)
+    out.sum().backward()
+    g = torch.autograd.grad(ref.sum(), x)[0]
+    assert torch.allclose(x.grad, g, rtol=1e-12, atol=1e-12)
+    with pytest.raises(Exception, match="compile_ready"):
+        torch.compile(LocalizedLBO(v, f), backend="aot_eager", fullgraph=True)(x)

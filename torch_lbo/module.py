@@ -67,6 +67,8 @@ class SparseOperator(torch.nn.Module):
         docs/performance.md). Elsewhere through COO ``torch.sparse.mm``. Casts are made once per
         (dtype, device) and cached until the module is moved.
         """
+        if torch.compiler.is_compiling():
+            return self._gather_apply(x)
         key = (x.dtype, x.device)
         cached = self._cast.get(key)
         if cached is None:
@@ -76,6 +78,27 @@ class SparseOperator(torch.nn.Module):
         if isinstance(cached, CSRPair):
             return csr_matmul(cached, x)
         return torch.sparse.mm(cached, x)
+
+    def compile_ready(self) -> SparseOperator:
+        """Prepare the dense gather/index_add path that ``torch.compile`` uses (returns self).
+
+        Sparse tensors are not supported inside compiled graphs; under ``torch.compile`` the
+        operator is applied as ``zeros(R, K).index_add_(0, row, value * f[col])`` from index
+        buffers made here (non-persistent, 8 + 8 + 8 bytes per entry; ``.to()`` moves them).
+        """
+        m = self.matrix.coalesce()
+        self.register_buffer("_coo_row", m.indices()[0].clone(), persistent=False)
+        self.register_buffer("_coo_col", m.indices()[1].clone(), persistent=False)
+        self.register_buffer("_coo_val", m.values().clone(), persistent=False)
+        self._n_rows = int(m.shape[0])  # the sparse buffer itself must not be touched when compiled
+        return self
+
+    def _gather_apply(self, x: torch.Tensor) -> torch.Tensor:
+        if not hasattr(self, "_coo_row"):
+            raise RuntimeError("call `op.compile_ready()` before compiling a model that applies the operator")
+        contrib = self._coo_val.to(x.dtype)[:, None] * x.index_select(0, self._coo_col)
+        out = torch.zeros(self._n_rows, x.shape[1], dtype=x.dtype, device=x.device)
+        return out.index_add(0, self._coo_row, contrib)
 
     def forward(self, f: torch.Tensor) -> torch.Tensor:
         """Apply the operator to vertex features.

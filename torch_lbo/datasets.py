@@ -1,0 +1,83 @@
+"""Precompute operators for a dataset of meshes, on any ``concurrent.futures.Executor``.
+
+Every mesh goes through :func:`torch_lbo.persistence.cached_operator`, so the work is resumable
+(an interrupted run keeps every file it finished; a rerun only builds what is missing) and a
+finished dataset costs one hash and one load per mesh. The default executor is a process pool;
+a Dask ``distributed.Client.get_executor()`` or Ray's ``ray.util.ActorPool``-backed executors
+plug in the same way (see docs/learning.md).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+from tqdm.auto import tqdm
+
+__all__ = ["mesh_files", "precompute_operators"]
+
+log = logging.getLogger(__name__)
+
+_SUFFIXES = (".obj", ".ply", ".off", ".stl", ".glb", ".gltf")
+
+
+def mesh_files(directory: str | Path) -> list[Path]:
+    """Mesh files (by suffix) in a directory, recursively, sorted."""
+    return sorted(p for p in Path(directory).rglob("*") if p.suffix.lower() in _SUFFIXES)
+
+
+def _one(item: Any, cache_dir: str, options: dict[str, Any]) -> str:
+    from .mesh_io import load_mesh
+    from .persistence import cache_key, cached_operator
+
+    if isinstance(item, (str, Path)):
+        v, f = load_mesh(item)
+    else:
+        v, f = item
+    cached_operator(v, f, cache_dir=cache_dir, **options)
+    return str(Path(cache_dir) / f"{cache_key(v, f, options)}.pt")
+
+
+def precompute_operators(
+    meshes: str | Path | Sequence[Any] | Iterable[Any],
+    cache_dir: str | Path,
+    *,
+    executor: Executor | None = None,
+    progress: bool | None = None,
+    **options: Any,
+) -> list[Path]:
+    """Build (or find in the cache) the operator of every mesh.
+
+    Parameters
+    ----------
+    meshes : a directory, or a list of file paths and/or (vertices, faces) pairs
+    cache_dir : where the operator files go (one per mesh and option set)
+    executor : any ``concurrent.futures.Executor``; default a process pool over all cores
+        (each build then runs with ``workers=1``, the parallelism being across meshes)
+    progress : tqdm bar over meshes (None: shown when stderr is a terminal)
+    **options : options of :class:`torch_lbo.LocalizedLBO`
+
+    Returns
+    -------
+    list of Path, the operator file of each mesh, in input order; load one with
+    ``LocalizedLBO.load(path)``.
+    """
+    items = mesh_files(meshes) if isinstance(meshes, (str, Path)) else list(meshes)
+    options = {"workers": 1, "progress": False, **options}
+    own = executor is None
+    pool = ProcessPoolExecutor() if own else executor
+    out: list[Path | None] = [None] * len(items)
+    try:
+        futures = {pool.submit(_one, item, str(cache_dir), options): k for k, item in enumerate(items)}
+        with tqdm(total=len(items), desc="operators", unit="mesh", disable=progress is False) as bar:
+            for fut in as_completed(futures):
+                out[futures[fut]] = Path(fut.result())
+                bar.update(1)
+    finally:
+        if own:
+            pool.shutdown(wait=True, cancel_futures=True)
+    log.info("precompute_operators: %d meshes in %s", len(items), cache_dir)
+    return out  # type: ignore[return-value]
