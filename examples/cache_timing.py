@@ -1,0 +1,33 @@
+"""What a cache hit saves: build against load of the same operator.
+
+    python examples/cache_timing.py [--subdivisions 4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+
+import trimesh
+
+from torch_lbo.persistence import cached_operator
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--subdivisions", type=int, default=4)
+    args = ap.parse_args()
+    m = trimesh.creation.icosphere(subdivisions=args.subdivisions)
+    with tempfile.TemporaryDirectory() as cache:
+        t0 = time.perf_counter()
+        op = cached_operator(m.vertices, m.faces, cache_dir=cache, progress=False)
+        miss = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        cached_operator(m.vertices, m.faces, cache_dir=cache, progress=False)
+        hit = time.perf_counter() - t0
+    print(f"{len(m.vertices):,} vertices, {op.nnz:,} entries: build + save {miss:.2f} s, cache hit {hit:.3f} s ({miss / hit:.0f}x)")
+
+
+if __name__ == "__main__":
+    main()
