@@ -98,14 +98,8 @@ def test_jittered_sphere_accuracy():
     assert np.abs(plain - 1).max() > 5e-3
 
 
-def test_never_nan_on_hostile_meshes():
-    rng = np.random.default_rng(1)
-    uv, faces = regular_grid(12, -1.0, 1.0)
-    uv = uv.copy()
-    inner = np.flatnonzero((np.abs(uv) < 0.9).all(1))
-    for i in rng.choice(inner, 10, replace=False):
-        uv[i] = uv[i + 1] + 1e-5 * rng.standard_normal(2)
-    v = np.column_stack([uv, 0.2 * np.sin(3 * uv[:, 0])])
+def test_never_nan_on_hostile_meshes(needle_mesh):
+    v, faces = needle_mesh
     for kind in ("quadratic", "quartic"):
         op = LocalizedLBO(v, faces, scale=1.0, correction=kind)
         assert torch.isfinite(op.matrix.values()).all()

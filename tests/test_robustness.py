@@ -44,15 +44,8 @@ def test_float32_input_gives_the_float64_build():
     assert a(v32).dtype == torch.float32
 
 
-def test_needles_and_near_degenerate_triangles_stay_finite():
-    rng = np.random.default_rng(1)
-    uv, faces = regular_grid(12, -1.0, 1.0)
-    uv = uv.copy()
-    inner = np.flatnonzero((np.abs(uv) < 0.9).all(1))
-    # squeeze some interior vertices almost onto a neighbour: needles with area ~1e-10
-    for i in rng.choice(inner, 10, replace=False):
-        uv[i] = uv[i + 1] + 1e-5 * rng.standard_normal(2)
-    v = np.column_stack([uv, 0.2 * np.sin(3 * uv[:, 0])])
+def test_needles_and_near_degenerate_triangles_stay_finite(needle_mesh):
+    v, faces = needle_mesh
     for backend in ("exact", "heat", "euclidean"):
         op = LocalizedLBO(v, faces, geodesic=backend, scale=1.0)
         assert torch.isfinite(op.matrix.values()).all(), backend
