@@ -131,9 +131,17 @@ def eigs(
 
     try:
         disable = (k < 100) if progress is None else not progress
+        # Lanczos can stop before it has every copy of a multiple eigenvalue (the sphere's are
+        # (2l+1)-fold): ask for a margin of extra pairs with a wide Krylov space, from a fixed
+        # start vector so that the result is reproducible, and keep the first k.
+        k_solve = min(n - 1, k + max(10, k // 5))
+        ncv = min(n, max(2 * k_solve + 1, 40))
+        v0 = np.random.default_rng(0).standard_normal(n)
         with tqdm(desc=f"eigs (k={k})", unit="solve", disable=disable, leave=False) as bar:
             opinv = _shift_invert(a, m, sigma, bar)
-            vals, vecs = eigsh(a.tocsc(), k=k, M=m, sigma=sigma, which="LM", tol=tol, OPinv=opinv)
+            vals, vecs = eigsh(
+                a.tocsc(), k=k_solve, M=m, sigma=sigma, which="LM", tol=tol, OPinv=opinv, ncv=ncv, v0=v0
+            )
     except (RuntimeError, ValueError, np.linalg.LinAlgError) as exc:  # ARPACK no convergence, singular factor
         log.warning("eigsh shift-invert failed (%s); falling back", exc)
         if n <= 3000:
@@ -145,7 +153,7 @@ def eigs(
 
             x0 = np.random.default_rng(0).standard_normal((n, k))
             vals, vecs = lobpcg(a, x0, B=m, largest=False, tol=1e-8, maxiter=2000)
-    order = np.argsort(vals)
+    order = np.argsort(vals)[:k]
     vals, vecs = vals[order], vecs[:, order]
     vals = np.maximum(vals, 0.0)  # -W is positive semi-definite: negatives are rounding
     vecs = _m_orthonormalize(vecs, mass)
