@@ -9,7 +9,8 @@ from scipy.spatial import ConvexHull
 
 from torch_lbo import LocalizedLBO
 
-SETTINGS = {"max_examples": 20, "deadline": None, "suppress_health_check": [HealthCheck.too_slow]}
+# derandomize: CI must not discover a new example on its own; run locally without it to explore
+SETTINGS = {"max_examples": 20, "deadline": None, "derandomize": True, "suppress_health_check": [HealthCheck.too_slow]}
 
 
 @st.composite
