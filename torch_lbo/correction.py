@@ -72,9 +72,21 @@ def _padded(row_ptr: np.ndarray, rows: np.ndarray, *arrays: np.ndarray) -> tuple
     return (mask, idx) + tuple(pad(a) for a in arrays)
 
 
-def _rows_by_size(row_ptr: np.ndarray) -> np.ndarray:
-    """Rows ordered by their number of entries, so that each padded chunk wastes little."""
-    return np.argsort(np.diff(row_ptr), kind="stable")
+def _row_chunks(row_ptr: np.ndarray):
+    """Chunks of rows ordered by their number of entries, so that each padded chunk wastes little."""
+    order = np.argsort(np.diff(row_ptr), kind="stable")
+    for start in range(0, len(order), _CHUNK_ROWS):
+        yield order[start : start + _CHUNK_ROWS]
+
+
+def _project(r: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """Coordinates of padded offsets r (R, B, 3) along one axis per row (R, 3): (R, B)."""
+    return np.einsum("rbk,rk->rb", r, axis)
+
+
+def _rms_radius(u: np.ndarray, v: np.ndarray, ww: np.ndarray) -> np.ndarray:
+    """Kernel-weighted RMS radius of each padded row, (R,): the unit the monomials are taken in."""
+    return np.sqrt(np.maximum((ww * (u * u + v * v)).sum(1) / np.maximum(ww.sum(1), 1e-300), 1e-300))
 
 
 def _condition(gram: np.ndarray) -> np.ndarray:
@@ -114,14 +126,10 @@ def tangent_frames(
     """
     n = normals.copy()
     e1, e2 = _frame_from_normals(n)
-    all_rows = _rows_by_size(row_ptr)
-    for start in range(0, len(n), _CHUNK_ROWS):
-        rows = all_rows[start : start + _CHUNK_ROWS]
+    for rows in _row_chunks(row_ptr):
         _, _, r, ww = _padded(row_ptr, rows, rel, w)
-        u = np.einsum("rbk,rk->rb", r, e1[rows])
-        v = np.einsum("rbk,rk->rb", r, e2[rows])
-        h = np.einsum("rbk,rk->rb", r, n[rows])
-        s = np.sqrt(np.maximum((ww * (u * u + v * v)).sum(1) / np.maximum(ww.sum(1), 1e-300), 1e-300))[:, None]
+        u, v, h = _project(r, e1[rows]), _project(r, e2[rows]), _project(r, n[rows])
+        s = _rms_radius(u, v, ww)[:, None]
         us, vs = u / s, v / s
         basis = np.stack([us, vs, us * us, us * vs, vs * vs], axis=2)  # (R, B, 5)
         weighted = basis * ww[..., None]
@@ -139,7 +147,7 @@ def tangent_frames(
 def _solve_rows(u, v, ww, mask, kind):
     """Corrected weights of padded rows for one monomial set; (w', failed) per row."""
     exps = monomial_exponents(kind)
-    s = np.sqrt(np.maximum((ww * (u * u + v * v)).sum(1) / np.maximum(ww.sum(1), 1e-300), 1e-300))
+    s = _rms_radius(u, v, ww)
     us, vs = u / s[:, None], v / s[:, None]
     top = max(a + b for a, b in exps)
     pu, pv = [np.ones_like(us)], [np.ones_like(vs)]
@@ -188,12 +196,9 @@ def correct_weights(
     n, e1, e2 = tangent_frames(rel, w, row_ptr, normals)
     w_new = w.copy()
     level = np.zeros(len(n), dtype=np.int8)
-    all_rows = _rows_by_size(row_ptr)
-    for start in range(0, len(n), _CHUNK_ROWS):
-        rows = all_rows[start : start + _CHUNK_ROWS]
+    for rows in _row_chunks(row_ptr):
         mask, idx, r, ww = _padded(row_ptr, rows, rel, w)
-        u = np.einsum("rbk,rk->rb", r, e1[rows])
-        v = np.einsum("rbk,rk->rb", r, e2[rows])
+        u, v = _project(r, e1[rows]), _project(r, e2[rows])
         best, failed = _solve_rows(u, v, ww, mask, kind)
         lvl = np.zeros(len(rows), dtype=np.int8)
         if kind == "quartic" and failed.any():
