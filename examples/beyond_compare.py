@@ -29,11 +29,11 @@ def read_tables(paths: list[str]) -> dict[tuple[str, str], list[float]]:
 
 def plot(cells: dict[tuple[str, str], list[float]], path: str) -> None:
     """One log-log panel per surface: eq. (14), cotan and corrected against the mesh level."""
-    import matplotlib
+    from torch_lbo.plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
+    if plt is None:
+        return
     surfaces = sorted({s for s, m in cells if m == "corrected"})
     fig, axes = plt.subplots(1, len(surfaces), figsize=(3.2 * len(surfaces), 3.0), squeeze=False)
     for ax, s in zip(axes[0], surfaces):

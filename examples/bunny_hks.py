@@ -14,6 +14,7 @@ from pathlib import Path
 import torch
 
 from torch_lbo import LocalizedLBO, load_mesh
+from torch_lbo.plotting import pyplot
 from torch_lbo.spectral import eigs, hks
 
 BUNNY = Path(__file__).resolve().parent.parent / "tests" / "data" / "bunny_small.ply"
@@ -34,13 +35,8 @@ def main(argv: list[str] | None = None) -> torch.Tensor:
     print(f"bunny: {len(v)} vertices, first eigenvalues {[round(x, 3) for x in basis.evals[:6].tolist()]}")
     print(f"HKS at t = {[f'{t:.3g}' for t in times.tolist()]}: range {sig.min().item():.3g} .. {sig.max().item():.3g}")
     if args.out:
-        try:
-            import matplotlib
-
-            matplotlib.use("Agg")
-            import matplotlib.pyplot as plt
-        except ImportError:
-            print("matplotlib is not installed: no picture")
+        plt = pyplot()
+        if plt is None:
             return sig
         fig = plt.figure(figsize=(12, 3.2))
         for j in range(4):

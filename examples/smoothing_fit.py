@@ -16,6 +16,7 @@ import torch
 import trimesh
 
 from torch_lbo import LocalizedLBO
+from torch_lbo.plotting import pyplot
 from torch_lbo.regularizers import dirichlet_energy
 
 
@@ -44,13 +45,8 @@ def main(argv: list[str] | None = None) -> dict[float, float]:
         results[lam] = err
         print(f"lambda = {lam:g}: RMS error against the clean texture {err:.4f}")
     if args.out:
-        try:
-            import matplotlib
-
-            matplotlib.use("Agg")
-            import matplotlib.pyplot as plt
-        except ImportError:
-            print("matplotlib is not installed: no plot")
+        plt = pyplot()
+        if plt is None:
             return results
         fig, ax = plt.subplots(figsize=(4, 3))
         lams = [1e-4] + list(results)[1:]

@@ -20,6 +20,7 @@ from scipy.sparse.linalg import eigsh
 
 from torch_lbo import LocalizedLBO
 from torch_lbo.baselines import CotanLaplacian
+from torch_lbo.plotting import pyplot
 from torch_lbo.spectral import eigs
 
 
@@ -65,12 +66,8 @@ def main() -> None:
         for name, vals, secs in rows:
             mx, mean = rel_errors(vals, args.k)
             print(f"| {len(v):,} | {name} | {mx:.3%} | {mean:.3%} | {secs:.1f} s |", flush=True)
-        if args.plot and sub == args.subdivisions[-1]:
-            import matplotlib
-
-            matplotlib.use("Agg")
-            import matplotlib.pyplot as plt
-
+        plt = pyplot() if args.plot and sub == args.subdivisions[-1] else None
+        if plt is not None:
             fig = plt.figure(figsize=(12, 3.3))
             for j, idx in enumerate([1, 4, 9, 16]):
                 ax = fig.add_subplot(1, 4, j + 1, projection="3d")

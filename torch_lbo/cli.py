@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .plotting import pyplot
+
 log = logging.getLogger("torch_lbo")
 
 
@@ -33,13 +35,8 @@ def _demo(args: argparse.Namespace) -> int:
     print(f"mean curvature H (exact 1/R = {1 / radius:.6g}):")
     print(f"  relative error  max {rel.max():.3%}   mean {rel.mean():.3%}   median {np.median(rel):.3%}")
     if args.out:
-        try:
-            import matplotlib
-
-            matplotlib.use("Agg")
-            import matplotlib.pyplot as plt
-        except ImportError:
-            print("matplotlib is not installed: no picture (pip install 'torch-lbo[plot]')")
+        plt = pyplot()
+        if plt is None:
             return 0
         fig = plt.figure(figsize=(11, 4.8))
         panels = [(h, "mean curvature H", "H"), (rel * 100, "|H R - 1| (%)", "relative error of H (%)")]
@@ -110,13 +107,8 @@ def _paper_tables(args: argparse.Namespace) -> int:
         stem = f"table{table}" + ("_mesh1" if table == 2 and args.points == "mesh1" else "")
         _atomic_write(out / f"{stem}.md", text + "\n")
         print(f"markdown: {out / f'{stem}.md'}")
-        try:
-            import matplotlib
-
-            matplotlib.use("Agg")
-            import matplotlib.pyplot as plt
-        except ImportError:
-            print("matplotlib is not installed: no plots (pip install 'torch-lbo[plot]')")
+        plt = pyplot()
+        if plt is None:
             continue
         x = [2.0 ** -(k - 1) for k in args.levels]
         for s in args.surfaces:

@@ -8,6 +8,7 @@ no hand-derived expression to get wrong).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -336,6 +337,12 @@ def paper_mesh(table: int, level: int) -> tuple[np.ndarray, np.ndarray]:
     raise ValueError(f"`table` must be 1 or 2, got {table!r}")
 
 
+@functools.lru_cache(maxsize=1)
+def _mesh1_vertex_count() -> int:
+    """Vertices of Table 2's mesh 1; refinement appends new vertices after them."""
+    return len(unstructured_grid()[0])
+
+
 def evaluation_rows(table: int, uv: np.ndarray, points: str = "all") -> np.ndarray:
     """Rows where a table is evaluated.
 
@@ -350,7 +357,7 @@ def evaluation_rows(table: int, uv: np.ndarray, points: str = "all") -> np.ndarr
         raise ValueError(f"`points` must be 'all' or 'mesh1', got {points!r}")
     inside = (np.abs(uv) <= 1.0 + 1e-12).all(axis=1)
     if points == "mesh1":
-        inside[len(unstructured_grid()[0]):] = False
+        inside[_mesh1_vertex_count():] = False
     return np.flatnonzero(inside)
 
 
