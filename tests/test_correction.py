@@ -50,7 +50,8 @@ def test_exact_in_its_own_frame_on_a_curved_surface():
 
     p = resolve_parameters(v, faces, rows, preset="regular", scale=1.0, law_factor=0.5, radius_in_sqrt_t=6.0)
     balls = truncated_distances(v, faces, rows, p.r)
-    row_index, w = assemble(balls, p, v, faces)
+    w = assemble(balls, p, v, faces)
+    row_index = balls.row_index()
     x = rows[row_index]
     off = balls.indices != x
     ptr = np.zeros(len(rows) + 1, dtype=np.int64)

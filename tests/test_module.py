@@ -15,13 +15,23 @@ def op_and_mesh(small_sphere):
     return LocalizedLBO(v, f), v, f
 
 
-def test_matrix_is_a_coalesced_coo_buffer(op_and_mesh):
+def test_matrix_is_coalesced_coo_built_from_csr_buffers(op_and_mesh):
     op, v, _ = op_and_mesh
     assert op.matrix.layout == torch.sparse_coo
     assert op.matrix.is_coalesced()
     assert op.matrix.shape == (len(v), len(v))
-    assert "matrix" in dict(op.named_buffers())
-    assert "matrix" in op.state_dict()
+    for name in ("crow_indices", "col_indices", "values"):
+        assert name in dict(op.named_buffers()) and name in op.state_dict()
+    # at rest: int32 indices and float64 values, 12 bytes per entry
+    assert op.col_indices.dtype == torch.int32 and op.crow_indices.dtype == torch.int32
+    assert op.values.dtype == torch.float64 and op.values.numel() == op.nnz
+    # the COO view, the CSR view and a scipy CSR of the buffers are the same matrix
+    import scipy.sparse as sp
+
+    ref = sp.csr_matrix((op.values.numpy(), op.col_indices.numpy(), op.crow_indices.numpy()), shape=op.shape)
+    assert np.array_equal(op.matrix.to_dense().numpy(), ref.toarray())
+    assert torch.equal(op.csr.to_dense(), op.matrix.to_dense())
+    assert op.csr.values().data_ptr() == op.values.data_ptr()  # a view, not a copy
     assert op.t.shape == (len(v),) and op.r.shape == (len(v),)
     assert torch.all(op.t > 0) and torch.all(op.r > 0)
 
@@ -96,7 +106,7 @@ def test_to_dtype_and_state_dict(op_and_mesh):
     op32.double()
     assert op32.matrix.dtype == torch.float64
     state = op.state_dict()
-    assert torch.equal(state["matrix"].to_dense(), op.matrix.to_dense())
+    assert torch.equal(state["values"], op.values) and torch.equal(state["col_indices"], op.col_indices)
     assert torch.equal(localized_lbo(v, f).to_dense(), op.matrix.to_dense())
 
 

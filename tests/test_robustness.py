@@ -1,5 +1,9 @@
 """Awkward but valid input: boundaries, tiny and float32 meshes, needles, units on several meshes."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import torch
@@ -81,3 +85,32 @@ def test_memory_guard_refuses_before_the_work():
         LocalizedLBO(m.vertices, m.faces, max_memory=1e6)
     assert time.perf_counter() - t0 < op.build_seconds / 2  # refused before the geodesics
     assert issubclass(OperatorTooLarge, MemoryError)
+
+
+_PEAK_CHILD = """
+import sys, numpy as np, torch, trimesh
+import torch_lbo.operator as operator
+from torch_lbo import LocalizedLBO
+operator._ASSEMBLY_ENTRIES = 1 << 16  # small blocks: the O(nnz) arrays are what is measured
+m = trimesh.creation.icosphere(subdivisions=5)
+v, f = np.asarray(m.vertices), np.asarray(m.faces)
+
+small = trimesh.creation.icosphere(subdivisions=1)
+LocalizedLBO(small.vertices, small.faces, geodesic="euclidean", progress=False)
+def rss(field):
+    return next(int(l.split()[1]) * 1024 for l in open("/proc/self/status") if l.startswith(field + ":"))
+dtype = getattr(torch, sys.argv[1])
+open("/proc/self/clear_refs", "w").write("5")
+before = rss("VmRSS")
+op = LocalizedLBO(v, f, geodesic="euclidean", dtype=dtype, workers=1, progress=False)
+print((rss("VmHWM") - before) / (op.nnz * (4 + op.values.element_size())))
+"""
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/clear_refs"), reason="needs Linux /proc to read peak memory")
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_build_peak_memory_is_near_the_stored_operator(dtype):
+    """Balls stream into the final CSR: no second copy of indices or values is ever resident."""
+    out = subprocess.run([sys.executable, "-c", _PEAK_CHILD, dtype], check=True, capture_output=True, text=True)
+    ratio = float(out.stdout.split()[-1])
+    assert ratio < 1.5, ratio  # the issue's bound is 2x; the old COO build was ~7x

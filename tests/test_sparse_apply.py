@@ -148,9 +148,23 @@ def test_no_gradient_to_the_operator():
     coo, _ = random_coo(8, 6, 0.4, torch.float64)
     pair = CSRPair.from_coo(coo)
     x = torch.randn(6, 2, dtype=torch.float64, requires_grad=True)
-    out = _CSRMatmul.apply(pair.A, pair.AT, x)
+    out = _CSRMatmul.apply(pair, x)
     grads = out.grad_fn.apply(torch.ones_like(out))
-    assert grads[0] is None and grads[1] is None and grads[2].shape == x.shape
+    assert grads[0] is None and grads[1].shape == x.shape
+
+
+def test_transpose_is_built_on_the_first_backward_only():
+    coo, dense = random_coo(9, 7, 0.4, torch.float64)
+    pair = CSRPair.from_coo(coo)
+    x = torch.randn(7, 3, dtype=torch.float64, requires_grad=True)
+    with torch.no_grad():
+        csr_matmul(pair, x)
+    assert pair._AT is None  # forward-only use never pays for the transpose
+    out = csr_matmul(pair, x)
+    assert pair._AT is None
+    out.sum().backward()
+    assert pair._AT is not None and pair.T.T is pair
+    torch.testing.assert_close(x.grad, dense.T @ torch.ones(9, 3, dtype=torch.float64))
 
 
 def test_to_dtype_keeps_indices_and_values():

@@ -102,7 +102,7 @@ class CotanLaplacian(SparseOperator):
         keep = position[i] >= 0
         index = torch.from_numpy(np.stack([position[i[keep]], j[keep]]))
         matrix = torch.sparse_coo_tensor(index, torch.from_numpy(w[keep]), (len(row_idx), n), check_invariants=False).coalesce()
-        self._register_operator(matrix, row_idx, n)
+        self._register_coo(matrix, row_idx, n)
         self.register_buffer("mass", torch.from_numpy(mass))
 
 
@@ -178,6 +178,6 @@ class PCDLaplacian(SparseOperator):
         matrix = torch.sparse_coo_tensor(
             index, torch.from_numpy(np.concatenate(out_vals)), (len(row_idx), n), check_invariants=False
         ).coalesce()
-        self._register_operator(matrix, row_idx, n)
+        self._register_coo(matrix, row_idx, n)
         self.register_buffer("t", torch.from_numpy(params.t))
         self.register_buffer("r", torch.from_numpy(params.r))

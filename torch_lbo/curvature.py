@@ -33,7 +33,7 @@ def _mesh_and_operator(vertices, faces, operator, options, *, oriented=False):
 
 
 def _curvature_normal(v, operator):
-    x = torch.from_numpy(v).to(device=operator.matrix.device, dtype=torch.float64)
+    x = torch.from_numpy(v).to(device=operator.values.device, dtype=torch.float64)
     return operator(x) / 2.0
 
 

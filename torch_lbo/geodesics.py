@@ -28,6 +28,7 @@ from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
 from .geometry import unique_edges, vertex_components
+from .memory import release_freed_memory
 
 __all__ = ["BACKENDS", "TruncatedBalls", "default_workers", "truncated_distances"]
 
@@ -41,15 +42,16 @@ _PROGRESS_MIN_SOURCES = 2000
 
 @dataclass
 class TruncatedBalls:
-    """The balls V_r(x) of a set of sources, in CSR layout.
+    """The balls V_r(x) of a set of sources, in CSR layout (12 bytes per entry).
 
     Attributes
     ----------
     indptr : (S+1,) int64
         Row ``i`` (source ``sources[i]``) owns ``indices[indptr[i]:indptr[i+1]]``.
-    indices : (nnz,) int64
+    indices : (nnz,) int32
         Vertex indices p of the ball, sorted within each row; the source itself is included.
-    distances : (nnz,) float64
+        int32 (meshes have fewer than 2**31 vertices): it becomes the operator's CSR column array.
+    distances : (nnz,) float64 (or float32 when asked for)
         d(p, x), in the units of the vertices.
     """
 
@@ -62,17 +64,53 @@ class TruncatedBalls:
         """Number of vertices in each ball, shape (S,)."""
         return np.diff(self.indptr)
 
+    def row_index(self) -> np.ndarray:
+        """Position of each entry's row, shape (nnz,) int64 (8 bytes per entry: use sparingly)."""
+        return np.repeat(np.arange(len(self.indptr) - 1, dtype=np.int64), self.sizes)
 
-def _pack(cols: list[np.ndarray], dists: list[np.ndarray]) -> TruncatedBalls:
-    sizes = np.array([len(c) for c in cols], dtype=np.int64)
-    indptr = np.zeros(len(cols) + 1, dtype=np.int64)
+
+# Bytes of chunks copied and dropped between two returns of freed heap memory to the system.
+_TRIM_BYTES = 8 << 20
+
+# A chunk of consecutive balls packed together: (sizes (k,) int64, indices int32, distances float64).
+_Chunk = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def _pack_chunk(balls: list[tuple[np.ndarray, np.ndarray]], distance_dtype: type = np.float64) -> _Chunk:
+    sizes = np.array([len(c) for c, _ in balls], dtype=np.int64)
+    if not balls:
+        return sizes, np.zeros(0, np.int32), np.zeros(0, distance_dtype)
+    indices = np.concatenate([c for c, _ in balls]).astype(np.int32, copy=False)
+    distances = np.concatenate([d for _, d in balls]).astype(distance_dtype, copy=False)
+    return sizes, indices, distances
+
+
+def _pack(chunks: list[_Chunk]) -> TruncatedBalls:
+    """Concatenate chunks into one CSR, freeing each chunk once copied.
+
+    The output is allocated once at its final size and every chunk is dropped from ``chunks`` as
+    soon as it is copied, so the peak is the final arrays plus one chunk, not twice the final.
+    """
+    sizes = np.concatenate([c[0] for c in chunks]) if chunks else np.zeros(0, np.int64)
+    indptr = np.zeros(len(sizes) + 1, dtype=np.int64)
     np.cumsum(sizes, out=indptr[1:])
-    if cols:
-        indices = np.concatenate(cols).astype(np.int64, copy=False)
-        distances = np.concatenate(dists).astype(np.float64, copy=False)
-    else:
-        indices = np.zeros(0, np.int64)
-        distances = np.zeros(0, np.float64)
+    nnz = int(indptr[-1])
+    indices = np.empty(nnz, dtype=np.int32)
+    distances = np.empty(nnz, dtype=chunks[0][2].dtype if chunks else np.float64)
+    at = freed = 0
+    for i in range(len(chunks)):
+        _, idx, dist = chunks[i]
+        indices[at : at + len(idx)] = idx
+        distances[at : at + len(idx)] = dist
+        at += len(idx)
+        freed += idx.nbytes + dist.nbytes
+        chunks[i] = idx = dist = None  # type: ignore[call-overload]
+        if freed > _TRIM_BYTES:
+            # Chunks are small enough for malloc's heap, whose freed pages stay resident; hand
+            # them back so that the copy does not hold both the chunks and the final arrays.
+            release_freed_memory()
+            freed = 0
+    release_freed_memory()
     return TruncatedBalls(indptr, indices, distances)
 
 
@@ -219,36 +257,43 @@ _PARALLEL_MIN_SOURCES = 400
 _WORKER_BALLS = None
 
 
-def _chunk_balls(sources: list[int], radii: list[float]) -> list[tuple[np.ndarray, np.ndarray]]:
-    return [_WORKER_BALLS.ball(s, r) for s, r in zip(sources, radii)]
+def _chunk_balls(sources: list[int], radii: list[float], distance_dtype: type) -> _Chunk:
+    return _pack_chunk([_WORKER_BALLS.ball(s, r) for s, r in zip(sources, radii)], distance_dtype)
 
 
-def _all_balls(builder, sources: np.ndarray, radii: np.ndarray, workers: int, progress: bool | None):
+def _all_balls(builder, sources: np.ndarray, radii: np.ndarray, workers: int, progress: bool | None,
+               distance_dtype: type) -> TruncatedBalls:
     """The balls of every source, in source order, sequentially or over forked worker processes.
 
     Each ball is computed by the same code from the same inputs whatever the split, so the result
-    is bitwise identical for any number of workers.
+    is bitwise identical for any number of workers. Balls travel and wait packed per chunk of
+    sources (12 bytes per entry), never as per-row arrays.
     """
     global _WORKER_BALLS
     src, rad = sources.tolist(), radii.tolist()
-    results: list = [None] * len(src)
-    with _progress(len(src), builder.desc, progress) as bar:
-        if workers <= 1 or len(src) < _PARALLEL_MIN_SOURCES or "fork" not in mp.get_all_start_methods():
-            for i, (s, r) in enumerate(zip(src, rad)):
-                results[i] = builder.ball(s, r)
-                bar.update(1)
-            return results
-        size = max(16, len(src) // (workers * 16))
-        starts = list(range(0, len(src), size))
+    n = len(src)
+    parallel = workers > 1 and n >= _PARALLEL_MIN_SOURCES and "fork" in mp.get_all_start_methods()
+    # Many chunks per worker keep both busy to the end; the cap bounds one chunk's memory.
+    size = max(16, min(1024, n // (workers * 16))) if parallel else 256
+    starts = list(range(0, n, size))
+    chunks: list = [None] * len(starts)
+    with _progress(n, builder.desc, progress) as bar:
+        if not parallel:
+            for k, a in enumerate(starts):
+                balls = []
+                for s, r in zip(src[a : a + size], rad[a : a + size]):
+                    balls.append(builder.ball(s, r))
+                    bar.update(1)
+                chunks[k] = _pack_chunk(balls, distance_dtype)
+            return _pack(chunks)
         _WORKER_BALLS = builder
         pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"))
         try:
-            futures = {pool.submit(_chunk_balls, src[a : a + size], rad[a : a + size]): a for a in starts}
+            futures = {pool.submit(_chunk_balls, src[a : a + size], rad[a : a + size], distance_dtype): k for k, a in enumerate(starts)}
             for fut in as_completed(futures):
-                a = futures[fut]
                 chunk = fut.result()
-                results[a : a + len(chunk)] = chunk
-                bar.update(len(chunk))
+                chunks[futures.pop(fut)] = chunk
+                bar.update(len(chunk[0]))
         except BaseException:
             # Ctrl-C or a failed chunk: drop the queued work and do not wait for the running one.
             pool.shutdown(wait=False, cancel_futures=True)
@@ -256,7 +301,7 @@ def _all_balls(builder, sources: np.ndarray, radii: np.ndarray, workers: int, pr
         finally:
             _WORKER_BALLS = None
         pool.shutdown(wait=True)
-    return results
+    return _pack(chunks)
 
 
 def default_workers() -> int:
@@ -276,6 +321,7 @@ def truncated_distances(
     *,
     progress: bool | None = None,
     workers: int | None = None,
+    distance_dtype: type = np.float64,
 ) -> TruncatedBalls:
     """Distances from each source to every vertex within its radius.
 
@@ -291,6 +337,9 @@ def truncated_distances(
     workers : int or None
         Worker processes (forked, so the mesh is shared, not copied); None uses every core
         this process may use. The result does not depend on it, bit for bit.
+    distance_dtype : numpy float dtype
+        dtype of the stored distances (computed in float64 either way); float32 halves their
+        memory for a float32 operator.
 
     Returns
     -------
@@ -305,5 +354,5 @@ def truncated_distances(
     labels = vertex_components(vertices.shape[0], faces)
     log.debug("truncated distances: %d sources, backend %s, %d workers", len(sources), method, workers)
     builder = _IMPLEMENTATIONS[method](vertices, faces, labels)
-    balls = _all_balls(builder, np.asarray(sources), np.asarray(radii, dtype=np.float64), workers, progress)
-    return _pack([c for c, _ in balls], [d for _, d in balls])
+    radii = np.asarray(radii, dtype=np.float64)
+    return _all_balls(builder, np.asarray(sources), radii, workers, progress, np.dtype(distance_dtype).type)

@@ -7,20 +7,52 @@ from a sample of rows and raises :class:`OperatorTooLarge` with the estimate and
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import os
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["BYTES_PER_ENTRY", "OperatorTooLarge", "available_memory", "check_build_memory", "estimate_entries"]
+__all__ = [
+    "BYTES_PER_ENTRY",
+    "OperatorTooLarge",
+    "available_memory",
+    "check_build_memory",
+    "estimate_entries",
+    "release_freed_memory",
+]
 
-#: Peak bytes per stored entry during a build: measured 83 on a 10,242-vertex sphere with 6.1M
-#: entries (ball CSR arrays, weights, COO indices and values, float64), plus room for the
-#: worker-to-parent copy of the balls.
-BYTES_PER_ENTRY = 100
+#: Peak bytes per stored entry during a build, by variant, with some room over the peaks measured
+#: by ``benchmarks/bench_memory.py`` on a 40,962-vertex sphere (56M entries, float64): eq. (14)
+#: 13.7 (streamed into its CSR, 12 at rest), symmetric 207 (the union of the balls goes through
+#: scipy COO->CSR conversions), quartic-corrected 131 (per-row moment systems).
+BYTES_PER_ENTRY = {"plain": 16, "symmetric": 220, "corrected": 140}
 
 # Rows sampled for the estimate: enough for a few percent accuracy on the mean ball size.
 _SAMPLE_ROWS = 256
+
+
+def _load_malloc_trim():
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        return libc.malloc_trim
+    except (OSError, AttributeError):  # not glibc: nothing to do
+        return None
+
+
+_MALLOC_TRIM = _load_malloc_trim()
+
+
+def release_freed_memory() -> None:
+    """Return the C heap's free pages to the system (glibc ``malloc_trim``; a no-op elsewhere).
+
+    Arrays below glibc's mmap threshold (up to 32 MB) live on the heap, and their pages stay
+    resident after they are freed: a build that copies many chunks into one final array would
+    otherwise hold both.
+    """
+    if _MALLOC_TRIM is not None:
+        _MALLOC_TRIM(0)
 
 
 class OperatorTooLarge(MemoryError):
@@ -55,13 +87,14 @@ def estimate_entries(vertices: np.ndarray, rows: np.ndarray, radii: np.ndarray, 
     return float(np.mean(counts)) * len(rows) * (2.0 if symmetric else 1.0)
 
 
-def check_build_memory(entries: float, max_memory: float | None) -> None:
+def check_build_memory(entries: float, max_memory: float | None, variant: str = "plain") -> None:
     """Raise :class:`OperatorTooLarge` when ``entries`` would need more than ``max_memory`` bytes.
 
-    ``max_memory=None`` allows 80% of the memory available now.
+    ``max_memory=None`` allows 80% of the memory available now; ``variant`` is a key of
+    :data:`BYTES_PER_ENTRY`.
     """
     limit = 0.8 * available_memory() if max_memory is None else float(max_memory)
-    need = entries * BYTES_PER_ENTRY
+    need = entries * BYTES_PER_ENTRY[variant]
     if need > limit:
         raise OperatorTooLarge(
             f"the operator would store ~{entries:.3g} entries and need ~{need / 2**30:.1f} GiB at its peak, "

@@ -16,7 +16,7 @@ from .geometry import boundary_vertices, one_ring_areas
 from .memory import check_build_memory, estimate_entries
 from .mesh_checks import check_manifold_edges, check_mesh, check_rows
 from .operator import assemble, corrected_assemble, resolve_parameters, symmetric_assemble
-from .sparse_apply import CSRPair, csr_matmul
+from .sparse_apply import CSRPair, csr_matmul, csr_tensor, index_dtype_for
 
 __all__ = ["LocalizedLBO", "SparseOperator", "localized_lbo"]
 
@@ -26,12 +26,17 @@ log = logging.getLogger(__name__)
 class SparseOperator(torch.nn.Module):
     """A fixed sparse (R, V) operator on vertex functions, applied as ``op(f)``.
 
-    Subclasses register the buffers ``matrix`` (sparse COO, (R, V)) and ``rows`` ((R,) int64)
-    and set ``n_vertices``. Shared by :class:`LocalizedLBO` and the baselines, so that every
-    operator of the library is called the same way.
+    Stored as three CSR buffers (``.to()`` and ``state_dict`` carry them): ``crow_indices``
+    (R+1,), ``col_indices`` (nnz,) and ``values`` (nnz,), the indices int32 while nnz < 2**31
+    (else int64). At rest that is 4 + 8 = 12 bytes per entry in float64, 8 in float32.
+    ``op.matrix`` (COO) and ``op.csr`` are built from them on demand. Shared by
+    :class:`LocalizedLBO` and the baselines, so that every operator of the library is called the
+    same way.
     """
 
-    matrix: torch.Tensor
+    crow_indices: torch.Tensor
+    col_indices: torch.Tensor
+    values: torch.Tensor
     rows: torch.Tensor
     n_vertices: int
 
@@ -39,20 +44,50 @@ class SparseOperator(torch.nn.Module):
         super().__init__()
         self._cast: dict[tuple[torch.dtype, torch.device], CSRPair | torch.Tensor] = {}
 
-    def _register_operator(self, matrix: torch.Tensor, rows: np.ndarray, n_vertices: int) -> None:
-        self.register_buffer("matrix", matrix)
-        self.register_buffer("rows", torch.from_numpy(rows))
+    def _register_csr(self, indptr: np.ndarray, cols: np.ndarray, values: torch.Tensor, rows: np.ndarray,
+                      n_vertices: int) -> None:
+        """Register the CSR buffers; ``cols`` sorted within each row, ``values`` already in the stored dtype."""
+        index_dtype = index_dtype_for(len(cols), len(indptr) - 1, n_vertices)
+        self.register_buffer("crow_indices", torch.from_numpy(np.asarray(indptr)).to(index_dtype))
+        self.register_buffer("col_indices", torch.from_numpy(np.asarray(cols)).to(index_dtype))
+        self.register_buffer("values", values)
+        self.register_buffer("rows", torch.from_numpy(np.asarray(rows, dtype=np.int64)))
         self.n_vertices = n_vertices
+
+    def _register_coo(self, matrix: torch.Tensor, rows: np.ndarray, n_vertices: int) -> None:
+        """Register a (coalesced or not) COO matrix as the CSR buffers."""
+        m = matrix.detach().cpu().coalesce()
+        i, j = m.indices().numpy()
+        indptr = np.zeros(m.shape[0] + 1, dtype=np.int64)
+        np.cumsum(np.bincount(i, minlength=m.shape[0]), out=indptr[1:])
+        self._register_csr(indptr, j, m.values(), rows, n_vertices)
 
     @property
     def shape(self) -> tuple[int, int]:
         """(R, V): rows built by number of vertices."""
-        return tuple(self.matrix.shape)  # type: ignore[return-value]
+        return (self.crow_indices.numel() - 1, self.n_vertices)
 
     @property
     def nnz(self) -> int:
         """Number of stored entries (diagonal included)."""
-        return int(self.matrix._nnz())
+        return self.values.numel()
+
+    @property
+    def csr(self) -> torch.Tensor:
+        """The operator as a sparse CSR tensor (R, V) sharing the buffers' memory."""
+        return csr_tensor(self.crow_indices, self.col_indices, self.values, self.shape)
+
+    @property
+    def matrix(self) -> torch.Tensor:
+        """The operator as a coalesced sparse COO tensor (R, V), on the buffers' device and dtype.
+
+        Built on each access (int64 indices: 16 bytes per entry more than the stored CSR); the
+        values are shared with the ``values`` buffer.
+        """
+        crow = self.crow_indices.long()
+        row = torch.repeat_interleave(torch.arange(self.shape[0], device=crow.device), crow.diff())
+        index = torch.stack([row, self.col_indices.long()])
+        return torch.sparse_coo_tensor(index, self.values, self.shape, is_coalesced=True, check_invariants=False)
 
     def _apply(self, fn, recurse=True):
         # .to()/.cuda()/.double() replace the buffers: cached casts of the old matrix are stale.
@@ -62,18 +97,23 @@ class SparseOperator(torch.nn.Module):
     def _apply_2d(self, x: torch.Tensor) -> torch.Tensor:
         """(V, K) -> (R, K) in x's dtype and on x's device, differentiable in x.
 
-        On the CPU through a CSR pair (the matrix and its transpose, int32 indices): forward and
-        backward are the same kernel, ~10-40x faster than COO ``torch.sparse.mm`` (see
-        docs/performance.md). Elsewhere through COO ``torch.sparse.mm``. Casts are made once per
-        (dtype, device) and cached until the module is moved.
+        On the CPU through the CSR buffers and, for the backward, their transpose (built on the
+        first backward and cached): forward and backward are the same kernel, ~10-40x faster than
+        COO ``torch.sparse.mm`` (see docs/performance.md). Elsewhere through COO
+        ``torch.sparse.mm``. Casts are made once per (dtype, device) and cached until the module
+        is moved.
         """
         if torch.compiler.is_compiling():
             return self._gather_apply(x)
         key = (x.dtype, x.device)
         cached = self._cast.get(key)
         if cached is None:
-            m = self.matrix.to(device=x.device, dtype=x.dtype)
-            cached = CSRPair.from_coo(m) if x.device.type == "cpu" else m
+            if x.device.type == "cpu":
+                # crow/col are shared with the buffers; only values are copied, and only for a cast
+                values = self.values.to(device=x.device, dtype=x.dtype)
+                cached = CSRPair(csr_tensor(self.crow_indices.cpu(), self.col_indices.cpu(), values, self.shape))
+            else:
+                cached = self.matrix.to(device=x.device, dtype=x.dtype)
             self._cast[key] = cached
         if isinstance(cached, CSRPair):
             return csr_matmul(cached, x)
@@ -198,8 +238,11 @@ class LocalizedLBO(SparseOperator):
 
     Attributes
     ----------
-    matrix : torch sparse COO tensor, shape (V, V) or (R, V), coalesced
-        The operator, a buffer (``.to()`` and ``state_dict`` carry it).
+    crow_indices, col_indices, values : tensors, the operator in CSR layout (buffers: ``.to()`` and
+        ``state_dict`` carry them); indices int32 below 2**31 entries, values in ``dtype``:
+        12 bytes per entry at rest in float64, 8 in float32 (see docs/performance.md)
+    matrix : torch sparse COO tensor, shape (V, V) or (R, V), coalesced, built from the buffers on
+        each access; ``csr`` the same as a CSR tensor sharing the buffers' memory
     t : (V,) float64 tensor, kernel time of every vertex
     r : (R,) float64 tensor, truncation radius of every built row
     rows : (R,) int64 tensor, the built rows (``arange(V)`` without ``rows=``)
@@ -272,40 +315,43 @@ class LocalizedLBO(SparseOperator):
             v, f, row_idx, preset=preset, beta=beta, gamma=gamma, t=t, r=r, eta=eta, scale=scale,
             law_factor=law_factor, radius_in_sqrt_t=radius_rule,
         )
-        check_build_memory(estimate_entries(v, row_idx, params.r, symmetric), max_memory)
-        balls = truncated_distances(v, f, row_idx, params.r, geodesic, progress=progress, workers=workers)
+        variant = "symmetric" if symmetric else ("corrected" if correction is not None else "plain")
+        check_build_memory(estimate_entries(v, row_idx, params.r, symmetric), max_memory, variant)
+        # A float32 operator of eq. (14) keeps float32 distances: they become its values in place.
+        plain32 = dtype == torch.float32 and not symmetric and correction is None
+        balls = truncated_distances(v, f, row_idx, params.r, geodesic, progress=progress, workers=workers,
+                                    distance_dtype=np.float32 if plain32 else np.float64)
         shape = (len(row_idx), n)
+        self._ball_sizes = balls.sizes
+        self.register_buffer("reaches_boundary", torch.from_numpy(_reaches_boundary(balls, f, n)))
         if symmetric:
             w_rows, w_cols, w_vals, mass = symmetric_assemble(balls, params, v, f)
+            del balls
             w_index = torch.from_numpy(np.stack([w_rows, w_cols]))
             w_matrix = torch.sparse_coo_tensor(w_index, torch.from_numpy(w_vals), shape, is_coalesced=True,
                                                check_invariants=False)
             self.register_buffer("W", w_matrix.to(dtype))
             self.register_buffer("M", torch.from_numpy(mass).to(dtype))
-            indices, values = w_index, torch.from_numpy(w_vals / mass[w_rows])
+            indptr = np.zeros(n + 1, dtype=np.int64)
+            np.cumsum(np.bincount(w_rows, minlength=n), out=indptr[1:])
+            cols, vals = w_cols, w_vals / mass[w_rows]
         else:
             if correction is not None:
-                row_pos, vals, level = corrected_assemble(balls, params, v, f, correction)
+                vals, level = corrected_assemble(balls, params, v, f, correction)
                 self.register_buffer("correction_level", torch.from_numpy(level))
             else:
-                row_pos, vals = assemble(balls, params, v, f)
-            indices = torch.stack([torch.from_numpy(row_pos), torch.from_numpy(balls.indices)])
-            values = torch.from_numpy(vals)
-        matrix = torch.sparse_coo_tensor(indices, values, shape, is_coalesced=True, check_invariants=False).to(dtype)
-        self._register_operator(matrix, row_idx, n)
+                # in place: the distances become the values, no second 8 bytes per entry
+                vals = assemble(balls, params, v, f, overwrite=True)
+            indptr, cols = balls.indptr, balls.indices
+            del balls
+        self._register_csr(indptr, cols, torch.from_numpy(vals).to(dtype), row_idx, n)
+        del vals, cols
         self.symmetric = symmetric
         self.correction = correction
         self.register_buffer("t", torch.from_numpy(params.t))
         self.register_buffer("r", torch.from_numpy(params.r))
         # the lumped mass A(p)/3 of eq. (14), for inner products <f, g>_M (regularizers, spectra)
         self.register_buffer("mass", torch.from_numpy(one_ring_areas(v, f) / 3.0).to(dtype))
-        self._ball_sizes = balls.sizes
-        # A ball that contains a boundary vertex is cut by the boundary: its kernel is one-sided.
-        on_boundary = np.zeros(n, dtype=bool)
-        on_boundary[boundary_vertices(f)] = True
-        ball_row = np.repeat(np.arange(len(row_idx)), balls.sizes)
-        hits = np.bincount(ball_row, weights=on_boundary[balls.indices], minlength=len(row_idx))
-        self.register_buffer("reaches_boundary", torch.from_numpy(hits > 0))
         self.scale = params.scale
         self.geodesic = geodesic
         self.preset = preset if (t is None and beta is None) else None
@@ -313,7 +359,7 @@ class LocalizedLBO(SparseOperator):
         self.build_seconds = time.perf_counter() - start
         log.info(
             "LocalizedLBO: %d x %d, %d nonzeros (mean ball %.1f vertices), %s geodesics, %.2f s",
-            shape[0], shape[1], self.nnz, balls.sizes.mean(), geodesic, self.build_seconds,
+            shape[0], shape[1], self.nnz, self._ball_sizes.mean(), geodesic, self.build_seconds,
         )
 
     @property
@@ -343,8 +389,18 @@ class LocalizedLBO(SparseOperator):
         return f"shape=({r}, {v}), nnz={self.nnz}, {law}, scale={self.scale:.4g}, geodesic={self.geodesic!r}{extra}"
 
 
+def _reaches_boundary(balls, faces: np.ndarray, n: int) -> np.ndarray:
+    """(R,) bool: rows whose ball contains a boundary vertex (its kernel is cut on one side)."""
+    on_boundary = np.zeros(n, dtype=bool)
+    on_boundary[boundary_vertices(faces)] = True
+    if len(balls.indices) == 0:
+        return np.zeros(len(balls.indptr) - 1, dtype=bool)
+    # every ball holds at least its own vertex, so no row is empty and reduceat is exact
+    return np.logical_or.reduceat(on_boundary[balls.indices], balls.indptr[:-1])
+
+
 def localized_lbo(vertices: Any, faces: Any, **options: Any) -> torch.Tensor:
-    """One call: the sparse COO operator of eq. (14), shape (V, V) or (R, V).
+    """One call: the sparse COO operator of eq. (14), shape (V, V) or (R, V), coalesced.
 
     Takes the same keyword options as :class:`LocalizedLBO`; use the module to apply the operator
     repeatedly or inside a network.

@@ -114,7 +114,7 @@ class PackedOperator(SparseOperator):
         matrix = torch.sparse_coo_tensor(
             torch.cat(idx, 1), torch.cat(vals), (r_off[-1], v_off[-1]), check_invariants=False
         ).coalesce()
-        self._register_operator(matrix, torch.cat(rows).numpy(), v_off[-1])
+        self._register_coo(matrix, torch.cat(rows).numpy(), v_off[-1])
         self.register_buffer("offsets", torch.tensor(v_off))
         self.register_buffer("row_offsets", torch.tensor(r_off))
         if all(getattr(op, "mass", None) is not None for op in operators):

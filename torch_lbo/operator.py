@@ -206,29 +206,58 @@ def resolve_parameters(
     return OperatorParameters(t_arr, r_arr, rows, scale_value, used_beta, used_gamma)
 
 
+# Entries per block of the assembly: its temporaries (~60 bytes per entry) stay near 60 MB.
+_ASSEMBLY_ENTRIES = 1 << 20
+
+
+def _row_blocks(indptr: np.ndarray, entries: int) -> list[tuple[int, int]]:
+    """Consecutive row ranges [a, b) of about ``entries`` entries each (at least one row)."""
+    n_rows = len(indptr) - 1
+    blocks, a = [], 0
+    while a < n_rows:
+        b = int(np.searchsorted(indptr, indptr[a] + entries, side="right")) - 1
+        b = min(max(b, a + 1), n_rows)
+        blocks.append((a, b))
+        a = b
+    return blocks
+
+
 def assemble(
     balls: TruncatedBalls,
     params: OperatorParameters,
     vertices: np.ndarray,
     faces: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Entries of eq. (14) in the balls' CSR layout.
+    *,
+    overwrite: bool = False,
+) -> np.ndarray:
+    """Entries of eq. (14) in the balls' CSR layout (row i of ``params.rows`` is ``balls`` row i).
+
+    Parameters
+    ----------
+    overwrite : bool
+        Write the values into ``balls.distances`` (which then no longer holds distances) instead
+        of a new array: the build then needs no second array per entry.
 
     Returns
     -------
-    row_index : (nnz,) int64, position of each entry's row in ``params.rows``
-    values : (nnz,) float64, w_xp off the diagonal, -sum of the row's w_xp on it
+    values : (nnz,) in ``balls.distances``' dtype (computed in float64), w_xp off the diagonal, -sum of the row's w_xp on it
     """
     mass = one_ring_areas(vertices, faces) / 3.0
-    row_index = np.repeat(np.arange(len(params.rows), dtype=np.int64), balls.sizes)
-    x = params.rows[row_index]
-    tx = params.t[x]
-    w = mass[balls.indices] * np.exp(-(balls.distances**2) / (4.0 * tx)) / (4.0 * math.pi * tx**2)
-    diag = balls.indices == x
-    w[diag] = 0.0
-    row_sum = np.bincount(row_index, weights=w, minlength=len(params.rows))
-    w[diag] = -row_sum[row_index[diag]]
-    return row_index, w
+    out = balls.distances if overwrite else np.empty_like(balls.distances)
+    for a, b in _row_blocks(balls.indptr, _ASSEMBLY_ENTRIES):
+        lo, hi = int(balls.indptr[a]), int(balls.indptr[b])
+        sizes = np.diff(balls.indptr[a : b + 1])
+        local_row = np.repeat(np.arange(b - a), sizes)
+        x = params.rows[a:b]
+        tx = params.t[x][local_row]
+        cols = balls.indices[lo:hi]
+        d = balls.distances[lo:hi].astype(np.float64, copy=False)
+        w = mass[cols] * np.exp(-(d**2) / (4.0 * tx)) / (4.0 * math.pi * tx**2)
+        diag = cols == x[local_row]
+        w[diag] = 0.0
+        w[diag] = -np.bincount(local_row, weights=w, minlength=b - a)[local_row[diag]]
+        out[lo:hi] = w
+    return out
 
 
 def symmetric_assemble(
@@ -290,19 +319,19 @@ def corrected_assemble(
     vertices: np.ndarray,
     faces: np.ndarray,
     kind: str,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (14) with moment-corrected off-diagonal weights (:mod:`torch_lbo.correction`).
 
     Returns
     -------
-    row_index : (nnz,) int64, as :func:`assemble`
-    values : (nnz,) float64, corrected w'_xp off the diagonal, -sum of the row's w' on it
+    values : (nnz,) float64, in the balls' CSR layout: corrected w'_xp off the diagonal, -sum of the row's w' on it
     level : (R,) int8, per row: 0 corrected as asked, 1 fell back to quadratic, 2 uncorrected
     """
     from .correction import correct_weights
     from .geometry import vertex_normals
 
-    row_index, w = assemble(balls, params, vertices, faces)
+    w = assemble(balls, params, vertices, faces)
+    row_index = balls.row_index()
     x = params.rows[row_index]
     off = balls.indices != x
     off_rows = row_index[off]
@@ -314,4 +343,4 @@ def corrected_assemble(
     values = np.empty_like(w)
     values[off] = w_off
     values[~off] = -np.bincount(off_rows, weights=w_off, minlength=len(params.rows))[row_index[~off]]
-    return row_index, values, level
+    return values, level

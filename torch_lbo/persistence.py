@@ -29,7 +29,7 @@ log = logging.getLogger(__name__)
 
 FORMAT = "torch_lbo.LocalizedLBO"
 #: Bumped whenever the stored record changes meaning; files of another version are refused.
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 # Plain attributes restored next to the buffers (the buffers are in the state dict).
 _ATTRIBUTES = ("n_vertices", "scale", "geodesic", "preset", "all_rows", "build_seconds", "symmetric", "correction")

@@ -4,7 +4,8 @@
 autograd is fast forward but slow backward: the gradient with respect to the features needs
 ``A.T @ grad``, and autograd forms ``A.T`` (a CSC view) and converts it to a multipliable layout
 on every backward. :class:`CSRPair` builds ``A`` and ``A.T`` once, both as CSR, so that forward and
-backward are the same kernel at the same cost.
+backward are the same kernel at the same cost. ``A.T`` is built on the first backward and cached:
+an operator only ever applied without gradients never pays its memory.
 
 Only the dense input is differentiable: the operator is a constant of the computation.
 """
@@ -12,12 +13,11 @@ Only the dense input is differentiable: the operator is a constant of the comput
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-__all__ = ["CSRPair", "csr_matmul"]
+__all__ = ["CSRPair", "csr_matmul", "csr_tensor", "index_dtype_for"]
 
 # CSR crow indices hold offsets up to nnz, so int32 is exact below 2**31 stored entries.
 _INT32_LIMIT = 2**31 - 1
@@ -27,17 +27,22 @@ _INT32_LIMIT = 2**31 - 1
 _SCIPY_DTYPES = (torch.float32, torch.float64, torch.complex64, torch.complex128)
 
 
-def _index_dtype(nnz: int, n_rows: int, n_cols: int) -> torch.dtype:
+def index_dtype_for(nnz: int, n_rows: int, n_cols: int) -> torch.dtype:
+    """int32 when every CSR index and offset fits, else int64."""
     # int32 halves the index traffic, and on CPU torch 2.13 (MKL) the int32 CSR @ dense kernel
     # runs about 2x faster than the int64 one for few columns; int64 only when offsets overflow.
     return torch.int32 if max(nnz, n_rows, n_cols) <= _INT32_LIMIT else torch.int64
 
 
-def _csr(crow: torch.Tensor, col: torch.Tensor, values: torch.Tensor, shape: tuple[int, int]) -> torch.Tensor:
+def csr_tensor(crow: torch.Tensor, col: torch.Tensor, values: torch.Tensor, shape: tuple[int, int]) -> torch.Tensor:
+    """A sparse CSR tensor on valid arrays (sorted columns per row), without the invariant pass."""
     # The arrays come from a coalesced COO tensor or from a verified conversion, so the invariant
     # check (a full pass over the indices) would only cost time; opting out explicitly also
     # silences torch's warning about implicitly disabled checks.
-    return torch.sparse_csr_tensor(crow, col, values, shape, check_invariants=False)
+    with warnings.catch_warnings():
+        # torch's once-per-process "CSR support is in beta" notice says nothing actionable.
+        warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
+        return torch.sparse_csr_tensor(crow, col, values, shape, check_invariants=False)
 
 
 def _transpose_csr(a: torch.Tensor) -> torch.Tensor:
@@ -71,42 +76,57 @@ def _transpose_csr(a: torch.Tensor) -> torch.Tensor:
         # run the same kernel.
         crow = torch.from_numpy(np.ascontiguousarray(t.indptr)).to(index_dtype)
         col = torch.from_numpy(np.ascontiguousarray(t.indices)).to(index_dtype)
-        return _csr(crow, col, torch.from_numpy(t.data), (n_cols, n_rows))
+        return csr_tensor(crow, col, torch.from_numpy(t.data), (n_cols, n_rows))
     # CUDA (no host round trip) or dtypes numpy lacks: torch's own conversion. The CSC arrays of A
     # are, read the other way, the CSR arrays of A.T.
     c = a.to_sparse_csc()
-    return _csr(c.ccol_indices(), c.row_indices(), c.values(), (n_cols, n_rows))
+    return csr_tensor(c.ccol_indices(), c.row_indices(), c.values(), (n_cols, n_rows))
 
 
-@dataclass(frozen=True, eq=False)
 class CSRPair:
-    """A sparse operator and its transpose, both stored as CSR, for :func:`csr_matmul`.
+    """A sparse operator and its transpose, both as CSR, for :func:`csr_matmul`.
 
-    Attributes
+    Parameters
     ----------
     A : sparse CSR tensor of shape (R, V)
         The operator. Index dtype int32 when nnz < 2**31, else int64.
-    AT : sparse CSR tensor of shape (V, R)
-        Its transpose, same value dtype, index dtype and device as ``A``.
+    AT : sparse CSR tensor of shape (V, R), optional
+        Its transpose, same value dtype, index dtype and device as ``A``; built from ``A`` on the
+        first access when not given (the first backward through :func:`csr_matmul`).
 
     Notes
     -----
-    Holding both doubles the memory of the operator (for float32 values and int32 indices,
+    Once ``AT`` exists the pair holds the operator twice (for float32 values and int32 indices,
     16 bytes per stored entry instead of 8) in exchange for a backward as fast as the forward.
     """
 
-    A: torch.Tensor
-    AT: torch.Tensor
-
-    def __post_init__(self) -> None:
-        for name in ("A", "AT"):
-            t = getattr(self, name)
-            if not isinstance(t, torch.Tensor) or t.layout != torch.sparse_csr:
+    def __init__(self, A: torch.Tensor, AT: torch.Tensor | None = None) -> None:
+        for name, t in (("A", A), ("AT", AT)):
+            if t is not None and (not isinstance(t, torch.Tensor) or t.layout != torch.sparse_csr):
                 raise TypeError(f"CSRPair.{name} must be a sparse CSR tensor")
-        if tuple(self.AT.shape) != tuple(self.A.shape)[::-1]:
-            raise ValueError(f"AT has shape {tuple(self.AT.shape)}, expected {tuple(self.A.shape)[::-1]}")
-        if self.A.dtype != self.AT.dtype or self.A.device != self.AT.device:
-            raise ValueError("A and AT must have the same dtype and device")
+        if AT is not None:
+            if tuple(AT.shape) != tuple(A.shape)[::-1]:
+                raise ValueError(f"AT has shape {tuple(AT.shape)}, expected {tuple(A.shape)[::-1]}")
+            if A.dtype != AT.dtype or A.device != AT.device:
+                raise ValueError("A and AT must have the same dtype and device")
+        self.A = A
+        self._AT = AT
+        self._T: CSRPair | None = None
+
+    @property
+    def AT(self) -> torch.Tensor:
+        """The transpose, built on first access and kept."""
+        if self._AT is None:
+            self._AT = _transpose_csr(self.A)
+        return self._AT
+
+    @property
+    def T(self) -> CSRPair:
+        """The transposed pair (``AT``, ``A``), sharing both tensors."""
+        if self._T is None:
+            self._T = CSRPair(self.AT, self.A)
+            self._T._T = self
+        return self._T
 
     @classmethod
     def from_coo(cls, coo: torch.Tensor) -> CSRPair:
@@ -131,13 +151,13 @@ class CSRPair:
         if not coo.is_coalesced():
             coo = coo.coalesce()
         n_rows, n_cols = coo.shape
-        index_dtype = _index_dtype(coo._nnz(), n_rows, n_cols)
+        index_dtype = index_dtype_for(coo._nnz(), n_rows, n_cols)
         with warnings.catch_warnings():
             # torch's once-per-process "CSR support is in beta" notice says nothing actionable.
             warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
             a = coo.detach().to_sparse_csr()
-        a = _csr(a.crow_indices().to(index_dtype), a.col_indices().to(index_dtype), a.values(), (n_rows, n_cols))
-        return cls(a, _transpose_csr(a))
+        a = csr_tensor(a.crow_indices().to(index_dtype), a.col_indices().to(index_dtype), a.values(), (n_rows, n_cols))
+        return cls(a)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -177,24 +197,26 @@ class CSRPair:
         dtype = self.dtype if dtype is None else dtype
         if device == self.device and dtype == self.dtype:
             return self
-        # Both matrices are moved rather than A moved and AT rebuilt: a copy is far cheaper than a
-        # transpose, and moving keeps the int32 indices (to() never changes the index dtype).
-        return CSRPair(self.A.to(device=device, dtype=dtype), self.AT.to(device=device, dtype=dtype))
+        # An existing AT is moved rather than rebuilt: a copy is far cheaper than a transpose, and
+        # moving keeps the int32 indices (to() never changes the index dtype).
+        at = None if self._AT is None else self._AT.to(device=device, dtype=dtype)
+        return CSRPair(self.A.to(device=device, dtype=dtype), at)
 
 
 class _CSRMatmul(torch.autograd.Function):
     """``A @ x`` with ``A`` sparse CSR (R, V) and ``x`` dense (V, K); gradient for ``x`` only.
 
-    The backward is again this Function, with the roles of ``A`` and ``AT`` swapped, so that under
+    The backward is again this Function, with the transposed pair, so that under
     ``create_graph=True`` the backward is itself differentiable (the op is linear in ``x``: the
     second derivative is the same product once more) and double backward comes for free.
     """
 
     @staticmethod
-    def forward(ctx, A: torch.Tensor, AT: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        # Kept as attributes: they are constants, not graph inputs, and save_for_backward's
-        # version tracking has nothing to protect here (nobody edits a CSR tensor in place).
-        ctx.A, ctx.AT = A, AT
+    def forward(ctx, pair: CSRPair, x: torch.Tensor) -> torch.Tensor:
+        # Kept as an attribute: the operator is a constant, not a graph input, and
+        # save_for_backward's version tracking has nothing to protect (nobody edits it in place).
+        ctx.pair = pair
+        A = pair.A
         if x.shape[1] == 1:
             # On CPU torch 2.13 (MKL) the matrix-vector kernel is ~2.5x faster than mm with one
             # column (8 ms against 21 ms on 100k rows x 10M entries, float32, one thread).
@@ -204,12 +226,12 @@ class _CSRMatmul(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_out: torch.Tensor):
         grad_x = None
-        if ctx.needs_input_grad[2]:
+        if ctx.needs_input_grad[1]:
             # Incoming gradients can be expanded (stride 0, from sum()) or transposed; the kernel
             # was measured up to ~20% slower on column-major input with K=128, and a row-major copy
             # of the dense (R, K) gradient costs less than that (a no-op when already contiguous).
-            grad_x = _CSRMatmul.apply(ctx.AT, ctx.A, grad_out.contiguous())
-        return None, None, grad_x
+            grad_x = _CSRMatmul.apply(ctx.pair.T, grad_out.contiguous())
+        return None, grad_x
 
 
 def csr_matmul(pair: CSRPair, x: torch.Tensor) -> torch.Tensor:
@@ -244,5 +266,5 @@ def csr_matmul(pair: CSRPair, x: torch.Tensor) -> torch.Tensor:
             "use pair.to(device=..., dtype=...)"
         )
     if x.dim() == 1:
-        return _CSRMatmul.apply(pair.A, pair.AT, x.unsqueeze(1)).squeeze(1)
-    return _CSRMatmul.apply(pair.A, pair.AT, x)
+        return _CSRMatmul.apply(pair, x.unsqueeze(1)).squeeze(1)
+    return _CSRMatmul.apply(pair, x)
