@@ -1,12 +1,18 @@
 """Build time of the operators against the cotangent builds users compare with, same run.
 
-    python benchmarks/bench_build.py [--subdivisions 5 6] [--skip-eq14-above 50000]
+    python benchmarks/bench_build.py [--mesh icosphere|torus] [--sizes 10000 100000]
+        [--configs exact-regular exact-default heat-regular ...] [--sample-rows 2000]
+        [--max-seconds 900]
 
-Icospheres of radius 1 (subdivision 5: 10,242 vertices; 6: 40,962; 7: 163,842). For each:
-robust-laplacian's `mesh_laplacian` and libigl's `cotmatrix` (baselines), one potpourri3d
-heat-method solve per vertex (timed on 50 sources and extrapolated), and our builds (every row,
-all cores): eq. (14) with each preset, the quartic-corrected operator. Ratios are against
-robust-laplacian measured in the same run.
+Meshes: an icosphere of radius 1 (the subdivision level whose vertex count is closest to each
+size: 10,242 / 40,962 / 163,842 / 655,362) or a torus lattice (R = 1, r = 0.4, n x n vertices
+with n = round(sqrt(size))). For each mesh: robust-laplacian's `mesh_laplacian` and libigl's
+`cotmatrix` (the baselines), one potpourri3d heat-method solve per vertex (timed on 20 sources
+and extrapolated), and our builds (every row, all cores). A configuration whose estimated time
+(from a build of ``--sample-rows`` random rows with ``rows=``) exceeds ``--max-seconds`` is
+reported as that extrapolation, marked "(extrapolated)", instead of being built. Ratios are
+against robust-laplacian measured in the same run, and for the heat backend also against one
+potpourri3d solve per vertex.
 """
 
 from __future__ import annotations
@@ -19,6 +25,36 @@ import trimesh
 
 from torch_lbo import LocalizedLBO
 
+CONFIGS = {
+    "exact-regular": {"geodesic": "exact", "preset": "regular"},
+    "exact-default": {"geodesic": "exact"},
+    "exact-quartic": {"geodesic": "exact", "correction": "quartic"},
+    "heat-regular": {"geodesic": "heat", "preset": "regular"},
+    "heat-default": {"geodesic": "heat"},
+    "euclidean-regular": {"geodesic": "euclidean", "preset": "regular"},
+    "euclidean-default": {"geodesic": "euclidean"},
+}
+
+
+def torus(n: int, major: float = 1.0, minor: float = 0.4) -> tuple[np.ndarray, np.ndarray]:
+    """An n x n torus lattice, each quad split along the same diagonal (three-directional)."""
+    u, w = np.meshgrid(np.arange(n) * 2 * np.pi / n, np.arange(n) * 2 * np.pi / n, indexing="ij")
+    ring = major + minor * np.cos(w)
+    v = np.stack([ring * np.cos(u), ring * np.sin(u), minor * np.sin(w)], -1).reshape(-1, 3)
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    a, b = i * n + j, ((i + 1) % n) * n + j
+    c, d = ((i + 1) % n) * n + (j + 1) % n, i * n + (j + 1) % n
+    f = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    return v, f
+
+
+def make_mesh(kind: str, size: int) -> tuple[np.ndarray, np.ndarray]:
+    if kind == "torus":
+        return torus(int(round(np.sqrt(size))))
+    sub = min(range(10), key=lambda k: abs(10 * 4**k + 2 - size))
+    m = trimesh.creation.icosphere(subdivisions=sub)
+    return np.asarray(m.vertices), np.asarray(m.faces)
+
 
 def timed(fn, *args, **kwargs) -> tuple[float, object]:
     t0 = time.perf_counter()
@@ -26,44 +62,56 @@ def timed(fn, *args, **kwargs) -> tuple[float, object]:
     return time.perf_counter() - t0, out
 
 
-def heat_solves(solver, sources) -> None:
-    for s in sources:
-        solver.compute_distance(int(s))
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--subdivisions", type=int, nargs="+", default=[5])
-    ap.add_argument("--skip-eq14-above", type=int, default=50_000, help="skip the default-preset build above this size")
+    ap.add_argument("--mesh", choices=["icosphere", "torus"], default="icosphere")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[10_000])
+    ap.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
+    ap.add_argument("--sample-rows", type=int, default=1000)
+    ap.add_argument("--max-seconds", type=float, default=900.0)
+    ap.add_argument("--no-per-vertex-heat", action="store_true", help="skip timing one heat solve per vertex")
     args = ap.parse_args()
     import igl
     import potpourri3d as pp3d
     import robust_laplacian
 
-    print("| vertices | method | build | / robust-laplacian | nonzeros |")
-    print("|---|---|---|---|---|")
-    for sub in args.subdivisions:
-        m = trimesh.creation.icosphere(subdivisions=sub)
-        v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    print("| vertices | method | build | / robust-laplacian | vs. one heat solve per vertex | nonzeros |")
+    print("|---|---|---|---|---|---|")
+    for size in args.sizes:
+        v, f = make_mesh(args.mesh, size)
         n = len(v)
-        rows = []
+        out = []
         base, _ = timed(robust_laplacian.mesh_laplacian, v, f)
-        rows.append(("robust-laplacian mesh_laplacian", base, "-"))
-        rows.append(("igl.cotmatrix", timed(igl.cotmatrix, v, f)[0], "-"))
-        solver = pp3d.MeshHeatMethodDistanceSolver(v, f)
-        per = timed(heat_solves, solver, np.linspace(0, n - 1, 50).astype(int))[0] / 50
-        rows.append(("potpourri3d, one heat solve per vertex (extrapolated)", per * n, "-"))
-        configs = [("eq. (14), preset regular", {"preset": "regular"}),
-                   ("eq. (14), preset unstructured (default)", {}),
-                   ("quartic-corrected", {"correction": "quartic"})]
-        for name, kw in configs:
-            if not kw and n > args.skip_eq14_above:
-                rows.append((name + " (skipped)", float("nan"), "-"))
-                continue
+        out.append(("robust-laplacian mesh_laplacian", base, "-"))
+        out.append(("igl.cotmatrix", timed(igl.cotmatrix, v, f)[0], "-"))
+        per_vertex = float("nan")
+        if not args.no_per_vertex_heat:
+            solver = pp3d.MeshHeatMethodDistanceSolver(v, f)
+            sources = np.linspace(0, n - 1, 20).astype(int)
+            t0 = time.perf_counter()
+            for s in sources:
+                solver.compute_distance(int(s))
+            per_vertex = (time.perf_counter() - t0) / len(sources) * n
+            del solver
+            out.append(("potpourri3d, one heat solve per vertex (extrapolated)", per_vertex, "-"))
+        rng = np.random.default_rng(0)
+        for name in args.configs:
+            kw = CONFIGS[name]
+            sample = np.sort(rng.choice(n, min(args.sample_rows, n), replace=False))
+            if len(sample) < n:
+                part_secs, part = timed(LocalizedLBO, v, f, rows=sample, progress=False, **kw)
+                estimate = part_secs * n / len(sample)
+                if estimate > args.max_seconds:
+                    nnz = f"~{part.nnz * n / len(sample):,.0f}"
+                    out.append((f"{name} (extrapolated from {len(sample)} rows)", estimate, nnz))
+                    continue
             secs, op = timed(LocalizedLBO, v, f, progress=False, **kw)
-            rows.append((name, secs, f"{op.nnz:,}"))
-        for name, secs, nnz in rows:
-            print(f"| {n:,} | {name} | {secs:.2f} s | {secs / base:.1f}x | {nnz} |", flush=True)
+            out.append((name, secs, f"{op.nnz:,}"))
+            del op
+        for name, secs, nnz in out:
+            known = name.startswith("heat") and not np.isnan(per_vertex)
+            vs_heat = f"{per_vertex / secs:.0f}x faster" if known else "-"
+            print(f"| {n:,} | {name} | {secs:.2f} s | {secs / base:.1f}x | {vs_heat} | {nnz} |", flush=True)
 
 
 if __name__ == "__main__":

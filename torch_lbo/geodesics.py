@@ -5,7 +5,8 @@
     the `pygeodesic` wrapper of Kirsanov's C++ code), propagated only up to r_x on a local patch
     around each source. This is the backend that reproduces the paper's Table 1 and the default.
 ``"heat"``
-    The heat method (Crane et al. 2013) through potpourri3d. Its distances are a few percent too
+    The heat method (Crane et al. 2013) through potpourri3d, one solve per colour of sources
+    whose balls are far apart (one factorization for the whole build). Its distances are a few percent too
     short near the source at every resolution, so the operator built on them does not converge
     (see docs/geodesics.md); kept for comparison.
 ``"euclidean"``
@@ -30,7 +31,7 @@ from tqdm.auto import tqdm
 from .geometry import unique_edges, vertex_components
 from .memory import release_freed_memory
 
-__all__ = ["BACKENDS", "TruncatedBalls", "default_workers", "truncated_distances"]
+__all__ = ["BACKENDS", "TruncatedBalls", "colour_sources", "default_workers", "truncated_distances"]
 
 log = logging.getLogger(__name__)
 
@@ -72,37 +73,44 @@ class TruncatedBalls:
 # Bytes of chunks copied and dropped between two returns of freed heap memory to the system.
 _TRIM_BYTES = 8 << 20
 
-# A chunk of consecutive balls packed together: (sizes (k,) int64, indices int32, distances float64).
-_Chunk = tuple[np.ndarray, np.ndarray, np.ndarray]
+# The balls of a set of sources packed together: (positions (k,) int64 of the sources in the
+# build's order, sizes (k,) int64, indices int32, distances).
+_Chunk = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
-def _pack_chunk(balls: list[tuple[np.ndarray, np.ndarray]], distance_dtype: type = np.float64) -> _Chunk:
+def _pack_chunk(positions: np.ndarray, balls: list[tuple[np.ndarray, np.ndarray]],
+                distance_dtype: type = np.float64) -> _Chunk:
     sizes = np.array([len(c) for c, _ in balls], dtype=np.int64)
     if not balls:
-        return sizes, np.zeros(0, np.int32), np.zeros(0, distance_dtype)
+        return positions, sizes, np.zeros(0, np.int32), np.zeros(0, distance_dtype)
     indices = np.concatenate([c for c, _ in balls]).astype(np.int32, copy=False)
     distances = np.concatenate([d for _, d in balls]).astype(distance_dtype, copy=False)
-    return sizes, indices, distances
+    return positions, sizes, indices, distances
 
 
-def _pack(chunks: list[_Chunk]) -> TruncatedBalls:
-    """Concatenate chunks into one CSR, freeing each chunk once copied.
+def _pack(chunks: list[_Chunk], n_sources: int) -> TruncatedBalls:
+    """Scatter chunks into one CSR in source order, freeing each chunk once copied.
 
     The output is allocated once at its final size and every chunk is dropped from ``chunks`` as
     soon as it is copied, so the peak is the final arrays plus one chunk, not twice the final.
     """
-    sizes = np.concatenate([c[0] for c in chunks]) if chunks else np.zeros(0, np.int64)
-    indptr = np.zeros(len(sizes) + 1, dtype=np.int64)
+    sizes = np.zeros(n_sources, dtype=np.int64)
+    for pos, size, _, _ in chunks:
+        sizes[pos] = size
+    indptr = np.zeros(n_sources + 1, dtype=np.int64)
     np.cumsum(sizes, out=indptr[1:])
     nnz = int(indptr[-1])
     indices = np.empty(nnz, dtype=np.int32)
-    distances = np.empty(nnz, dtype=chunks[0][2].dtype if chunks else np.float64)
-    at = freed = 0
+    distances = np.empty(nnz, dtype=chunks[0][3].dtype if chunks else np.float64)
+    freed = 0
     for i in range(len(chunks)):
-        _, idx, dist = chunks[i]
-        indices[at : at + len(idx)] = idx
-        distances[at : at + len(idx)] = dist
-        at += len(idx)
+        pos, _, idx, dist = chunks[i]
+        if len(pos) and np.all(np.diff(pos) == 1):  # consecutive rows: one slice
+            lo, hi = indptr[pos[0]], indptr[pos[-1] + 1]
+            indices[lo:hi], distances[lo:hi] = idx, dist
+        else:
+            dest = _csr_gather(indptr, pos)
+            indices[dest], distances[dest] = idx, dist
         freed += idx.nbytes + dist.nbytes
         chunks[i] = idx = dist = None  # type: ignore[call-overload]
         if freed > _TRIM_BYTES:
@@ -173,6 +181,11 @@ def _exact_on_patch(pv: np.ndarray, pf: np.ndarray, source: int, targets: np.nda
     return np.asarray(d, dtype=np.float64)
 
 
+def _max_edge(vertices: np.ndarray, faces: np.ndarray) -> float:
+    e = unique_edges(faces)
+    return float(np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1).max())
+
+
 class _ExactBalls:
     """Exact truncated balls, one local patch per source (see the module docstring)."""
 
@@ -181,12 +194,11 @@ class _ExactBalls:
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, labels: np.ndarray) -> None:
         self.vertices, self.faces, self.labels = vertices, faces, labels
         self.tree = cKDTree(vertices)
-        e = unique_edges(faces)
         # A shortest path of length <= r stays inside the Euclidean ball of radius r around the
         # source: the faces it crosses meet that ball, and all their vertices lie within
         # r + (longest edge). Those faces give the same distances as the whole mesh for every
         # vertex of the ball.
-        self.margin = float(np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1).max())
+        self.margin = _max_edge(vertices, faces)
         # Bounding sphere of every face: a face can only carry a path of length <= r if it meets
         # the Euclidean ball of radius r, i.e. if |centre - x| - radius <= r.
         corners = vertices[faces]
@@ -213,8 +225,70 @@ class _ExactBalls:
         return _keep_sorted(pverts, d, r, s)
 
 
+# Heat-method balls are gathered among the vertices within this many r (plus an edge) in space:
+# heat distances run a few percent short, never 20%.
+_HEAT_REACH = 1.25
+
+
+# Cells per separation in :func:`colour_sources`: the neighbour search is done per cell, once
+# for all the points of the cell.
+_CELLS_PER_SEPARATION = 4
+
+
+def colour_sources(points: np.ndarray, separation: float) -> np.ndarray:
+    """Greedy colouring: two points of one colour are farther apart than ``separation``.
+
+    Points are visited cell by cell (cubic cells of side separation / 4); the candidates of a
+    cell (the points of the cells that can hold a point closer than ``separation``) are gathered
+    once for all its points, and each point takes the smallest colour that no already coloured
+    candidate within ``separation`` has.
+
+    Parameters
+    ----------
+    points : (S, 3) float64
+    separation : float, the distance two points of one colour must exceed
+
+    Returns
+    -------
+    (S,) int64 colour of every point, 0..C-1 (deterministic)
+    """
+    n = len(points)
+    colours = np.full(n, -1, dtype=np.int64)
+    if n == 0:
+        return colours
+    side = separation / _CELLS_PER_SEPARATION
+    cell_of = np.floor((points - points.min(0)) / side).astype(np.int64)
+    cells, point_cell = np.unique(cell_of, axis=0, return_inverse=True)
+    point_cell = point_cell.ravel()
+    members = np.argsort(point_cell, kind="stable")  # points grouped by cell, CSR
+    cell_ptr = np.zeros(len(cells) + 1, dtype=np.int64)
+    np.cumsum(np.bincount(point_cell, minlength=len(cells)), out=cell_ptr[1:])
+    centres = (cells + 0.5) * side
+    # Points of cells whose centres are farther apart than separation + sqrt(3) side are farther
+    # apart than separation.
+    neighbours = cKDTree(centres).query_ball_point(centres, separation + np.sqrt(3.0) * side)
+    taken = np.zeros(n + 1, dtype=bool)  # scratch: colours used by a point's neighbours
+    for c, nb in enumerate(neighbours):
+        cand = members[_csr_gather(cell_ptr, np.asarray(nb, dtype=np.int64))]
+        for i in members[cell_ptr[c] : cell_ptr[c + 1]]:
+            near = cand[colours[cand] >= 0]
+            near = near[np.einsum("ij,ij->i", points[near] - points[i], points[near] - points[i]) <= separation**2]
+            used = colours[near]
+            taken[used] = True
+            colours[i] = int(np.argmin(taken))
+            taken[used] = False
+    return colours
+
+
 class _HeatBalls:
-    """potpourri3d's heat method: one whole-mesh solve per source (factorization reused)."""
+    """potpourri3d's heat method, many sources per solve (one factorization for the whole build).
+
+    Sources are coloured so that two of one colour are more than 2.5 r (plus two edges) apart:
+    their balls are then disjoint and, within each ball, the multi-source distance is the
+    distance to that ball's own source. One ``compute_distance_multisource`` per colour replaces
+    one solve per source; each ball is shifted so that its source is at 0, as a single-source
+    solve is.
+    """
 
     desc = "heat-method geodesics"
 
@@ -222,13 +296,26 @@ class _HeatBalls:
         import potpourri3d as pp3d
 
         self.solver = pp3d.MeshHeatMethodDistanceSolver(vertices, faces)
-        self.labels = labels
-        self.all_idx = np.arange(vertices.shape[0])
+        self.vertices, self.labels = vertices, labels
+        self.tree = cKDTree(vertices)
+        self.margin = _max_edge(vertices, faces)
 
-    def ball(self, s: int, r: float) -> tuple[np.ndarray, np.ndarray]:
-        d = np.asarray(self.solver.compute_distance(int(s)), dtype=np.float64)
-        same = self.labels == self.labels[s]
-        return _keep_sorted(self.all_idx[same], d[same], r, s)
+    def tasks(self, sources: np.ndarray, radii: np.ndarray, workers: int) -> list[np.ndarray]:
+        """One task per colour (positions into ``sources``)."""
+        colours = colour_sources(self.vertices[sources], 2 * _HEAT_REACH * float(radii.max()) + 2 * self.margin)
+        order = np.argsort(colours, kind="stable")
+        bounds = np.flatnonzero(np.diff(colours[order])) + 1
+        log.debug("heat method: %d sources in %d colours", len(sources), len(bounds) + 1)
+        return [t for t in np.split(order, bounds) if len(t)]
+
+    def balls(self, sources: np.ndarray, radii: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        d = np.asarray(self.solver.compute_distance_multisource(sources.tolist()), dtype=np.float64)
+        v, out = self.vertices, []
+        for s, r in zip(sources.tolist(), radii.tolist()):
+            cand = np.asarray(self.tree.query_ball_point(v[s], _HEAT_REACH * r + self.margin), dtype=np.int64)
+            cand = cand[self.labels[cand] == self.labels[s]]
+            out.append(_keep_sorted(cand, d[cand] - d[s], r, s))
+        return out
 
 
 class _EuclideanBalls:
@@ -257,39 +344,59 @@ _PARALLEL_MIN_SOURCES = 400
 _WORKER_BALLS = None
 
 
-def _chunk_balls(sources: list[int], radii: list[float], distance_dtype: type) -> _Chunk:
-    return _pack_chunk([_WORKER_BALLS.ball(s, r) for s, r in zip(sources, radii)], distance_dtype)
+def _contiguous_tasks(n: int, workers: int) -> list[np.ndarray]:
+    # Many tasks per worker keep every worker busy to the end; the cap bounds one chunk's memory.
+    size = max(16, min(1024, n // (workers * 16))) if workers > 1 else 256
+    return [np.arange(a, min(a + size, n), dtype=np.int64) for a in range(0, n, size)]
+
+
+def _task_balls(builder, positions: np.ndarray, src: np.ndarray, rad: np.ndarray,
+                distance_dtype: type, bar=None) -> _Chunk:
+    """The balls of the sources ``src`` (at ``positions`` in the build): per source through
+    ``ball``, or by the builder's own batched ``balls`` (the heat backend solves a whole colour of
+    sources at once)."""
+    if hasattr(builder, "balls"):
+        balls = builder.balls(src, rad)
+        if bar is not None:
+            bar.update(len(src))
+    else:
+        balls = []
+        for s, r in zip(src.tolist(), rad.tolist()):
+            balls.append(builder.ball(s, r))
+            if bar is not None:
+                bar.update(1)
+    return _pack_chunk(positions, balls, distance_dtype)
+
+
+def _worker_task(positions: np.ndarray, src: np.ndarray, rad: np.ndarray, distance_dtype: type) -> _Chunk:
+    return _task_balls(_WORKER_BALLS, positions, src, rad, distance_dtype)
 
 
 def _all_balls(builder, sources: np.ndarray, radii: np.ndarray, workers: int, progress: bool | None,
                distance_dtype: type) -> TruncatedBalls:
     """The balls of every source, in source order, sequentially or over forked worker processes.
 
-    Each ball is computed by the same code from the same inputs whatever the split, so the result
-    is bitwise identical for any number of workers. Balls travel and wait packed per chunk of
-    sources (12 bytes per entry), never as per-row arrays.
+    The work is split into tasks (consecutive sources, or the builder's own groups); each ball
+    is computed by the same code from the same inputs whatever the split, so the result is
+    bitwise identical for any number of workers. Balls travel and wait packed per task
+    (12 bytes per entry), never as per-row arrays.
     """
     global _WORKER_BALLS
-    src, rad = sources.tolist(), radii.tolist()
-    n = len(src)
+    n = len(sources)
     parallel = workers > 1 and n >= _PARALLEL_MIN_SOURCES and "fork" in mp.get_all_start_methods()
-    # Many chunks per worker keep both busy to the end; the cap bounds one chunk's memory.
-    size = max(16, min(1024, n // (workers * 16))) if parallel else 256
-    starts = list(range(0, n, size))
-    chunks: list = [None] * len(starts)
+    plan = getattr(builder, "tasks", None)
+    tasks = plan(sources, radii, workers if parallel else 1) if plan else _contiguous_tasks(n, workers if parallel else 1)
+    chunks: list = [None] * len(tasks)
     with _progress(n, builder.desc, progress) as bar:
         if not parallel:
-            for k, a in enumerate(starts):
-                balls = []
-                for s, r in zip(src[a : a + size], rad[a : a + size]):
-                    balls.append(builder.ball(s, r))
-                    bar.update(1)
-                chunks[k] = _pack_chunk(balls, distance_dtype)
-            return _pack(chunks)
+            for k, pos in enumerate(tasks):
+                chunks[k] = _task_balls(builder, pos, sources[pos], radii[pos], distance_dtype, bar)
+            return _pack(chunks, n)
         _WORKER_BALLS = builder
         pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"))
         try:
-            futures = {pool.submit(_chunk_balls, src[a : a + size], rad[a : a + size], distance_dtype): k for k, a in enumerate(starts)}
+            futures = {pool.submit(_worker_task, pos, sources[pos], radii[pos], distance_dtype): k
+                       for k, pos in enumerate(tasks)}
             for fut in as_completed(futures):
                 chunk = fut.result()
                 chunks[futures.pop(fut)] = chunk
@@ -301,7 +408,7 @@ def _all_balls(builder, sources: np.ndarray, radii: np.ndarray, workers: int, pr
         finally:
             _WORKER_BALLS = None
         pool.shutdown(wait=True)
-    return _pack(chunks)
+    return _pack(chunks, n)
 
 
 def default_workers() -> int:
@@ -354,5 +461,5 @@ def truncated_distances(
     labels = vertex_components(vertices.shape[0], faces)
     log.debug("truncated distances: %d sources, backend %s, %d workers", len(sources), method, workers)
     builder = _IMPLEMENTATIONS[method](vertices, faces, labels)
-    radii = np.asarray(radii, dtype=np.float64)
-    return _all_balls(builder, np.asarray(sources), radii, workers, progress, np.dtype(distance_dtype).type)
+    sources, radii = np.asarray(sources, dtype=np.int64), np.asarray(radii, dtype=np.float64)
+    return _all_balls(builder, sources, radii, workers, progress, np.dtype(distance_dtype).type)
