@@ -50,7 +50,7 @@ def torus(n: int, major: float = 1.0, minor: float = 0.4) -> tuple[np.ndarray, n
 
 def make_mesh(kind: str, size: int) -> tuple[np.ndarray, np.ndarray]:
     if kind == "torus":
-        return torus(int(round(np.sqrt(size))))
+        return torus(round(float(np.sqrt(size))))
     sub = min(range(10), key=lambda k: abs(10 * 4**k + 2 - size))
     m = trimesh.creation.icosphere(subdivisions=sub)
     return np.asarray(m.vertices), np.asarray(m.faces)
