@@ -8,9 +8,11 @@ Meshes: an icosphere of radius 1 (the subdivision level whose vertex count is cl
 size: 10,242 / 40,962 / 163,842 / 655,362) or a torus lattice (R = 1, r = 0.4, n x n vertices
 with n = round(sqrt(size))). For each mesh: robust-laplacian's `mesh_laplacian` and libigl's
 `cotmatrix` (the baselines), one potpourri3d heat-method solve per vertex (timed on 20 sources
-and extrapolated), and our builds (every row, all cores). A configuration whose estimated time
-(from a build of ``--sample-rows`` random rows with ``rows=``) exceeds ``--max-seconds`` is
-reported as that extrapolation, marked "(extrapolated)", instead of being built. Ratios are
+and extrapolated), and our builds (every row, all cores). For the exact and Euclidean backends,
+whose cost is per row, two builds of ``--sample-rows`` and 3x as many random rows (``rows=``)
+give the fixed cost and the cost per row; a configuration whose estimate exceeds
+``--max-seconds`` is reported as that estimate, marked "(estimated)", instead of being built.
+Heat builds are always run: their cost is per colour, not per row. Ratios are
 against robust-laplacian measured in the same run, and for the heat backend also against one
 potpourri3d solve per vertex.
 """
@@ -97,13 +99,15 @@ def main() -> None:
         rng = np.random.default_rng(0)
         for name in args.configs:
             kw = CONFIGS[name]
-            sample = np.sort(rng.choice(n, min(args.sample_rows, n), replace=False))
-            if len(sample) < n:
-                part_secs, part = timed(LocalizedLBO, v, f, rows=sample, progress=False, **kw)
-                estimate = part_secs * n / len(sample)
+            if kw["geodesic"] != "heat" and 3 * args.sample_rows < n:
+                small, large = (np.sort(rng.choice(n, k, replace=False)) for k in (args.sample_rows, 3 * args.sample_rows))
+                t_small = timed(LocalizedLBO, v, f, rows=small, progress=False, **kw)[0]
+                t_large, part = timed(LocalizedLBO, v, f, rows=large, progress=False, **kw)
+                per_row = max(t_large - t_small, 0.0) / (len(large) - len(small))
+                estimate = t_large + per_row * (n - len(large))
                 if estimate > args.max_seconds:
-                    nnz = f"~{part.nnz * n / len(sample):,.0f}"
-                    out.append((f"{name} (extrapolated from {len(sample)} rows)", estimate, nnz))
+                    nnz = f"~{part.nnz * n / len(large):,.0f}"
+                    out.append((f"{name} (estimated: {per_row * 1e3:.2f} ms per row)", estimate, nnz))
                     continue
             secs, op = timed(LocalizedLBO, v, f, progress=False, **kw)
             out.append((name, secs, f"{op.nnz:,}"))

@@ -1,14 +1,17 @@
 """Peak build memory against the operator's memory at rest, one build per fresh process.
 
-    python benchmarks/bench_memory.py [--subdivisions 6] [--geodesic euclidean exact] [--preset unstructured]
-                                      [--variant plain symmetric quartic]
+    python benchmarks/bench_memory.py [--mesh icosphere|torus] [--sizes 40000] [--geodesic euclidean exact]
+        [--preset unstructured] [--variant plain symmetric quartic] [--workers 1]
 
-For each configuration a child process builds one operator (every row, ``workers=1`` so that all
-the work is in the process measured) on an icosphere of radius 1 and reports:
+For each configuration a child process builds one operator (every row; ``--workers 1`` by
+default so that all the work is in the process measured) on the meshes of bench_build.py and
+reports:
 
 - at rest: bytes of the stored buffers (CSR indices, values, t, r, mass, ...) per stored entry;
 - peak: the rise of the process's peak resident memory (VmHWM, reset just before the build)
-  over its resident memory just before, per stored entry, and its ratio to the at-rest bytes.
+  over its resident memory just before, per stored entry, and its ratio to the at-rest bytes;
+- with workers > 1, also the largest peak resident memory of a worker process (forked: most of
+  it is pages shared with the parent).
 
 The mesh, the KD-tree and the per-mesh arrays of the geodesic backend are O(V) and count in the
 peak: choose meshes where nnz dominates (mean ball >> 10 vertices) to read the per-entry cost.
@@ -20,11 +23,14 @@ import argparse
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 CHILD = r"""
-import json, sys
+import json, resource, sys
 import numpy as np, torch, trimesh
 from torch_lbo import LocalizedLBO
+sys.path.insert(0, sys.argv[7])
+from bench_build import make_mesh
 
 def rss(field):
     with open("/proc/self/status") as fh:
@@ -32,16 +38,16 @@ def rss(field):
             if line.startswith(field + ":"):
                 return int(line.split()[1]) * 1024
 
-sub, geodesic, preset, dtype = int(sys.argv[1]), sys.argv[2], sys.argv[3], getattr(torch, sys.argv[4])
-extra = json.loads(sys.argv[5])
-m = trimesh.creation.icosphere(subdivisions=sub)
-v, f = np.asarray(m.vertices), np.asarray(m.faces)
+kind, size = sys.argv[1].split(":")
+geodesic, preset, dtype = sys.argv[2], sys.argv[3], getattr(torch, sys.argv[4])
+extra, workers = json.loads(sys.argv[5]), int(sys.argv[6])
+v, f = make_mesh(kind, int(size))
 small = trimesh.creation.icosphere(subdivisions=1)
 LocalizedLBO(small.vertices, small.faces, geodesic=geodesic, progress=False)  # imports, lazy module state
 with open("/proc/self/clear_refs", "w") as fh:
     fh.write("5")  # reset VmHWM to the current RSS
 before = rss("VmRSS")
-op = LocalizedLBO(v, f, geodesic=geodesic, preset=preset, dtype=dtype, workers=1, progress=False, **extra)
+op = LocalizedLBO(v, f, geodesic=geodesic, preset=preset, dtype=dtype, workers=workers, progress=False, **extra)
 peak = rss("VmHWM") - before
 def nbytes(b):
     if b.layout == torch.sparse_coo:  # numel() of a sparse tensor is its dense size
@@ -49,8 +55,9 @@ def nbytes(b):
     return b.numel() * b.element_size()
 
 at_rest = sum(nbytes(b) for b in op.buffers())
+child = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
 print(json.dumps({"vertices": len(v), "nnz": op.nnz, "peak": peak, "at_rest": at_rest,
-                  "seconds": op.build_seconds}))
+                  "seconds": op.build_seconds, "worker_peak": child}))
 """
 
 
@@ -59,25 +66,30 @@ VARIANTS = {"plain": {}, "symmetric": {"symmetric": True}, "quartic": {"correcti
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--subdivisions", type=int, nargs="+", default=[6])
+    ap.add_argument("--mesh", choices=["icosphere", "torus"], default="icosphere")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[40_000])
+    ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--geodesic", nargs="+", default=["euclidean"])
     ap.add_argument("--preset", nargs="+", default=["unstructured"])
     ap.add_argument("--dtype", nargs="+", default=["float64", "float32"])
     ap.add_argument("--variant", nargs="+", default=["plain"], choices=list(VARIANTS))
     args = ap.parse_args()
-    print("| vertices | variant | geodesic | preset | dtype | nonzeros | at rest B/entry | peak B/entry | peak / at rest | build s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for sub in args.subdivisions:
+    print("| vertices | variant | geodesic | preset | dtype | nonzeros | at rest B/entry | peak B/entry "
+          "| peak / at rest | peak GiB | worker peak GiB | build s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    here = str(Path(__file__).resolve().parent)
+    for size in args.sizes:
         for geodesic in args.geodesic:
             for preset in args.preset:
                 for dtype, variant in [(d, x) for x in args.variant for d in args.dtype]:
-                    cmd = [sys.executable, "-c", CHILD, str(sub), geodesic, preset, dtype, json.dumps(VARIANTS[variant])]
+                    cmd = [sys.executable, "-c", CHILD, f"{args.mesh}:{size}", geodesic, preset, dtype,
+                           json.dumps(VARIANTS[variant]), str(args.workers), here]
                     out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
                     r = json.loads(out.strip().splitlines()[-1])
                     nnz = r["nnz"]
                     print(f"| {r['vertices']:,} | {variant} | {geodesic} | {preset} | {dtype} | {nnz:,} | "
                           f"{r['at_rest'] / nnz:.1f} | {r['peak'] / nnz:.1f} | {r['peak'] / r['at_rest']:.2f} | "
-                          f"{r['seconds']:.1f} |", flush=True)
+                          f"{r['peak'] / 2**30:.2f} | {r['worker_peak'] / 2**30:.2f} | {r['seconds']:.1f} |", flush=True)
 
 
 if __name__ == "__main__":

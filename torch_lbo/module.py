@@ -325,16 +325,16 @@ class LocalizedLBO(SparseOperator):
         self._ball_sizes = balls.sizes
         self.register_buffer("reaches_boundary", torch.from_numpy(_reaches_boundary(balls, f, n)))
         if symmetric:
-            w_rows, w_cols, w_vals, mass = symmetric_assemble(balls, params, v, f)
+            indptr, cols, w_vals, mass = symmetric_assemble(balls, params, v, f)
             del balls
-            w_index = torch.from_numpy(np.stack([w_rows, w_cols]))
-            w_matrix = torch.sparse_coo_tensor(w_index, torch.from_numpy(w_vals), shape, is_coalesced=True,
-                                               check_invariants=False)
-            self.register_buffer("W", w_matrix.to(dtype))
+            w_rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(indptr))
+            w_index = torch.stack([torch.from_numpy(w_rows), torch.from_numpy(cols.astype(np.int64))])
+            w_matrix = torch.sparse_coo_tensor(w_index, torch.from_numpy(w_vals).to(dtype), shape,
+                                               is_coalesced=True, check_invariants=False)
+            self.register_buffer("W", w_matrix)
             self.register_buffer("M", torch.from_numpy(mass).to(dtype))
-            indptr = np.zeros(n + 1, dtype=np.int64)
-            np.cumsum(np.bincount(w_rows, minlength=n), out=indptr[1:])
-            cols, vals = w_cols, w_vals / mass[w_rows]
+            vals = w_vals / mass[w_rows]
+            del w_rows, w_index
         else:
             if correction is not None:
                 vals, level = corrected_assemble(balls, params, v, f, correction)

@@ -283,7 +283,7 @@ def symmetric_assemble(
 
     Returns
     -------
-    rows, cols : (nnz,) int64, COO indices of W (coalesced, row-major)
+    indptr : (V+1,) int64 and cols : (nnz,) int32, the CSR pattern of W (columns sorted per row)
     values : (nnz,) float64, entries of W
     mass : (V,) float64, the diagonal of M
     """
@@ -291,26 +291,36 @@ def symmetric_assemble(
 
     n = vertices.shape[0]
     mass = one_ring_areas(vertices, faces) / 3.0
-    i = params.rows[np.repeat(np.arange(len(params.rows)), balls.sizes)]
-    j, d = balls.indices, balls.distances
-    off = i != j
-    i, j, d = i[off], j[off], d[off]
-    both_i, both_j = np.concatenate([i, j]), np.concatenate([j, i])
-    dist_sum = sp.csr_matrix((np.concatenate([d, d]), (both_i, both_j)), shape=(n, n))
-    count = sp.csr_matrix((np.ones(2 * len(d)), (both_i, both_j)), shape=(n, n))
-    dist_sum.sort_indices()
-    count.sort_indices()  # same pattern as dist_sum: built from the same (row, col) pairs
-    rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(dist_sum.indptr))
-    cols = dist_sum.indices.astype(np.int64)
-    dist = dist_sum.data / count.data
-    txp = np.sqrt(params.t[rows] * params.t[cols])
-    w = mass[rows] * mass[cols] * np.exp(-(dist**2) / (4.0 * txp)) / (4.0 * math.pi * txp**2)
-    diag = -np.bincount(rows, weights=w, minlength=n)
-    # interleave the diagonal into the row-major order
-    all_rows = np.concatenate([rows, np.arange(n)])
-    all_cols = np.concatenate([cols, np.arange(n)])
-    order = np.lexsort((all_cols, all_rows))
-    return all_rows[order], all_cols[order], np.concatenate([w, diag])[order], mass
+    # B holds d + c (c = the largest radius: never 0, so that scipy's sum, which drops zeros,
+    # keeps every entry of the union; and on the scale of d, so that subtracting it back loses
+    # nothing that matters) and ones; B + B.T and ones + ones.T then share the union's pattern,
+    # with d1 + d2 + 2c and 2 where both rows have the pair, d + c and 1 where one has it.
+    shift = float(params.r.max())
+    shifted = sp.csr_matrix((balls.distances + shift, balls.indices, balls.indptr), shape=(n, n))
+    ones = sp.csr_matrix((np.ones(len(balls.indices)), balls.indices, balls.indptr), shape=(n, n))
+    total = (shifted + shifted.T.tocsr()).tocsr()
+    del shifted
+    count = (ones + ones.T.tocsr()).tocsr()
+    del ones
+    total.sort_indices()
+    count.sort_indices()
+    indptr, cols = total.indptr.astype(np.int64), total.indices
+    values = total.data  # overwritten block by block: distances, then weights
+    np.divide(values, count.data, out=values)
+    values -= shift
+    del count
+    for a, b in _row_blocks(indptr, _ASSEMBLY_ENTRIES):
+        lo, hi = int(indptr[a]), int(indptr[b])
+        local_row = np.repeat(np.arange(b - a), np.diff(indptr[a : b + 1]))
+        x = a + local_row
+        p = cols[lo:hi]
+        txp = np.sqrt(params.t[x] * params.t[p])
+        w = mass[x] * mass[p] * np.exp(-(values[lo:hi] ** 2) / (4.0 * txp)) / (4.0 * math.pi * txp**2)
+        diag = p == x
+        w[diag] = 0.0
+        w[diag] = -np.bincount(local_row, weights=w, minlength=b - a)[local_row[diag]]
+        values[lo:hi] = w
+    return indptr, cols, values, mass
 
 
 def corrected_assemble(
