@@ -47,7 +47,9 @@ LocalizedLBO(small.vertices, small.faces, geodesic=geodesic, progress=False)  # 
 with open("/proc/self/clear_refs", "w") as fh:
     fh.write("5")  # reset VmHWM to the current RSS
 before = rss("VmRSS")
-op = LocalizedLBO(v, f, geodesic=geodesic, preset=preset, dtype=dtype, workers=workers, progress=False, **extra)
+# the guard is what the figures calibrate: do not let it refuse the measurement
+op = LocalizedLBO(v, f, geodesic=geodesic, preset=preset, dtype=dtype, workers=workers, progress=False,
+                  max_memory=float("inf"), **extra)
 peak = rss("VmHWM") - before
 def nbytes(b):
     if b.layout == torch.sparse_coo:  # numel() of a sparse tensor is its dense size

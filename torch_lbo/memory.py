@@ -24,10 +24,10 @@ __all__ = [
 ]
 
 #: Peak bytes per stored entry during a build, by variant, with some room over the peaks measured
-#: by ``benchmarks/bench_memory.py`` on a 40,962-vertex sphere (56M entries, float64): eq. (14)
-#: 13.7 (streamed into its CSR, 12 at rest), symmetric 207 (the union of the balls goes through
-#: scipy COO->CSR conversions), quartic-corrected 131 (per-row moment systems).
-BYTES_PER_ENTRY = {"plain": 16, "symmetric": 220, "corrected": 140}
+#: by ``benchmarks/bench_memory.py`` on a 40,962-vertex sphere (float64): eq. (14) 13.4 (streamed
+#: into its CSR, 12 at rest), symmetric 56-61 (W as COO plus the CSR of M^-1 W; applied to the
+#: estimate's bound of twice the rows' entries), quartic-corrected 19.2 (blocks of rows).
+BYTES_PER_ENTRY = {"plain": 16, "symmetric": 64, "corrected": 24}
 
 # Rows sampled for the estimate: enough for a few percent accuracy on the mean ball size.
 _SAMPLE_ROWS = 256

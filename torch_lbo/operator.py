@@ -208,6 +208,8 @@ def resolve_parameters(
 
 # Entries per block of the assembly: its temporaries (~60 bytes per entry) stay near 60 MB.
 _ASSEMBLY_ENTRIES = 1 << 20
+# The same for the moment correction, whose temporaries are several hundred bytes per entry.
+_CORRECTION_ENTRIES = 1 << 16
 
 
 def _row_blocks(indptr: np.ndarray, entries: int) -> list[tuple[int, int]]:
@@ -340,17 +342,23 @@ def corrected_assemble(
     from .correction import correct_weights
     from .geometry import vertex_normals
 
-    w = assemble(balls, params, vertices, faces)
-    row_index = balls.row_index()
-    x = params.rows[row_index]
-    off = balls.indices != x
-    off_rows = row_index[off]
-    ptr = np.zeros(len(params.rows) + 1, dtype=np.int64)
-    np.cumsum(np.bincount(off_rows, minlength=len(params.rows)), out=ptr[1:])
-    rel = vertices[balls.indices[off]] - vertices[x[off]]
-    normals = vertex_normals(vertices, faces)[params.rows]
-    w_off, level = correct_weights(rel, w[off], ptr, normals, kind)
-    values = np.empty_like(w)
-    values[off] = w_off
-    values[~off] = -np.bincount(off_rows, weights=w_off, minlength=len(params.rows))[row_index[~off]]
-    return values, level
+    # in place over the distances, then corrected block by block: the temporaries (tangent
+    # coordinates, moment systems) of one block of rows at a time, not of the whole operator
+    w = assemble(balls, params, vertices, faces, overwrite=True)
+    normals = vertex_normals(vertices, faces)
+    level = np.empty(len(params.rows), dtype=np.int8)
+    for a, b in _row_blocks(balls.indptr, _CORRECTION_ENTRIES):
+        lo, hi = int(balls.indptr[a]), int(balls.indptr[b])
+        local_row = np.repeat(np.arange(b - a), np.diff(balls.indptr[a : b + 1]))
+        x = params.rows[a:b][local_row]
+        cols = balls.indices[lo:hi]
+        off = cols != x
+        off_rows = local_row[off]
+        ptr = np.zeros(b - a + 1, dtype=np.int64)
+        np.cumsum(np.bincount(off_rows, minlength=b - a), out=ptr[1:])
+        rel = vertices[cols[off]] - vertices[x[off]]
+        block = w[lo:hi]
+        w_off, level[a:b] = correct_weights(rel, block[off], ptr, normals[params.rows[a:b]], kind)
+        block[off] = w_off
+        block[~off] = -np.bincount(off_rows, weights=w_off, minlength=b - a)[local_row[~off]]
+    return w, level
