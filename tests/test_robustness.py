@@ -94,7 +94,6 @@ from torch_lbo import LocalizedLBO
 operator._ASSEMBLY_ENTRIES = 1 << 16  # small blocks: the O(nnz) arrays are what is measured
 m = trimesh.creation.icosphere(subdivisions=5)
 v, f = np.asarray(m.vertices), np.asarray(m.faces)
-
 small = trimesh.creation.icosphere(subdivisions=1)
 LocalizedLBO(small.vertices, small.faces, geodesic="euclidean", progress=False)
 def rss(field):

@@ -212,16 +212,20 @@ _ASSEMBLY_ENTRIES = 1 << 20
 _CORRECTION_ENTRIES = 1 << 16
 
 
-def _row_blocks(indptr: np.ndarray, entries: int) -> list[tuple[int, int]]:
-    """Consecutive row ranges [a, b) of about ``entries`` entries each (at least one row)."""
+def _row_blocks(indptr: np.ndarray, entries: int):
+    """Consecutive row blocks of about ``entries`` entries each (at least one row).
+
+    Yields ``(a, b, lo, hi, local_row)``: rows [a, b), their entries [lo, hi), and each entry's
+    row within the block (hi - lo,) int64.
+    """
     n_rows = len(indptr) - 1
-    blocks, a = [], 0
+    a = 0
     while a < n_rows:
         b = int(np.searchsorted(indptr, indptr[a] + entries, side="right")) - 1
         b = min(max(b, a + 1), n_rows)
-        blocks.append((a, b))
+        local_row = np.repeat(np.arange(b - a), np.diff(indptr[a : b + 1]))
+        yield a, b, int(indptr[a]), int(indptr[b]), local_row
         a = b
-    return blocks
 
 
 def assemble(
@@ -246,10 +250,7 @@ def assemble(
     """
     mass = one_ring_areas(vertices, faces) / 3.0
     out = balls.distances if overwrite else np.empty_like(balls.distances)
-    for a, b in _row_blocks(balls.indptr, _ASSEMBLY_ENTRIES):
-        lo, hi = int(balls.indptr[a]), int(balls.indptr[b])
-        sizes = np.diff(balls.indptr[a : b + 1])
-        local_row = np.repeat(np.arange(b - a), sizes)
+    for a, b, lo, hi, local_row in _row_blocks(balls.indptr, _ASSEMBLY_ENTRIES):
         x = params.rows[a:b]
         tx = params.t[x][local_row]
         cols = balls.indices[lo:hi]
@@ -311,9 +312,7 @@ def symmetric_assemble(
     np.divide(values, count.data, out=values)
     values -= shift
     del count
-    for a, b in _row_blocks(indptr, _ASSEMBLY_ENTRIES):
-        lo, hi = int(indptr[a]), int(indptr[b])
-        local_row = np.repeat(np.arange(b - a), np.diff(indptr[a : b + 1]))
+    for a, b, lo, hi, local_row in _row_blocks(indptr, _ASSEMBLY_ENTRIES):
         x = a + local_row
         p = cols[lo:hi]
         txp = np.sqrt(params.t[x] * params.t[p])
@@ -347,9 +346,7 @@ def corrected_assemble(
     w = assemble(balls, params, vertices, faces, overwrite=True)
     normals = vertex_normals(vertices, faces)
     level = np.empty(len(params.rows), dtype=np.int8)
-    for a, b in _row_blocks(balls.indptr, _CORRECTION_ENTRIES):
-        lo, hi = int(balls.indptr[a]), int(balls.indptr[b])
-        local_row = np.repeat(np.arange(b - a), np.diff(balls.indptr[a : b + 1]))
+    for a, b, lo, hi, local_row in _row_blocks(balls.indptr, _CORRECTION_ENTRIES):
         x = params.rows[a:b][local_row]
         cols = balls.indices[lo:hi]
         off = cols != x
