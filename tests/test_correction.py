@@ -45,12 +45,13 @@ def test_exact_in_its_own_frame_on_a_curved_surface():
     v = graph_vertices(SURFACES["F6"], uv * 0.3)
     rows = np.flatnonzero((np.abs(uv) < 0.4).all(1))[::7]
     from torch_lbo.geodesics import truncated_distances
-    from torch_lbo.geometry import vertex_normals
-    from torch_lbo.operator import assemble, resolve_parameters
+    from torch_lbo.assembly import assemble
+    from torch_lbo.geometry import one_ring_areas, vertex_normals
+    from torch_lbo.parameters import resolve_parameters
 
     p = resolve_parameters(v, faces, rows, preset="regular", scale=1.0, law_factor=0.5, radius_in_sqrt_t=6.0)
     balls = truncated_distances(v, faces, rows, p.r)
-    w = assemble(balls, p, v, faces)
+    w = assemble(balls, p, one_ring_areas(v, faces) / 3.0)
     row_index = balls.row_index()
     x = rows[row_index]
     off = balls.indices != x

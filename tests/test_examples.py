@@ -31,3 +31,15 @@ def test_smoothing_fit_quick(tmp_path):
     results = load("smoothing_fit").main(["--quick", "--out", str(tmp_path / "fit.png")])
     assert min(results.values()) < 0.7 * results[0.0]
     assert (tmp_path / "fit.png").exists()
+
+
+def test_cache_timing_quick(capsys):
+    speedup = load("cache_timing").main(["--quick"])
+    assert speedup > 1.0  # a load is cheaper than a build
+    assert "cache hit" in capsys.readouterr().out
+
+
+def test_every_user_example_accepts_quick():
+    """Examples are what users copy: each one has a --quick mode (measurement scripts live in scripts/)."""
+    for path in sorted(EXAMPLES.glob("*.py")):
+        assert "--quick" in path.read_text(), f"{path.name} has no --quick mode"

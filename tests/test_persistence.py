@@ -8,7 +8,8 @@ import torch
 import trimesh
 
 from torch_lbo import LocalizedLBO
-from torch_lbo.persistence import cache_key, cached_operator
+from torch_lbo.cache import cached_operator
+from torch_lbo.persistence import cache_key
 
 
 @pytest.fixture(scope="module")

@@ -89,9 +89,9 @@ def test_memory_guard_refuses_before_the_work():
 
 _PEAK_CHILD = """
 import sys, numpy as np, torch, trimesh
-import torch_lbo.operator as operator
+import torch_lbo.assembly as assembly
 from torch_lbo import LocalizedLBO
-operator._ASSEMBLY_ENTRIES = 1 << 16  # small blocks: the O(nnz) arrays are what is measured
+assembly._ASSEMBLY_ENTRIES = 1 << 16  # small blocks: the O(nnz) arrays are what is measured
 m = trimesh.creation.icosphere(subdivisions=5)
 v, f = np.asarray(m.vertices), np.asarray(m.faces)
 small = trimesh.creation.icosphere(subdivisions=1)

@@ -9,7 +9,7 @@ from ._version import __version__
 from .curvature import mean_curvature, mean_curvature_normal
 from .mesh_io import LoadedMesh, load_mesh
 from .module import LocalizedLBO, localized_lbo
-from .operator import PRESETS
+from .parameters import PRESETS
 
 __all__ = [
     "PRESETS",

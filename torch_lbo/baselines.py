@@ -19,10 +19,16 @@ from typing import Any
 import numpy as np
 import torch
 
-from .mesh_checks import check_mesh, check_rows
-from .module import LocalizedLBO, SparseOperator
+from scipy.spatial import Delaunay, QhullError, cKDTree
 
-__all__ = ["CotanLaplacian", "MeshLaplacian", "cotan_weights", "mixed_voronoi_areas"]
+from .kernel import close_rows, heat_kernel
+from .mesh_checks import check_mesh, check_rows
+from .module import LocalizedLBO
+from .parameters import resolve_parameters
+from .progress import progress_bar
+from .storage import SparseOperator
+
+__all__ = ["CotanLaplacian", "MeshLaplacian", "PCDLaplacian", "cotan_weights", "mixed_voronoi_areas"]
 
 
 def _corner_cotangents(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -137,11 +143,6 @@ class PCDLaplacian(SparseOperator):
     """
 
     def __init__(self, vertices: Any, faces: Any, *, rows: Any = None, progress: bool | None = None, **options: Any):
-        from scipy.spatial import Delaunay, QhullError, cKDTree
-
-        from .geodesics import _progress
-        from .operator import resolve_parameters
-
         super().__init__()
         v, f = check_mesh(vertices, faces)
         n = v.shape[0]
@@ -150,7 +151,7 @@ class PCDLaplacian(SparseOperator):
         params = resolve_parameters(v, f, row_idx, **options)
         tree = cKDTree(v)
         out_rows, out_cols, out_vals = [], [], []
-        with _progress(len(row_idx), "PCD Laplacian", progress) as bar:
+        with progress_bar(len(row_idx), "PCD Laplacian", progress) as bar:
             for i, (x, r) in enumerate(zip(row_idx.tolist(), params.r.tolist())):
                 t = params.t[x]
                 nb = np.asarray(tree.query_ball_point(v[x], r), dtype=np.int64)
@@ -167,9 +168,7 @@ class PCDLaplacian(SparseOperator):
                     mu = np.bincount(tri.ravel(), weights=np.repeat(area / 3, 3), minlength=len(nb))
                 except QhullError:  # fewer than 3 points, or all collinear: an empty row
                     pass
-                w = mu * k / (4 * np.pi * t**2)
-                w[nb == x] = 0.0
-                w[nb == x] = -w.sum()
+                w = close_rows(heat_kernel(np.sqrt((rel**2).sum(1)), t, mu), np.zeros(len(nb), np.int64), nb == x, 1)
                 out_rows.append(np.full(len(nb), i, dtype=np.int64))
                 out_cols.append(nb)
                 out_vals.append(w)

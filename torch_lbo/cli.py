@@ -54,44 +54,8 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
-TABLE_TITLES = {
-    1: "Table 1: regular meshes of [-3,3]^2, spacing 0.1/2^(k-1), 121 points",
-    2: "Table 2: unstructured meshes (Delaunay of a jittered point set, 1-to-4 refined), all vertices in [-1,1]^2",
-}
-
-
-def format_table(table: int, errors: dict, levels: list[int], methods: list[str], points: str = "all") -> str:
-    """Markdown: ours / paper (ratio) per cell; '=' marks equality at the paper's printed digits."""
-    from .experiments import METHODS, PAPER_TABLES, SURFACES
-
-    paper = PAPER_TABLES[table]
-    where = " (at the vertices of mesh 1 only)" if table == 2 and points == "mesh1" else ""
-    lines = [
-        f"{TABLE_TITLES[table]}{where}; metric max | |Lx|/2 - |H| |",
-        "",
-        "| surface | method | " + " | ".join(f"mesh {k}: ours / paper (ratio)" for k in levels) + " |",
-        "|" + "---|" * (2 + len(levels)),
-    ]
-    for s in SURFACES:
-        for m in methods:
-            if (s, m) not in errors:
-                continue
-            cells = []
-            for k in levels:
-                ours = errors[(s, m)][k]
-                if m not in paper[s]:  # a method of ours that the paper does not have
-                    cells.append(f"{ours:.6g} / - (-)")
-                    continue
-                theirs = paper[s][m][k - 1]
-                same = "=" if f"{ours:.6f}" == f"{theirs:.6f}" else f"{ours / theirs:.3f}"
-                cells.append(f"{ours:.6g} / {theirs:.6f} ({same})")
-            lines.append(f"| {s} | {m} | " + " | ".join(cells) + " |")
-    lines += ["", "Methods:"] + [f"- {m}: {METHODS[m]}" for m in methods]
-    return "\n".join(lines)
-
-
 def _paper_tables(args: argparse.Namespace) -> int:
-    from .experiments import PAPER_TABLES, SURFACES, paper_table_errors
+    from .experiments import PAPER_TABLES, SURFACES, format_table, paper_table_errors
 
     tables = [args.table] if args.table else [1, 2]
     for table in tables:
@@ -130,7 +94,7 @@ def _paper_tables(args: argparse.Namespace) -> int:
 
 def _fit_parameters(args: argparse.Namespace) -> int:
     from .experiments import fit_time_law, paper_t_grid
-    from .operator import PRESETS
+    from .parameters import PRESETS
 
     grid = paper_t_grid() if args.grid == "paper" else None
     for mesh_type in args.mesh_types:

@@ -1,6 +1,6 @@
 """Precompute operators for a dataset of meshes, on any ``concurrent.futures.Executor``.
 
-Every mesh goes through :func:`torch_lbo.persistence.cached_operator`, so the work is resumable
+Every mesh goes through :func:`torch_lbo.cache.cached_operator`, so the work is resumable
 (an interrupted run keeps every file it finished; a rerun only builds what is missing) and a
 finished dataset costs one hash and one load per mesh. The default executor is a process pool;
 a Dask ``distributed.Client.get_executor()`` or Ray's ``ray.util.ActorPool``-backed executors
@@ -15,7 +15,9 @@ from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
-from tqdm.auto import tqdm
+from .cache import cache_path, cached_operator
+from .mesh_io import load_mesh
+from .progress import progress_bar
 
 __all__ = ["mesh_files", "precompute_operators"]
 
@@ -30,15 +32,12 @@ def mesh_files(directory: str | Path) -> list[Path]:
 
 
 def _one(item: Any, cache_dir: str, options: dict[str, Any]) -> str:
-    from .mesh_io import load_mesh
-    from .persistence import cache_key, cached_operator
-
     if isinstance(item, (str, Path)):
         v, f = load_mesh(item)
     else:
         v, f = item
     cached_operator(v, f, cache_dir=cache_dir, **options)
-    return str(Path(cache_dir) / f"{cache_key(v, f, options)}.pt")
+    return str(cache_path(v, f, cache_dir, **options))
 
 
 def precompute_operators(
@@ -57,7 +56,7 @@ def precompute_operators(
     cache_dir : where the operator files go (one per mesh and option set)
     executor : any ``concurrent.futures.Executor``; default a process pool over all cores
         (each build then runs with ``workers=1``, the parallelism being across meshes)
-    progress : tqdm bar over meshes (None: shown when stderr is a terminal)
+    progress : tqdm bar over meshes (True, False, or None: shown for one mesh or more)
     **options : options of :class:`torch_lbo.LocalizedLBO`
 
     Returns
@@ -72,7 +71,7 @@ def precompute_operators(
     out: list[Path | None] = [None] * len(items)
     try:
         futures = {pool.submit(_one, item, str(cache_dir), options): k for k, item in enumerate(items)}
-        with tqdm(total=len(items), desc="operators", unit="mesh", disable=progress is False) as bar:
+        with progress_bar(len(items), "operators", progress, unit="mesh", auto_min=1) as bar:
             for fut in as_completed(futures):
                 out[futures[fut]] = Path(fut.result())
                 bar.update(1)

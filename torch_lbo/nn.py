@@ -18,7 +18,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from .module import SparseOperator
+from .storage import SparseOperator
 from .spectral import Eigenbasis, heat_diffusion
 
 __all__ = ["DiffusionBlock", "LaplacianDiffusion", "PackedOperator", "pack_features", "pack_operators", "unpack_features"]

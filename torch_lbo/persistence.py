@@ -1,10 +1,12 @@
-"""Saving, loading and caching built operators.
+"""Saving and loading built operators, and the content hash the cache keys files by.
 
 A file holds a versioned record (format name and version, library version, the operator's
-buffers and attributes) written atomically: to a temporary file in the same folder, flushed to
-disk, then renamed over the target, so a crash mid-write never leaves a half file that a later
-load would read. The cache keys a file by a content hash of (vertices, faces), every build
-option and the library's version.
+``state_dict``: its buffers and, as extra state, its plain attributes) written atomically: to a
+temporary file in the same folder, flushed to disk, then renamed over the target, so a crash
+mid-write never leaves a half file that a later load would read. Files of format 2 (before
+the symmetric stiffness was stored as CSR values) are converted on reading. This module knows
+state dicts, not modules: :meth:`torch_lbo.LocalizedLBO.load` turns the state into an operator,
+and :mod:`torch_lbo.cache` keys files by :func:`cache_key`.
 """
 
 from __future__ import annotations
@@ -23,16 +25,15 @@ import torch
 from ._version import __version__
 from .mesh_checks import check_mesh
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "cache_key", "cached_operator", "load_operator", "save_operator"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "READABLE_VERSIONS", "cache_key", "read_state", "write_state"]
 
 log = logging.getLogger(__name__)
 
 FORMAT = "torch_lbo.LocalizedLBO"
-#: Bumped whenever the stored record changes meaning; files of another version are refused.
-FORMAT_VERSION = 2
-
-# Plain attributes restored next to the buffers (the buffers are in the state dict).
-_ATTRIBUTES = ("n_vertices", "scale", "geodesic", "preset", "all_rows", "build_seconds", "symmetric", "correction")
+#: Bumped whenever the stored record changes meaning. 3: the record is the module's state_dict.
+FORMAT_VERSION = 3
+#: Versions this library reads (2 is converted on reading); others are refused, naming the version.
+READABLE_VERSIONS = (2, 3)
 
 
 def _atomic_save(obj: Any, path: Path) -> None:
@@ -49,22 +50,32 @@ def _atomic_save(obj: Any, path: Path) -> None:
         raise
 
 
-def save_operator(op: Any, path: str | Path) -> None:
-    """Write ``op`` (a :class:`torch_lbo.LocalizedLBO`) to ``path`` atomically."""
-    buffers = {name: b.detach().cpu() for name, b in op.named_buffers()}
+def write_state(state: dict[str, Any], path: str | Path) -> None:
+    """Write an operator's ``state_dict`` to ``path`` atomically (tensors moved to the CPU)."""
     record = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "library_version": __version__,
-        "buffers": buffers,
-        "ball_sizes": torch.from_numpy(np.asarray(op.ball_sizes)),
-        "attributes": {k: getattr(op, k) for k in _ATTRIBUTES},
+        "state": {k: (v.detach().cpu() if isinstance(v, torch.Tensor) else v) for k, v in state.items()},
     }
     _atomic_save(record, Path(path))
 
 
-def load_operator(cls: type, path: str | Path) -> Any:
-    """Read an operator written by :func:`save_operator`; clear errors on bad files."""
+def _state_from_version2(record: dict[str, Any]) -> dict[str, Any]:
+    """The state dict of a format-2 record (buffers with W as COO and M, ball sizes, attributes)."""
+    buffers = dict(record["buffers"])
+    buffers.pop("M", None)
+    w = buffers.pop("W", None)
+    if w is not None:
+        # W had the operator's pattern, coalesced: its values are in the CSR order of the buffers
+        buffers["W_values"] = w.coalesce().values()
+    buffers["ball_size"] = record["ball_sizes"].long()
+    buffers["_extra_state"] = dict(record["attributes"])
+    return buffers
+
+
+def read_state(path: str | Path) -> dict[str, Any]:
+    """The ``state_dict`` stored by :func:`write_state`; clear errors on bad files."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"`path` {str(path)!r} is not a file")
@@ -77,20 +88,13 @@ def load_operator(cls: type, path: str | Path) -> Any:
         ) from exc
     if not isinstance(record, dict) or record.get("format") != FORMAT:
         raise ValueError(f"{str(path)!r} is not a torch_lbo operator file (no '{FORMAT}' record)")
-    if record.get("format_version") != FORMAT_VERSION:
+    version = record.get("format_version")
+    if version not in READABLE_VERSIONS:
         raise ValueError(
-            f"{str(path)!r} has format version {record.get('format_version')!r}, this library reads "
-            f"{FORMAT_VERSION} (written by torch_lbo {record.get('library_version')}); build it again"
+            f"{str(path)!r} has format version {version!r}, this library reads {READABLE_VERSIONS} "
+            f"(written by torch_lbo {record.get('library_version')}); build it again"
         )
-    op = cls.__new__(cls)
-    torch.nn.Module.__init__(op)
-    op._cast = {}
-    for name, value in record["buffers"].items():
-        op.register_buffer(name, value)
-    for name, value in record["attributes"].items():
-        setattr(op, name, value)
-    op._ball_sizes = record["ball_sizes"].numpy()
-    return op
+    return _state_from_version2(record) if version == 2 else dict(record["state"])
 
 
 def cache_key(vertices: Any, faces: Any, options: dict[str, Any]) -> str:
@@ -115,29 +119,3 @@ def cache_key(vertices: Any, faces: Any, options: dict[str, Any]) -> str:
     relevant = {k: canonical(val) for k, val in sorted(options.items()) if k not in ("progress", "workers")}
     h.update(json.dumps(relevant, sort_keys=True, default=str).encode())
     return h.hexdigest()
-
-
-def default_cache_dir() -> Path:
-    """``$TORCH_LBO_CACHE``, else ``~/.cache/torch_lbo``."""
-    return Path(os.environ.get("TORCH_LBO_CACHE", Path.home() / ".cache" / "torch_lbo"))
-
-
-def cached_operator(vertices: Any, faces: Any, *, cache_dir: str | Path | None = None, **options: Any) -> Any:
-    """A :class:`torch_lbo.LocalizedLBO` from the cache, built and stored on a miss.
-
-    A corrupt or mismatched cache file is logged, rebuilt and overwritten.
-    """
-    from .module import LocalizedLBO
-
-    folder = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    path = folder / f"{cache_key(vertices, faces, options)}.pt"
-    if path.is_file():
-        try:
-            op = LocalizedLBO.load(path)
-            log.info("cache hit: %s", path.name)
-            return op
-        except ValueError as exc:
-            log.warning("ignoring a bad cache file (%s); rebuilding", exc)
-    op = LocalizedLBO(vertices, faces, **options)
-    op.save(path)
-    return op

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import torch
 
-from .module import SparseOperator
+from .storage import SparseOperator
 
 __all__ = ["dirichlet_energy", "laplacian_energy"]
 

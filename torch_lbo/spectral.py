@@ -18,6 +18,9 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 
+from .baselines import CotanLaplacian
+from .module import LocalizedLBO
+
 __all__ = ["Eigenbasis", "eigs", "heat_diffusion", "hks", "lowpass", "wks"]
 
 log = logging.getLogger(__name__)
@@ -43,11 +46,12 @@ class Eigenbasis:
 
 def _stiffness_and_mass(operator: Any) -> tuple[sp.csr_matrix, np.ndarray, float | None]:
     """(-W, M, t_eff) of a symmetric LocalizedLBO or a CotanLaplacian; t_eff None for cotan."""
-    from .baselines import CotanLaplacian
-    from .module import LocalizedLBO
-
     def to_scipy(m: torch.Tensor) -> sp.csr_matrix:
-        m = m.detach().cpu().coalesce()
+        m = m.detach().cpu()
+        if m.layout == torch.sparse_csr:
+            arrays = (m.values().double().numpy(), m.col_indices().numpy(), m.crow_indices().numpy())
+            return sp.csr_matrix(arrays, shape=tuple(m.shape))
+        m = m.coalesce()
         i = m.indices().numpy()
         return sp.csr_matrix((m.values().double().numpy(), (i[0], i[1])), shape=tuple(m.shape))
 

@@ -1,6 +1,6 @@
 """How the boundary biases eq. (14): error against the distance to the boundary.
 
-    python examples/boundary_bias.py [--intervals 80] [--preset unstructured]
+    python scripts/boundary_bias.py [--intervals 80] [--preset unstructured]
 
 A flat square [-1, 1]^2 (three-directional mesh), where Delta u = 0 and Delta (u^2 + v^2) = 4
 exactly. For rows binned by their distance to the boundary in units of sqrt(t), prints the max

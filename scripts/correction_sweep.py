@@ -1,6 +1,6 @@
 """Sweep the correction's fallback thresholds on the paper's surfaces.
 
-    python examples/correction_sweep.py [1:1 1:2 1:3 2:1 ...]   (table:level pairs)
+    python scripts/correction_sweep.py [1:1 1:2 1:3 2:1 ...]   (table:level pairs)
 
 For each (table, level, surface), prints min(cotan, eq. (14)) and the quartic corrected
 operator's error for several (L1 ratio, condition) fallback thresholds, with the fraction of

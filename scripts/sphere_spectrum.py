@@ -1,6 +1,6 @@
 """First eigenvalues of -Delta on the unit sphere: ours against cotan and robust-laplacian.
 
-    python examples/sphere_spectrum.py [--subdivisions 3 4 5] [--k 50] [--plot docs/spectral_eigenfunctions.png]
+    python scripts/sphere_spectrum.py [--subdivisions 3 4 5] [--k 50] [--plot docs/spectral_eigenfunctions.png]
 
 Exact spectrum: l (l + 1) with multiplicity 2l + 1. Prints the max and mean relative error of
 the first k nonzero eigenvalues for the symmetric localized operator (heat-corrected and raw),

@@ -1,6 +1,6 @@
 """Convergence of the mean curvature on icospheres, per preset, backend and unit convention.
 
-    python examples/sphere_convergence.py [--max-subdivisions 6] [--samples 150]
+    python scripts/sphere_convergence.py [--max-subdivisions 6] [--samples 150]
 
 Prints, for icospheres of radius 2 refined 642 -> 40,962 vertices, the max relative error of
 |H| against 1/R over the 12 valence-5 vertices and a random sample of rows (the same rows

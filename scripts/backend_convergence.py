@@ -1,6 +1,6 @@
 """Table-1 metric of each geodesic backend on one of the paper's surfaces, under refinement.
 
-    python examples/backend_convergence.py [--surface F1] [--levels 4] [--preset regular]
+    python scripts/backend_convergence.py [--surface F1] [--levels 4] [--preset regular]
 
 Regular meshes of [-3, 3]^2 with spacing 0.1 / 2^k, the paper's units (scale=1.0), the 121
 evaluation points of Table 1, metric max | |Lx|/2 - |H| |. Only the 121 rows are built.

@@ -1,6 +1,6 @@
 """Error maps in the style of the paper's Figs. 5-6: | |Lx|/2 - |H| | over [-1, 1]^2.
 
-    python examples/error_maps.py [--surfaces F3 F6] [--level 2] [--out docs/reproduction]
+    python scripts/error_maps.py [--surfaces F3 F6] [--level 2] [--out docs/reproduction]
 
 For each surface, one PNG per table (regular mesh of Table 1, unstructured mesh of Table 2) at
 the given level, with the operator of each table's preset (scale=1.0, exact geodesics), every

@@ -1,6 +1,6 @@
 """Eq. (14) against the moment-corrected operator on a full build: cost, balls, signs, stability.
 
-    python examples/beyond_stats.py [--subdivisions 5] [--jitter 0.3]
+    python scripts/beyond_stats.py [--subdivisions 5] [--jitter 0.3]
 
 On a jittered icosphere of radius 1 (vertices moved by up to jitter x mean edge in each
 coordinate, then projected back), every row built: build time, mean ball size, nonzeros, fraction

@@ -1,0 +1,87 @@
+"""The package's layout: no import cycles, no upward imports, small modules, one kernel."""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parent.parent / "torch_lbo"
+
+
+def module_name(path: Path) -> str:
+    rel = path.relative_to(PACKAGE.parent).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def resolve(current: str, is_package: bool, node: ast.ImportFrom) -> list[str]:
+    """Absolute torch_lbo modules an ImportFrom names (the module, or its submodules when imported by name)."""
+    base = current.split(".") if is_package else current.split(".")[:-1]
+    if node.level:
+        base = base[: len(base) - (node.level - 1)]
+        target = ".".join(base + ([node.module] if node.module else []))
+    else:
+        target = node.module or ""
+    if not target.startswith("torch_lbo"):
+        return []
+    names = [f"{target}.{a.name}" for a in node.names]
+    return [target, *names]
+
+
+def import_graph():
+    modules = {module_name(p): p for p in PACKAGE.rglob("*.py")}
+    top, body = {}, {}
+    for name, path in modules.items():
+        tree = ast.parse(path.read_text())
+        is_package = path.name == "__init__.py"
+        top[name], body[name] = set(), set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom):
+                found = {m for m in resolve(name, is_package, node) if m in modules and m != name}
+                in_body = node.col_offset > 0
+                (body if in_body else top)[name].update(found)
+            elif isinstance(node, ast.Import):
+                found = {a.name for a in node.names if a.name in modules and a.name != name}
+                (body if node.col_offset > 0 else top)[name].update(found)
+    return modules, top, body
+
+
+def reachable(graph, start):
+    seen, stack = set(), [start]
+    while stack:
+        for nxt in graph.get(stack.pop(), ()):
+            if nxt not in seen:
+                seen.add(nxt)
+                stack.append(nxt)
+    return seen
+
+
+def test_no_import_cycles():
+    modules, top, body = import_graph()
+    graph = {m: top[m] | body[m] for m in modules}
+    for m in modules:
+        # a package imports its own submodules; a submodule importing its package's siblings is fine
+        cycle = {n for n in reachable(graph, m) if m in reachable(graph, n) and not (n.startswith(m + ".") or m.startswith(n + "."))}
+        assert not cycle, f"{m} is on an import cycle with {sorted(cycle)}"
+
+
+def test_no_function_body_import_of_a_higher_module():
+    """A lazy import inside a function is only for a lower module (speed), never to dodge a cycle."""
+    modules, top, body = import_graph()
+    graph = {m: top[m] | body[m] for m in modules}
+    for m in modules:
+        for n in body[m]:
+            assert m not in reachable(graph, n), f"{m} imports {n} in a function body, and {n} depends on {m}"
+
+
+@pytest.mark.parametrize("path", sorted(PACKAGE.rglob("*.py")), ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_modules_stay_small(path):
+    assert len(path.read_text().splitlines()) <= 420, f"{path.name} is over ~400 lines: split it"
+
+
+def test_the_kernel_of_eq14_is_written_once():
+    """exp(-d^2 / 4t) appears in torch_lbo/kernel.py only; everything else calls heat_kernel."""
+    homes = [p.name for p in PACKAGE.rglob("*.py") if "np.exp(-(d**2) / (4.0 * t))" in p.read_text() or "/ (4 * np.pi * t" in p.read_text()]
+    assert homes == ["kernel.py"], homes

@@ -1,0 +1,90 @@
+"""Truncated distances d(p, x) <= r_x from a set of source vertices.
+
+Backends (the registry :data:`BACKENDS`, one class each in :mod:`.backends`):
+
+``"exact"``
+    Exact polyhedral geodesics (MMP through pygeodesic) on a local patch per source: the
+    backend that reproduces the paper's Table 1.
+``"heat"``
+    The heat method (Crane et al. 2013) through potpourri3d, one solve per colour of far-apart
+    sources. A few percent short near the source: eq. (14) on it does not converge.
+``"euclidean"``
+    Chord length ||p - x|| by KD-tree.
+
+Every backend returns the ball of each source as one CSR row (:class:`TruncatedBalls`: source
+included at distance 0, columns sorted) and never crosses between connected components.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from ..geometry import vertex_components
+from .backends import BACKENDS, BallBackend, register_backend
+from .balls import TruncatedBalls
+from .colouring import colour_sources
+from .parallel import all_balls, default_workers
+
+__all__ = [
+    "BACKENDS",
+    "BallBackend",
+    "TruncatedBalls",
+    "colour_sources",
+    "default_workers",
+    "register_backend",
+    "truncated_distances",
+]
+
+log = logging.getLogger(__name__)
+
+
+def truncated_distances(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    sources: np.ndarray,
+    radii: np.ndarray,
+    method: str = "exact",
+    *,
+    progress: bool | None = None,
+    workers: int | None = None,
+    distance_dtype: type = np.float64,
+    labels: np.ndarray | None = None,
+) -> TruncatedBalls:
+    """Distances from each source to every vertex within its radius.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float64 ndarray
+    faces : (F, 3) int64 ndarray
+    sources : (S,) int64 ndarray of vertex indices
+    radii : (S,) float64 ndarray, truncation radius r of each source (units of ``vertices``)
+    method : str, a name of :data:`BACKENDS`
+    progress : bool or None
+        tqdm bar: True always, False never, None for builds of at least 2,000 sources.
+    workers : int or None
+        Worker processes (forked, so the mesh is shared, not copied); None uses every core
+        this process may use. The result does not depend on it, bit for bit.
+    distance_dtype : numpy float dtype
+        dtype of the stored distances (computed in float64 either way); float32 halves their
+        memory for a float32 operator.
+    labels : (V,) int64, optional
+        Connected component of every vertex, when the caller has it already.
+
+    Returns
+    -------
+    TruncatedBalls
+        One CSR row per source.
+    """
+    if method not in BACKENDS:
+        raise ValueError(f"`geodesic` must be one of {tuple(BACKENDS)}, got {method!r}")
+    workers = default_workers() if workers is None else int(workers)
+    if workers < 1:
+        raise ValueError(f"`workers` must be >= 1 or None, got {workers}")
+    if labels is None:
+        labels = vertex_components(vertices.shape[0], faces)
+    log.debug("truncated distances: %d sources, backend %s, %d workers", len(sources), method, workers)
+    backend = BACKENDS[method](vertices, faces, labels)
+    sources, radii = np.asarray(sources, dtype=np.int64), np.asarray(radii, dtype=np.float64)
+    return all_balls(backend, sources, radii, workers, progress, np.dtype(distance_dtype).type)
