@@ -1,6 +1,7 @@
 """Save/load round trip, corrupt files, the content-hashed cache."""
 
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -77,3 +78,41 @@ def test_cache_key_depends_on_mesh_options_not_on_workers(mesh):
     assert cache_key(v, f, {"preset": "regular"}) != base
     assert cache_key(v + 1e-12, f, {}) != base
     assert cache_key(v, f, {"t": np.full(len(v), 0.01)}) != cache_key(v, f, {"t": np.full(len(v), 0.02)})
+
+
+@pytest.mark.parametrize("name, options", [
+    ("format2_symmetric.pt", {"symmetric": True, "geodesic": "euclidean"}),
+    ("format2_corrected.pt", {"correction": "quartic", "geodesic": "euclidean", "dtype": torch.float32}),
+])
+def test_files_of_the_previous_format_still_load(name, options):
+    """Written by torch_lbo before the state_dict record (format 2: W as COO, M, ball sizes aside)."""
+    m = trimesh.creation.icosphere(subdivisions=1)
+    old = LocalizedLBO.load(Path(__file__).parent / "data" / name)
+    new = LocalizedLBO(m.vertices, m.faces, **options)
+    assert torch.equal(old.values, new.values) and torch.equal(old.col_indices, new.col_indices)
+    assert np.array_equal(old.ball_sizes, new.ball_sizes) and old.correction == new.correction
+    if new.symmetric:
+        assert torch.equal(old.W.to_dense(), new.W.to_dense()) and torch.equal(old.M, new.M)
+
+
+def test_state_dict_round_trip_without_a_build():
+    m = trimesh.creation.icosphere(subdivisions=2)
+    op = LocalizedLBO(m.vertices, m.faces, symmetric=True, geodesic="euclidean")
+    back = LocalizedLBO.from_state_dict(op.state_dict())
+    assert torch.equal(back.matrix.to_dense(), op.matrix.to_dense())
+    assert torch.equal(back.W.to_dense(), op.W.to_dense())
+    assert back.extra_repr() == op.extra_repr() and np.array_equal(back.ball_sizes, op.ball_sizes)
+    # and load_state_dict into an operator of the same mesh restores the attributes too
+    other = LocalizedLBO(m.vertices, m.faces, symmetric=True, geodesic="euclidean")
+    other.scale = 123.0
+    other.load_state_dict(op.state_dict())
+    assert other.scale == op.scale
+    with pytest.raises(ValueError, match="not the state_dict"):
+        LocalizedLBO.from_state_dict({"values": op.values})
+
+
+def test_a_file_of_an_unknown_version_names_it(tmp_path):
+    path = tmp_path / "future.pt"
+    torch.save({"format": "torch_lbo.LocalizedLBO", "format_version": 99, "library_version": "9.9"}, path)
+    with pytest.raises(ValueError, match="format version 99.*torch_lbo 9.9.*build it again"):
+        LocalizedLBO.load(path)
