@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> float:
         return x, packed, offsets, torch.tensor([it[2] for it in items])
 
     test_batch = batch(test)
-    for epoch in range(args.epochs):
+    for _epoch in range(args.epochs):
         order = rng.permutation(len(train))
         for s in range(0, len(train), 8):
             x, packed, offsets, y = batch([train[i] for i in order[s : s + 8]])

@@ -36,7 +36,7 @@ def plot(cells: dict[tuple[str, str], list[float]], path: str) -> None:
         return
     surfaces = sorted({s for s, m in cells if m == "corrected"})
     fig, axes = plt.subplots(1, len(surfaces), figsize=(3.2 * len(surfaces), 3.0), squeeze=False)
-    for ax, s in zip(axes[0], surfaces):
+    for ax, s in zip(axes[0], surfaces, strict=False):
         for m, style in (("ours", "o-"), ("cotan", "s--"), ("corrected", "^-")):
             y = cells[(s, m)]
             x = [2.0 ** -k for k in range(len(y))]

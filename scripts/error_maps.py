@@ -35,7 +35,7 @@ def main() -> None:
     for name in args.surfaces:
         surface = SURFACES[name]
         fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
-        for ax, table in zip(axes, (1, 2)):
+        for ax, table in zip(axes, (1, 2), strict=False):
             uv, faces = paper_mesh(table, args.level)
             rows = np.flatnonzero((np.abs(uv) <= 1 + 1e-12).all(1))
             v = graph_vertices(surface, uv)

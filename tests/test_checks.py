@@ -11,7 +11,7 @@ def build(v, f, **kw):
     return LocalizedLBO(v, f, **kw)
 
 
-@pytest.fixture()
+@pytest.fixture
 def mesh(small_sphere):
     v, f = small_sphere
     return v.copy(), f.copy()
@@ -98,7 +98,7 @@ def test_empty_and_tiny(mesh):
 
 
 @pytest.mark.parametrize(
-    "kw, err, pattern",
+    ("kw", "err", "pattern"),
     [
         ({"preset": "fast"}, ValueError, r"`preset` must be one of \('regular', 'unstructured'\), got 'fast'"),
         ({"geodesic": "dijkstra"}, ValueError, r"`geodesic` must be one of .*'dijkstra'"),

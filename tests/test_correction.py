@@ -44,8 +44,8 @@ def test_exact_in_its_own_frame_on_a_curved_surface():
     uv, faces = regular_grid(40, -1, 1)
     v = graph_vertices(SURFACES["F6"], uv * 0.3)
     rows = np.flatnonzero((np.abs(uv) < 0.4).all(1))[::7]
-    from torch_lbo.geodesics import truncated_distances
     from torch_lbo.assembly import assemble
+    from torch_lbo.geodesics import truncated_distances
     from torch_lbo.geometry import one_ring_areas, vertex_normals
     from torch_lbo.parameters import resolve_parameters
 

@@ -53,7 +53,7 @@ def test_fit_power_law_recovers_a_known_law():
     rng = np.random.default_rng(0)
     beta, gamma = fit_power_law(d, 0.0568 * d**0.9215 * np.exp(rng.normal(0, 0.01, d.size)))
     assert abs(gamma - 0.9215) < 0.03 and abs(beta / 0.0568 - 1) < 0.1
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="1-D of the same length >= 2"):
         fit_power_law(np.array([1.0]), np.array([1.0]))
 
 

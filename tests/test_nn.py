@@ -23,12 +23,12 @@ def test_packed_operator_equals_the_blocks(two_meshes):
     x, offsets = pack_features(feats)
     assert x.shape[0] == sum(len(v) for v, _ in two_meshes) and offsets.tolist()[0] == 0
     out = unpack_features(packed(x), packed.row_offsets)
-    for op, f, o in zip(ops, feats, out):
+    for op, f, o in zip(ops, feats, out, strict=True):
         assert torch.allclose(o, op(f), rtol=1e-12, atol=1e-12)
     # a loss over the packed batch is the sum of the per-mesh losses
     e = dirichlet_energy(x, packed)
-    assert torch.allclose(e, sum(dirichlet_energy(f, op) for f, op in zip(feats, ops)))
-    with pytest.raises(ValueError):
+    assert torch.allclose(e, sum(dirichlet_energy(f, op) for f, op in zip(feats, ops, strict=True)))
+    with pytest.raises(ValueError, match="`operators` is empty"):
         pack_operators([])
 
 

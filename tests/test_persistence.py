@@ -80,7 +80,7 @@ def test_cache_key_depends_on_mesh_options_not_on_workers(mesh):
     assert cache_key(v, f, {"t": np.full(len(v), 0.01)}) != cache_key(v, f, {"t": np.full(len(v), 0.02)})
 
 
-@pytest.mark.parametrize("name, options", [
+@pytest.mark.parametrize(("name", "options"), [
     ("format2_symmetric.pt", {"symmetric": True, "geodesic": "euclidean"}),
     ("format2_corrected.pt", {"correction": "quartic", "geodesic": "euclidean", "dtype": torch.float32}),
 ])

@@ -18,7 +18,6 @@ from typing import Any
 
 import numpy as np
 import torch
-
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
 from .kernel import close_rows, heat_kernel
@@ -152,7 +151,7 @@ class PCDLaplacian(SparseOperator):
         tree = cKDTree(v)
         out_rows, out_cols, out_vals = [], [], []
         with progress_bar(len(row_idx), "PCD Laplacian", progress) as bar:
-            for i, (x, r) in enumerate(zip(row_idx.tolist(), params.r.tolist())):
+            for i, (x, r) in enumerate(zip(row_idx.tolist(), params.r.tolist(), strict=True)):
                 t = params.t[x]
                 nb = np.asarray(tree.query_ball_point(v[x], r), dtype=np.int64)
                 rel = v[nb] - v[x]

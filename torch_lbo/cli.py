@@ -102,7 +102,7 @@ def _fit_parameters(args: argparse.Namespace) -> int:
         beta, gamma = PRESETS[mesh_type]
         print(f"{mesh_type}: fitted t = {fit.beta:.4g} d^{fit.gamma:.4f}   (paper: {beta} d^{gamma})")
         for name, ts in fit.best_t.items():
-            cells = ", ".join(f"d={d:.4g}: t={t:.3g} (err {e:.2g})" for d, t, e in zip(fit.d, ts, fit.best_error[name]))
+            cells = ", ".join(f"d={d:.4g}: t={t:.3g} (err {e:.2g})" for d, t, e in zip(fit.d, ts, fit.best_error[name], strict=True))
             print(f"  {name}: {cells}")
     return 0
 

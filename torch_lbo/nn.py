@@ -18,8 +18,8 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from .storage import SparseOperator
 from .spectral import Eigenbasis, heat_diffusion
+from .storage import SparseOperator
 
 __all__ = ["DiffusionBlock", "LaplacianDiffusion", "PackedOperator", "pack_features", "pack_operators", "unpack_features"]
 

@@ -80,7 +80,7 @@ class BallBackend:
 
     def balls(self, sources: np.ndarray, radii: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         """The (columns, distances) of each source's ball; default: :meth:`ball` per source."""
-        return [self.ball(s, r) for s, r in zip(sources.tolist(), radii.tolist())]
+        return [self.ball(s, r) for s, r in zip(sources.tolist(), radii.tolist(), strict=True)]
 
     def ball(self, source: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
         """(columns (k,) int64 sorted, distances (k,) float64) of one ball."""
@@ -214,7 +214,7 @@ class HeatBalls(BallBackend):
     def balls(self, sources: np.ndarray, radii: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         d = np.asarray(self.solver.compute_distance_multisource(sources.tolist()), dtype=np.float64)
         v, out = self.vertices, []
-        for s, r in zip(sources.tolist(), radii.tolist()):
+        for s, r in zip(sources.tolist(), radii.tolist(), strict=True):
             cand = np.asarray(self.tree.query_ball_point(v[s], _HEAT_REACH * r + self.margin), dtype=np.int64)
             cand = cand[self.labels[cand] == self.labels[s]]
             out.append(keep_sorted(cand, d[cand] - d[s], r, s))
