@@ -1,9 +1,15 @@
-"""Loading meshes from files (OBJ, PLY, OFF, STL, GLB, ... through trimesh) into operator input.
+"""Loading meshes from files (OBJ, PLY, OFF, STL, GLB, ... ) into operator input.
 
 Files carry more vertices than the surface has: an OBJ with texture coordinates or normals is
 split at every seam (a textured cow with 2,930 real vertices loads as ~16,800), an STL is a soup
 of independent triangles. :func:`load_mesh` glues coincident vertices back together, drops what
-no face uses, and says what it changed.
+no face uses and the faces the operator cannot use, and says what it changed. Its output passes
+:func:`torch_lbo.mesh_checks.check_mesh` and :func:`~torch_lbo.mesh_checks.check_manifold_edges`.
+
+OBJ files are read by a geometry-only parser here (materials, textures and the imaging packages
+they need are never touched) and triangle strips in PLY files are decoded here; everything else
+goes through trimesh with ``process=False``. Vertex indices in the result always refer to the
+file's own vertex list (``v`` lines of an OBJ, the vertex element of a PLY/OFF).
 """
 
 from __future__ import annotations
@@ -29,14 +35,22 @@ class LoadedMesh:
     vertices : (V, 3) float64 tensor
     faces : (F, 3) int64 tensor
     source_index : (V,) int64 tensor
-        For each vertex, the index of the first loaded vertex merged into it, in the order trimesh
-        reads the file (the file's own order for PLY/OFF/STL/GLB; for OBJ, trimesh's order of the
-        (position, texture, normal) combinations).
+        For each vertex, the index in the file's vertex list of the first file vertex merged into
+        it (OBJ: the order of the ``v`` lines; PLY/OFF: the vertex element; STL/GLB: trimesh's
+        order of the loaded vertices).
     vertex_map : (N,) int64 tensor
-        For each loaded vertex, its index in ``vertices``, or -1 if it was dropped.
+        For each vertex of the file's vertex list, its index in ``vertices``, or -1 if it was
+        dropped.
     report : dict
-        Counts of what was changed: ``loaded_vertices``, ``loaded_faces``, ``merged_vertices``,
-        ``unreferenced_vertices``, ``degenerate_faces``, ``duplicate_faces``.
+        Counts of what was changed: ``loaded_vertices`` (the file's vertex list), ``loaded_faces``,
+        ``merged_vertices`` (for an OBJ including the seam copies, the position/texture/normal
+        combinations that a seam-splitting loader would make separate vertices of),
+        ``unreferenced_vertices``, ``degenerate_faces`` (repeated-vertex or zero-area triangles),
+        ``duplicate_faces``; and, only where nonzero, ``unmerged_vertices`` (coincident vertices
+        left apart because gluing them would have made an edge non-manifold, a vertex a bowtie,
+        or two faces' windings disagree), ``nonfinite_faces`` (triangles on NaN/inf vertices),
+        ``triangulated_polygons`` (OBJ/PLY polygons split into fans) and ``strip_triangles``
+        (triangles decoded from PLY triangle strips).
     """
 
     vertices: torch.Tensor
@@ -49,79 +63,415 @@ class LoadedMesh:
         return iter((self.vertices, self.faces))
 
 
-def load_mesh(path: str | Path, *, merge_tolerance: float = 0.0) -> LoadedMesh:
+# --------------------------------------------------------------------------------------- readers
+
+
+def _fan(polys: list[list[int]]) -> tuple[np.ndarray, int]:
+    """Triangles of polygons as fans around their first corner, and how many were not triangles."""
+    tris = []
+    n_poly = 0
+    for p in polys:
+        if len(p) > 3:
+            n_poly += 1
+        tris.extend((p[0], p[k], p[k + 1]) for k in range(1, len(p) - 1))
+    return np.asarray(tris, dtype=np.int64).reshape(-1, 3), n_poly
+
+
+def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Positions (every ``v`` line, in order) and triangles of an OBJ; materials are ignored."""
+    verts: list[list[str]] = []
+    polys: list[list[int]] = []
+    combos: set[str] = set()  # the (position/texture/normal) corners a seam-splitting loader makes vertices of
+    text = path.read_text(encoding="utf-8", errors="replace").replace("\\\r\n", " ").replace("\\\n", " ")
+    for lineno, line in enumerate(text.splitlines(), 1):
+        parts = line.split("#", 1)[0].split()
+        if not parts:
+            continue
+        tag = parts[0]
+        if tag == "v":
+            if len(parts) < 4:
+                raise ValueError(f"{str(path)!r} line {lineno}: a `v` line needs 3 coordinates, got {line.strip()!r}")
+            verts.append(parts[1:4])
+        elif tag == "f":
+            idx = []
+            for corner in parts[1:]:
+                try:
+                    i = int(corner.split("/", 1)[0])
+                except ValueError:
+                    raise ValueError(f"{str(path)!r} line {lineno}: bad face corner {corner!r}") from None
+                if i == 0:
+                    raise ValueError(f"{str(path)!r} line {lineno}: OBJ indices start at 1, got 0")
+                idx.append(i - 1 if i > 0 else len(verts) + i)  # negative: relative to the lines so far
+                combos.add(f"{idx[-1]}/{corner.partition('/')[2]}")
+            if len(idx) >= 3:
+                polys.append(idx)
+    try:
+        v = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
+    except ValueError as exc:
+        raise ValueError(f"could not read the vertices of {str(path)!r}: {exc}") from exc
+    f, n_poly = _fan(polys)
+    seam = len(combos) - len(np.unique(f)) if len(f) else 0
+    return v, f, {"triangulated_polygons": n_poly, "_seam_copies": seam}
+
+
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+    "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}
+
+
+def _ply_header(data: bytes) -> tuple[str, list, int]:
+    end = data.find(b"end_header")
+    if not data.startswith(b"ply") or end < 0:
+        raise ValueError("not a PLY file (no `ply` ... `end_header` header)")
+    body = data.index(b"\n", end) + 1
+    fmt, elements = "", []
+    for line in data[:end].decode("ascii", errors="replace").splitlines():
+        p = line.split()
+        if not p:
+            continue
+        if p[0] == "format":
+            fmt = p[1]
+        elif p[0] == "element":
+            elements.append((p[1], int(p[2]), []))
+        elif p[0] == "property" and elements:
+            if p[1] == "list":
+                elements[-1][2].append((p[4], _PLY_TYPES[p[2]], _PLY_TYPES[p[3]]))
+            else:
+                elements[-1][2].append((p[2], None, _PLY_TYPES[p[1]]))
+    return fmt, elements, body
+
+
+def _read_ply_elements(path: Path) -> dict:
+    """Every element of a PLY as {name: {property: array or list of arrays}} (ASCII or binary)."""
+    data = path.read_bytes()
+    fmt, elements, pos = _ply_header(data)
+    out: dict = {}
+    if fmt == "ascii":
+        tokens = data[pos:].split()
+        k = 0
+        for name, count, props in elements:
+            cols: dict = {p[0]: [] for p in props}
+            for _ in range(count):
+                for pname, ltype, vtype in props:
+                    if ltype is None:
+                        cols[pname].append(float(tokens[k]))
+                        k += 1
+                    else:
+                        n = int(tokens[k])
+                        cols[pname].append(np.asarray(tokens[k + 1:k + 1 + n], dtype=np.float64).astype(vtype))
+                        k += 1 + n
+            out[name] = {pn: (np.asarray(c) if props[i][1] is None else c) for i, (pn, c) in enumerate(cols.items())}
+        return out
+    if fmt not in ("binary_little_endian", "binary_big_endian"):
+        raise ValueError(f"unknown PLY format {fmt!r}")
+    end = "<" if fmt == "binary_little_endian" else ">"
+    for name, count, props in elements:
+        if all(p[1] is None for p in props):  # fixed-size rows: one structured read
+            dt = np.dtype([(p[0], end + p[2]) for p in props])
+            arr = np.frombuffer(data, dtype=dt, count=count, offset=pos)
+            pos += dt.itemsize * count
+            out[name] = {p[0]: arr[p[0]] for p in props}
+            continue
+        cols = {p[0]: [] for p in props}
+        for _ in range(count):
+            for pname, ltype, vtype in props:
+                if ltype is None:
+                    x = np.frombuffer(data, dtype=end + vtype, count=1, offset=pos)[0]
+                    pos += np.dtype(vtype).itemsize
+                    cols[pname].append(x)
+                else:
+                    n = int(np.frombuffer(data, dtype=end + ltype, count=1, offset=pos)[0])
+                    pos += np.dtype(ltype).itemsize
+                    cols[pname].append(np.frombuffer(data, dtype=end + vtype, count=n, offset=pos))
+                    pos += n * np.dtype(vtype).itemsize
+        out[name] = {pn: (np.asarray(c) if props[i][1] is None else c) for i, (pn, c) in enumerate(cols.items())}
+    return out
+
+
+def _strip_triangles(strip: np.ndarray) -> np.ndarray:
+    """Triangles of one strip: windings alternate, -1 restarts, degenerate (swap) triangles skipped."""
+    tris = []
+    s = np.asarray(strip, dtype=np.int64).ravel()
+    for seg in np.split(s, np.flatnonzero(s < 0)):
+        seg = seg[seg >= 0]
+        if len(seg) < 3:
+            continue
+        t = np.stack([seg[:-2], seg[1:-1], seg[2:]], axis=1)
+        t[1::2] = t[1::2][:, [1, 0, 2]]
+        tris.append(t)
+    t = np.concatenate(tris) if tris else np.zeros((0, 3), dtype=np.int64)
+    keep = (t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 0] != t[:, 2])
+    return t[keep]
+
+
+def _read_ply_strips(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
+    el = _read_ply_elements(path)
+    vert = el.get("vertex", {})
+    if not all(c in vert for c in "xyz"):
+        raise ValueError("the PLY has no vertex element with x, y, z")
+    v = np.column_stack([np.asarray(vert[c], dtype=np.float64) for c in "xyz"])
+    parts, n_poly, n_strip = [], 0, 0
+    for name, key in (("face", ("vertex_indices", "vertex_index")), ("tristrips", ("vertex_indices", "vertex_index"))):
+        props = el.get(name, {})
+        lists = next((props[k] for k in key if k in props), [])
+        if name == "face":
+            f, n_poly = _fan([list(map(int, p)) for p in lists])
+        else:
+            f = np.concatenate([_strip_triangles(s) for s in lists]) if len(lists) else np.zeros((0, 3), np.int64)
+            n_strip = len(f)
+        parts.append(f)
+    return v, np.concatenate(parts).astype(np.int64), {"triangulated_polygons": n_poly, "strip_triangles": n_strip}
+
+
+def _ply_has_strips(path: Path) -> bool:
+    with open(path, "rb") as fh:
+        head = fh.read(1 << 16)
+    end = head.find(b"end_header")
+    return end >= 0 and b"element tristrips" in head[:end]
+
+
+def _read_trimesh(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
+    import trimesh
+
+    try:
+        mesh = trimesh.load(path, force="mesh", process=False, skip_materials=True)
+    except TypeError:  # a loader without the option
+        mesh = trimesh.load(path, force="mesh", process=False)
+    v = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    f = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64)
+    return v, f, {}
+
+
+def _read(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        return _read_obj(path)
+    if suffix == ".ply" and _ply_has_strips(path):
+        return _read_ply_strips(path)
+    return _read_trimesh(path)
+
+
+# ------------------------------------------------------------------------------------ topology
+
+
+def _clean(faces: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Masks (over ``faces``) of repeated-index, zero-area (as check_mesh judges) and duplicate faces."""
+    repeated = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
+    e1 = pos[faces[:, 1]] - pos[faces[:, 0]]
+    e2 = pos[faces[:, 2]] - pos[faces[:, 0]]
+    double_area = np.linalg.norm(np.cross(e1, e2), axis=1)
+    flat = ~repeated & (double_area <= 1e-12 * np.maximum((e1 * e1).sum(1), (e2 * e2).sum(1)))
+    ok = ~(repeated | flat)
+    dup = np.zeros(len(faces), dtype=bool)
+    idx = np.flatnonzero(ok)
+    if idx.size:
+        _, keep = np.unique(np.sort(faces[idx], axis=1), axis=0, return_index=True)
+        dup[idx] = True
+        dup[idx[keep]] = False
+    return repeated, flat, dup
+
+
+def _bad_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Undirected edges (sorted pairs) with 3+ faces, and directed edges used by 2+ faces."""
+    d = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    u, cu = np.unique(np.sort(d, axis=1), axis=0, return_counts=True)
+    dd, cd = np.unique(d, axis=0, return_counts=True)
+    return u[cu > 2], dd[cd > 1]
+
+
+def _fans(faces: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per vertex, how many edge-connected fans of faces surround it; and each corner's fan id."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    nf = len(faces)
+    corner_v = faces.ravel()  # corner 3*f + j holds faces[f, j]
+    he_a = np.concatenate([3 * np.arange(nf) + j for j in range(3)])  # half-edge from corner j to j+1
+    he_b = np.concatenate([3 * np.arange(nf) + (j + 1) % 3 for j in range(3)])
+    va, vb = corner_v[he_a], corner_v[he_b]
+    swap = va > vb
+    lo_c, hi_c = np.where(swap, he_b, he_a), np.where(swap, he_a, he_b)  # corners of the smaller/larger vertex
+    key = np.minimum(va, vb) * np.int64(n) + np.maximum(va, vb)
+    order = np.argsort(key, kind="stable")
+    same = key[order][1:] == key[order][:-1]
+    i, j = order[:-1][same], order[1:][same]
+    rows = np.concatenate([lo_c[i], hi_c[i]])
+    cols = np.concatenate([lo_c[j], hi_c[j]])
+    g = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(3 * nf, 3 * nf))
+    _, comp = connected_components(g, directed=False)
+    pairs = np.unique(np.stack([corner_v, comp], axis=1), axis=0)
+    return np.bincount(pairs[:, 0], minlength=n), comp
+
+
+def _safe_labels(f_file: np.ndarray, pos: np.ndarray, group: np.ndarray) -> tuple[np.ndarray, int]:
+    """Merge labels (file vertex -> label) with the merges that would break the topology undone.
+
+    A merge is undone where the glued mesh has an edge with 3+ faces, an edge traversed twice in the
+    same direction, or a vertex with several fans of faces (a bowtie) that the file itself did not
+    have. Returns the labels and how many file vertices were left unmerged.
+    """
+    n_file = len(pos)
+    rep, flat, dup = _clean(f_file, pos)
+    base = f_file[~(rep | flat | dup)]
+    nm0, or0 = _bad_edges(base)
+    fans0 = _fans(base, n_file)[0] if len(base) else np.zeros(n_file, dtype=np.int64)
+    labels = group.copy()
+    pinned = np.zeros(n_file, dtype=bool)
+    for _ in range(20):
+        n_lab = int(labels.max()) + 1
+        fl = labels[f_file]
+        rep, flat, dup = _clean(fl, pos[_first_of(labels, n_lab)])
+        keep = ~(rep | flat | dup)
+        fl = fl[keep]
+        nm, orient = _bad_edges(fl)
+        inherited = {tuple(e) for e in np.sort(labels[nm0], axis=1)} | {tuple(e) for e in labels[or0]}
+        new_nm = [e for e in map(tuple, nm) if e not in inherited]
+        new_or = [e for e in map(tuple, orient) if e not in inherited]
+        undo = np.zeros(n_lab, dtype=bool)
+        if new_nm or new_or:
+            undo[np.asarray(new_nm + new_or, dtype=np.int64).ravel()] = True
+        else:
+            fans, comp = _fans(fl, n_lab)
+            max0 = np.zeros(n_lab, dtype=np.int64)
+            np.maximum.at(max0, labels, fans0)
+            bowtie = (fans > 1) & (fans > max0)
+            if not bowtie.any():
+                return labels, int(pinned.sum())
+            # split each bowtie vertex into one vertex per fan: a file vertex joins its corners' fan
+            corner_file = f_file[keep].ravel()
+            fan_of = np.full(n_file, -1, dtype=np.int64)
+            hit = bowtie[labels[corner_file]]
+            np.maximum.at(fan_of, corner_file[hit], comp[hit])
+            move = (fan_of >= 0) & bowtie[labels]
+            _, new = np.unique(np.stack([labels[move], fan_of[move]], 1), axis=0, return_inverse=True)
+            labels[move] = n_lab + new.reshape(-1)
+            pinned[move] = True
+            continue
+        sizes = np.bincount(labels, minlength=n_lab)
+        undo &= sizes > 1
+        if not undo.any():
+            return labels, int(pinned.sum())
+        move = undo[labels]
+        labels[move] = n_lab + np.arange(int(move.sum()))
+        pinned[move] = True
+    return labels, int(pinned.sum())
+
+
+def _first_of(labels: np.ndarray, n_lab: int) -> np.ndarray:
+    """For each label, the first file vertex carrying it (n_lab entries; -1-free for used labels)."""
+    first = np.full(n_lab, len(labels), dtype=np.int64)
+    np.minimum.at(first, labels, np.arange(len(labels)))
+    return np.minimum(first, len(labels) - 1)
+
+
+# ---------------------------------------------------------------------------------------- public
+
+
+def load_mesh(path: str | Path, *, merge_tolerance: float = 0.0, allow_nonmanifold: bool = False) -> LoadedMesh:
     """Read a triangle mesh and make it a valid operator input.
 
     Parameters
     ----------
     path : str or Path
-        Any format trimesh reads (OBJ, PLY, OFF, STL, GLB/GLTF, ...); scenes are concatenated.
+        OBJ and PLY (with faces or triangle strips) are read here; any other format trimesh reads
+        (OFF, STL, GLB/GLTF, ...) through trimesh, scenes concatenated. Materials and textures are
+        never loaded, so no imaging package is needed.
     merge_tolerance : float
         Vertices closer than this (in each coordinate, after rounding to this grid) are merged;
         0 (default) merges exactly coincident positions, which is what seams and soups produce.
+        A merge that would make an edge non-manifold, a vertex a bowtie or two windings disagree
+        (sheets that only touch) is undone and counted as ``unmerged_vertices``.
+    allow_nonmanifold : bool
+        Edges with 3 or more triangles that the file itself has are refused by default (the
+        default exact geodesics need a manifold mesh); True keeps them, for ``geodesic='heat'``
+        or ``'euclidean'``.
 
     Returns
     -------
     LoadedMesh
+        Passes :func:`~torch_lbo.mesh_checks.check_mesh` and (unless ``allow_nonmanifold``)
+        :func:`~torch_lbo.mesh_checks.check_manifold_edges`; consistently wound where the file was.
 
     Raises
     ------
     FileNotFoundError, ValueError
-        Missing file, unreadable file, or a file without triangles.
+        Missing file, unreadable file, a file without usable triangles, or non-manifold edges.
     """
-    import trimesh
-
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"`path` {str(path)!r} is not a file")
     if not (merge_tolerance >= 0 and np.isfinite(merge_tolerance)):
         raise ValueError(f"`merge_tolerance` must be a finite number >= 0, got {merge_tolerance!r}")
     try:
-        mesh = trimesh.load(path, force="mesh", process=False)
-    except Exception as exc:  # trimesh raises many kinds; the user needs the file and the cause
+        v, f, extra = _read(path)
+    except Exception as exc:  # parsers raise many kinds; the user needs the file and the cause
         raise ValueError(f"could not read a mesh from {str(path)!r}: {exc}") from exc
-    v = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64)
-    f = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64)
     if f.ndim != 2 or f.shape[0] == 0 or f.shape[1] != 3:
         raise ValueError(f"{str(path)!r} holds no triangles (got faces of shape {tuple(f.shape)})")
-    n_loaded = len(v)
+    n_loaded, n_faces = len(v), len(f)
+    if f.min() < 0 or f.max() >= n_loaded:
+        raise ValueError(
+            f"{str(path)!r}: face indices range over [{f.min()}, {f.max()}] but the file has {n_loaded} vertices"
+        )
 
-    key = v if merge_tolerance == 0 else np.round(v / merge_tolerance)
-    _, first, group = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    finite = np.isfinite(v).all(axis=1)
+    nonfinite = ~finite[f].all(axis=1)
+    f = f[~nonfinite]
+    if len(f) == 0:
+        raise ValueError(f"{str(path)!r}: every triangle uses a NaN/inf vertex coordinate")
+    key = np.where(finite[:, None], v, 0.0) if merge_tolerance == 0 else np.round(np.nan_to_num(v) / merge_tolerance)
+    _, group = np.unique(key, axis=0, return_inverse=True)
     group = group.reshape(-1)
-    faces = group[f]
-    degenerate = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
-    faces = faces[~degenerate]
-    _, keep = np.unique(np.sort(faces, axis=1), axis=0, return_index=True)
-    n_duplicate = len(faces) - len(keep)
-    faces = faces[np.sort(keep)]
+    group[~finite] = group.max() + 1 + np.arange(int((~finite).sum()))  # never merge NaN rows
+    labels, n_unmerged = _safe_labels(f, v, group)
 
-    used = np.zeros(len(first), dtype=bool)
+    n_lab = int(labels.max()) + 1
+    first = _first_of(labels, n_lab)
+    faces = labels[f]
+    rep, flat, dup = _clean(faces, v[first])
+    faces = faces[~(rep | flat | dup)]
+    if len(faces) == 0:
+        raise ValueError(f"{str(path)!r}: all {n_faces} triangles are degenerate (zero area or a repeated vertex)")
+    nm, _ = _bad_edges(faces)
+    if len(nm) and not allow_nonmanifold:
+        a, b = first[nm[0]]
+        raise ValueError(
+            f"{str(path)!r} has {len(nm)} non-manifold edge(s) shared by 3 or more triangles in the file itself "
+            f"(first: between vertices {a} and {b} of the file): the default exact geodesics need a manifold mesh. "
+            "Split or remove the extra sheets, or load with allow_nonmanifold=True and build with "
+            "geodesic='heat' or 'euclidean'"
+        )
+
+    present = np.zeros(n_lab, dtype=bool)
+    present[labels] = True
+    used = np.zeros(n_lab, dtype=bool)
     used[faces.ravel()] = True
-    new_index = np.full(len(first), -1, dtype=np.int64)
-    new_index[used] = np.arange(int(used.sum()))
-    faces = new_index[faces]
     # keep the file's order: merged vertex k sits where its first copy was
-    order = np.argsort(first[used], kind="stable")
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    faces = rank[faces]
-    source_index = first[used][order]
-    vertex_map = np.full(n_loaded, -1, dtype=np.int64)
-    alive = new_index[group] >= 0
-    vertex_map[alive] = rank[new_index[group][alive]]
+    kept = np.flatnonzero(used)
+    order = np.argsort(first[kept], kind="stable")
+    new_index = np.full(n_lab, -1, dtype=np.int64)
+    new_index[kept[order]] = np.arange(len(kept))
+    faces = new_index[faces]
+    source_index = first[kept[order]]
+    vertex_map = new_index[labels]
 
     report = {
         "loaded_vertices": n_loaded,
-        "loaded_faces": len(f),
-        "merged_vertices": int(n_loaded - len(first)),
-        "unreferenced_vertices": int((~used).sum()),
-        "degenerate_faces": int(degenerate.sum()),
-        "duplicate_faces": int(n_duplicate),
+        "loaded_faces": n_faces,
+        "merged_vertices": int(n_loaded - present.sum()) + int(extra.pop("_seam_copies", 0)),
+        "unreferenced_vertices": int((present & ~used).sum()),
+        "degenerate_faces": int(rep.sum() + flat.sum()),
+        "duplicate_faces": int(dup.sum()),
     }
+    for k, val in (("unmerged_vertices", n_unmerged), ("nonfinite_faces", int(nonfinite.sum())), *extra.items()):
+        if val:
+            report[k] = int(val)
     changes = {k: val for k, val in report.items() if not k.startswith("loaded") and val}
     if changes:
-        log.info("load_mesh(%s): %s", path.name, ", ".join(f"{k.replace('_', ' ')}: {val}" for k, val in changes.items()))
+        text = ", ".join(f"{k.replace('_', ' ')}: {val}" for k, val in changes.items())
+        log.info("load_mesh(%s): %s", path.name, text)
     return LoadedMesh(
         torch.from_numpy(np.ascontiguousarray(v[source_index])),
         torch.from_numpy(np.ascontiguousarray(faces)),
