@@ -7,11 +7,39 @@ style of robust-laplacian ("`faces` should have shape (F,3), got (3,1024)").
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
 
-__all__ = ["as_numpy", "check_mesh", "check_rows"]
+__all__ = ["as_numpy", "check_mesh", "check_rows", "mesh_arrays"]
+
+
+def mesh_arrays(mesh_or_vertices: Any, faces: Any = None) -> tuple[Any, Any]:
+    """``(vertices, faces)`` from a mesh object (a ``trimesh.Trimesh``, a :class:`~torch_lbo.LoadedMesh`,
+    anything with ``.vertices`` and ``.faces``) when ``faces`` is None, else the two arguments as given.
+
+    The arrays are returned as they are (not validated or converted): pass them on to :func:`check_mesh`.
+
+    Raises
+    ------
+    TypeError
+        ``faces`` is None and the first argument has no ``.vertices``/``.faces``.
+    """
+    if faces is not None:
+        return mesh_or_vertices, faces
+    if hasattr(mesh_or_vertices, "vertices") and hasattr(mesh_or_vertices, "faces"):
+        return mesh_or_vertices.vertices, mesh_or_vertices.faces
+    raise TypeError(
+        f"got {type(mesh_or_vertices).__name__} and no faces: pass faces=... or a mesh with .vertices/.faces "
+        "(e.g. a trimesh.Trimesh or the result of torch_lbo.load_mesh)"
+    )
+
+
+_HALF_WARNING = (
+    "`vertices` are {dtype}: the operator is built in float64, but the coordinates were already rounded to "
+    "half precision (2-3 significant digits), which costs accuracy; pass float32/float64 vertices"
+)
 
 
 def as_numpy(x: Any, name: str) -> np.ndarray:
@@ -32,7 +60,19 @@ def as_numpy(x: Any, name: str) -> np.ndarray:
 
 
 def _check_vertices(vertices: Any) -> np.ndarray:
+    try:
+        import torch
+
+        if isinstance(vertices, torch.Tensor) and vertices.dtype in (torch.float16, torch.bfloat16):
+            warnings.warn(_HALF_WARNING.format(dtype=str(vertices.dtype).replace("torch.", "")), UserWarning,
+                          stacklevel=3)
+            vertices = vertices.detach().to(torch.float64)
+    except ImportError:  # pragma: no cover - torch is a hard dependency
+        pass
     v = as_numpy(vertices, "vertices")
+    if v.dtype == np.float16:
+        warnings.warn(_HALF_WARNING.format(dtype="float16"), UserWarning, stacklevel=3)
+        v = v.astype(np.float64)
     if v.dtype == bool or not (np.issubdtype(v.dtype, np.floating) or np.issubdtype(v.dtype, np.integer)):
         raise TypeError(
             f"`vertices` must hold real numbers (float32/float64), got dtype {v.dtype}"
@@ -89,7 +129,8 @@ def check_mesh(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarray]:
 
     Parameters
     ----------
-    vertices : (V, 3) float tensor or array
+    vertices : (V, 3) float tensor or array; float16/bfloat16 are converted to float64 with a
+        ``UserWarning`` (they were rounded to half precision before the operator sees them)
     faces : (F, 3) integer tensor or array, indices into ``vertices``
 
     Returns

@@ -33,12 +33,27 @@ class Eigenbasis:
     evecs : (V, k) float64 tensor, M-orthonormal columns
     mass : (V,) float64 tensor, the diagonal of M
     raw_evals : (k,) float64 tensor, the operator's own eigenvalues before the heat correction
+
+    Unpacks like scipy's ``eigsh`` (and LaPy's, DiffusionNet's) result: ``evals, evecs = eigs(op, k)``.
     """
 
     evals: torch.Tensor
     evecs: torch.Tensor
     mass: torch.Tensor
     raw_evals: torch.Tensor
+
+    def __iter__(self):
+        return iter((self.evals, self.evecs))
+
+    def __len__(self) -> int:
+        return 2
+
+    def __getitem__(self, i):
+        return (self.evals, self.evecs)[i]
+
+    def to(self, *args, **kwargs) -> Eigenbasis:
+        """A copy with every tensor moved/cast by ``torch.Tensor.to(*args, **kwargs)``."""
+        return Eigenbasis(*(getattr(self, n).to(*args, **kwargs) for n in ("evals", "evecs", "mass", "raw_evals")))
 
 
 def _stiffness_and_mass(operator: Any) -> tuple[sp.csr_matrix, np.ndarray, float | None]:
@@ -117,6 +132,7 @@ def eigs(
     Returns
     -------
     Eigenbasis
+        ``evals, evecs = eigs(...)`` unpacks it; ``.mass`` and ``.raw_evals`` stay attributes.
     """
     a, mass, t_eff = _stiffness_and_mass(operator)
     n = a.shape[0]
