@@ -1,0 +1,446 @@
+"""Truncated geodesic balls by DGPC-style propagation, compiled with Numba.
+
+For every source vertex x and radius r_x this computes the ball {p : d(p, x) <= r_x} with the
+distances, in the spirit of the discrete geodesic polar coordinates of Melvær & Reimers
+("Geodesic polar coordinates on polygonal meshes", CGF 31(8), 2012):
+
+* a priority queue of vertices keyed by their tentative distance (an array-based, indexed
+  binary heap with decrease-key);
+* the source is at distance exactly 0 and its one ring at the exact edge lengths (an edge is a
+  shortest path between its end points on any triangle mesh), which no later update changes;
+* each popped (finalised) vertex i updates the far corner k of each of its incident triangles
+  (i, j, k): when j is already finalised, the triangle is unfolded into its plane and the
+  virtual source is placed by trilateration (the 2-D point at distance U_i from i and U_j from
+  j, on the other side of the line ij from k); its distance to k is a candidate when the ray
+  from the virtual source to k crosses the edge ij inside. A Dijkstra update U_i + |ik| is
+  always a candidate too (it is the update used when trilateration fails, i.e.
+  |U_i - U_j| > |ij|, or when the ray misses the edge: then the geodesic goes through a
+  vertex). The minimum is kept;
+* the propagation stops when the popped distance exceeds r_x.
+
+The propagation runs on the whole mesh (no patch extraction) and only moves across faces, so
+it never leaves the source's connected component, even when another component touches it in
+space. Boundary edges simply have one triangle. Non-manifold edges (used by more than two
+faces) need no special case: every face of the popped vertex is visited from the vertex ->
+faces table, so the wavefront goes into every sheet that meets at the edge; the distances on
+each sheet are those of that sheet glued along the edge. Degenerate faces (a repeated vertex,
+zero area) only give Dijkstra updates.
+
+Rows are independent and each row is computed sequentially by one thread, so the result is
+bitwise identical whatever the number of threads.
+
+Accuracy: the distances are approximations of the exact polyhedral distances (MMP); see
+docs/geodesics-dgpc.md for the measured errors (a small fraction of the mean edge length h,
+not growing under refinement). Cost: the functions are compiled on first use and cached on
+disk (``cache=True``); the first call in a fresh process with an empty cache compiles for a
+few seconds, later processes load the cache (see docs/geodesics-dgpc.md for the figures).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+from numba import njit, prange
+
+from .geometry import face_areas
+
+__all__ = ["geodesic_distance_matrix", "truncated_balls"]
+
+# Vertex states in the per-thread scratch.
+_UNSEEN = 0  # distance inf, not in the heap
+_OPEN = 1  # tentative distance, in the heap
+_FROZEN = 2  # one ring of the source: exact edge length, in the heap, never updated
+_FINAL = 3  # popped
+
+# Entries of the per-block output slab (rows x capacity); 12 bytes each.
+_SLAB_ENTRIES = 1 << 21
+
+
+# --------------------------------------------------------------------------------------------
+# compiled kernels
+# --------------------------------------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def _sift_up(heap, pos, key, p):
+    v = heap[p]
+    kv = key[v]
+    while p > 0:
+        parent = (p - 1) >> 1
+        u = heap[parent]
+        if key[u] <= kv:
+            break
+        heap[p] = u
+        pos[u] = p
+        p = parent
+    heap[p] = v
+    pos[v] = p
+
+
+@njit(cache=True, inline="always")
+def _sift_down(heap, pos, key, p, n):
+    v = heap[p]
+    kv = key[v]
+    while True:
+        c = 2 * p + 1
+        if c >= n:
+            break
+        if c + 1 < n and key[heap[c + 1]] < key[heap[c]]:
+            c += 1
+        u = heap[c]
+        if key[u] >= kv:
+            break
+        heap[p] = u
+        pos[u] = p
+        p = c
+    heap[p] = v
+    pos[v] = p
+
+
+@njit(cache=True, inline="always")
+def _edge_length(vert, a, b):
+    dx = vert[b, 0] - vert[a, 0]
+    dy = vert[b, 1] - vert[a, 1]
+    dz = vert[b, 2] - vert[a, 2]
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@njit(cache=True, inline="always")
+def _trilaterate(vert, i, j, k, ui, uj):
+    """Distance at k from the virtual source of edge (i, j) in the plane of triangle (i, j, k).
+
+    Returns inf when the triangle is degenerate, when no point is at distance ui from i and uj
+    from j, or when the segment from the virtual source to k does not cross the edge ij.
+    """
+    ex = vert[j, 0] - vert[i, 0]
+    ey = vert[j, 1] - vert[i, 1]
+    ez = vert[j, 2] - vert[i, 2]
+    fx = vert[k, 0] - vert[i, 0]
+    fy = vert[k, 1] - vert[i, 1]
+    fz = vert[k, 2] - vert[i, 2]
+    l2 = ex * ex + ey * ey + ez * ez
+    if l2 <= 0.0:
+        return np.inf
+    ln = math.sqrt(l2)
+    # k unfolded: i at (0, 0), j at (ln, 0), k at (kx, ky) with ky > 0
+    kx = (ex * fx + ey * fy + ez * fz) / ln
+    cx = ey * fz - ez * fy
+    cy = ez * fx - ex * fz
+    cz = ex * fy - ey * fx
+    ky = math.sqrt(cx * cx + cy * cy + cz * cz) / ln
+    if not ky > 0.0:
+        return np.inf
+    sx = (ui * ui - uj * uj + l2) / (2.0 * ln)
+    sy2 = ui * ui - sx * sx
+    if sy2 < 0.0:
+        return np.inf
+    sy = -math.sqrt(sy2)
+    # the segment from s to k meets the line y = 0 at s + t (k - s)
+    t = -sy / (ky - sy)
+    x = sx + t * (kx - sx)
+    if x < 0.0 or x > ln:
+        return np.inf
+    dx = kx - sx
+    dy = ky - sy
+    return math.sqrt(dx * dx + dy * dy)
+
+
+@njit(cache=True)
+def _relax(k, cand, dist, state, pos, heap, touched, nt, n):
+    """Lower k's tentative distance to ``cand``; returns the new (touched count, heap size)."""
+    s = state[k]
+    if s == _FINAL or s == _FROZEN:
+        return nt, n
+    if cand < dist[k]:
+        dist[k] = cand
+        if s == _UNSEEN:
+            state[k] = _OPEN
+            touched[nt] = k
+            nt += 1
+            heap[n] = k
+            n += 1
+            _sift_up(heap, pos, dist, n - 1)
+        else:
+            _sift_up(heap, pos, dist, pos[k])
+    return nt, n
+
+
+@njit(cache=True)
+def _one_ball(vert, faces, vf_ptr, vf_face, src, radius, dist, state, pos, heap, touched, out_idx, out_d):
+    """Propagate from ``src`` up to ``radius``; write the sorted ball when it fits.
+
+    The scratch arrays (V,) come in clean (dist inf, state _UNSEEN) and are left clean.
+    Returns the ball's size (written into ``out_idx``/``out_d`` only if <= their length).
+    """
+    nt = 0
+    n = 0
+    dist[src] = 0.0
+    state[src] = _FINAL
+    touched[nt] = src
+    nt += 1
+    for e in range(vf_ptr[src], vf_ptr[src + 1]):
+        f = vf_face[e]
+        for c in range(3):
+            v = faces[f, c]
+            if state[v] != _UNSEEN:
+                continue
+            dist[v] = _edge_length(vert, src, v)
+            state[v] = _FROZEN
+            touched[nt] = v
+            nt += 1
+            heap[n] = v
+            n += 1
+            _sift_up(heap, pos, dist, n - 1)
+    while n > 0:
+        a = heap[0]
+        ua = dist[a]
+        if ua > radius:
+            break
+        n -= 1
+        if n > 0:
+            heap[0] = heap[n]
+            pos[heap[0]] = 0
+            _sift_down(heap, pos, dist, 0, n)
+        state[a] = _FINAL
+        for e in range(vf_ptr[a], vf_ptr[a + 1]):
+            f = vf_face[e]
+            # the triangle as (a, b, c), in its own orientation
+            if faces[f, 0] == a:
+                b, c = faces[f, 1], faces[f, 2]
+            elif faces[f, 1] == a:
+                b, c = faces[f, 2], faces[f, 0]
+            else:
+                b, c = faces[f, 0], faces[f, 1]
+            for side in range(2):
+                k, j = (b, c) if side == 0 else (c, b)
+                if k == a or state[k] == _FINAL or state[k] == _FROZEN:
+                    continue
+                cand = ua + _edge_length(vert, a, k)
+                if j != a and j != k and state[j] == _FINAL:
+                    cand = min(cand, _trilaterate(vert, a, j, k, ua, dist[j]))
+                nt, n = _relax(k, cand, dist, state, pos, heap, touched, nt, n)
+    # the ball: every finalised vertex (all at distance <= radius)
+    m = 0
+    cap = out_idx.shape[0]
+    for t in range(nt):
+        v = touched[t]
+        if state[v] == _FINAL:
+            if m < cap:
+                out_idx[m] = v
+            m += 1
+    if m <= cap:
+        out_idx[:m].sort()
+        for q in range(m):
+            out_d[q] = dist[out_idx[q]]
+    for t in range(nt):
+        v = touched[t]
+        dist[v] = np.inf
+        state[v] = _UNSEEN
+    return m
+
+
+@njit(cache=True, parallel=True)
+def _balls_block(vert, faces, vf_ptr, vf_face, sources, radii, cap, dist, state, pos, heap, touched,
+                 out_idx, out_d, sizes):
+    """Balls of ``sources`` into a (rows x cap) slab; ``dist``... are (workers, V) scratch.
+
+    Worker w takes rows w, w + workers, ...: each row is computed by one thread from clean
+    scratch, so the result does not depend on the number of workers.
+    """
+    nw = dist.shape[0]
+    nr = sources.shape[0]
+    for w in prange(nw):
+        for i in range(w, nr, nw):
+            sizes[i] = _one_ball(vert, faces, vf_ptr, vf_face, sources[i], radii[i], dist[w], state[w], pos[w],
+                                 heap[w], touched[w], out_idx[i * cap:(i + 1) * cap], out_d[i * cap:(i + 1) * cap])
+
+
+# --------------------------------------------------------------------------------------------
+# Python API
+# --------------------------------------------------------------------------------------------
+
+
+def _check_inputs(vertices, faces, sources, radii):
+    vertices = np.asarray(vertices)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or not np.issubdtype(vertices.dtype, np.number):
+        raise ValueError(f"vertices must be a (V, 3) real array, got shape {vertices.shape} and dtype {vertices.dtype}")
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+    if not np.isfinite(vertices).all():
+        raise ValueError(f"vertices (shape {vertices.shape}) contain NaN or inf")
+    nv = vertices.shape[0]
+    faces = np.asarray(faces)
+    if faces.ndim != 2 or faces.shape[1] != 3 or not (np.issubdtype(faces.dtype, np.integer) or faces.size == 0):
+        raise ValueError(f"faces must be a (F, 3) integer array, got shape {faces.shape} and dtype {faces.dtype}")
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    if faces.size and (faces.min() < 0 or faces.max() >= nv):
+        raise ValueError(f"faces (shape {faces.shape}) index vertices outside 0..{nv - 1} "
+                         f"(min {faces.min()}, max {faces.max()})")
+    if sources is None:
+        sources = np.arange(nv, dtype=np.int64)
+    sources = np.asarray(sources)
+    if sources.ndim != 1 or not (np.issubdtype(sources.dtype, np.integer) or sources.size == 0):
+        raise ValueError(f"sources must be a (S,) integer array, got shape {sources.shape} and dtype {sources.dtype}")
+    sources = np.ascontiguousarray(sources, dtype=np.int64)
+    if sources.size and (sources.min() < 0 or sources.max() >= nv):
+        raise ValueError(f"sources (shape {sources.shape}) must index vertices 0..{nv - 1} "
+                         f"(min {sources.min()}, max {sources.max()})")
+    radii = np.asarray(radii)
+    if not np.issubdtype(radii.dtype, np.number) or np.iscomplexobj(radii):
+        raise ValueError(f"radii must be real, got dtype {radii.dtype}")
+    if radii.ndim == 0:
+        radii = np.full(sources.shape[0], float(radii))
+    elif radii.shape != sources.shape:
+        raise ValueError(f"radii must be a scalar or have the shape of sources {sources.shape}, got {radii.shape}")
+    radii = np.ascontiguousarray(radii, dtype=np.float64)
+    if not (np.isfinite(radii).all() and (radii >= 0).all()):
+        raise ValueError(f"radii (shape {radii.shape}) must be finite and >= 0")
+    return vertices, faces, sources, radii
+
+
+def _vertex_faces(faces: np.ndarray, nv: int) -> tuple[np.ndarray, np.ndarray]:
+    """vertex -> incident faces as CSR: (vf_ptr (V+1,) int64, vf_face (3F,) int64).
+
+    A face with a repeated vertex is listed once per occurrence; the kernel copes.
+    """
+    flat = faces.ravel()
+    vf_face = (np.argsort(flat, kind="stable") // 3).astype(np.int64)
+    vf_ptr = np.zeros(nv + 1, dtype=np.int64)
+    np.cumsum(np.bincount(flat, minlength=nv), out=vf_ptr[1:])
+    return vf_ptr, vf_face
+
+
+def _capacity_guess(vertices, faces, radius: float) -> int:
+    """Expected vertices in a ball of this radius (flat-disc estimate), with margin."""
+    area = float(face_areas(vertices, faces).sum()) if len(faces) else 0.0
+    per_vertex = area / max(len(vertices), 1)
+    est = np.pi * radius**2 / per_vertex if per_vertex > 0 else len(vertices)
+    return int(min(len(vertices), 1.5 * est + 32))
+
+
+def truncated_balls(vertices, faces, sources, radii, *, threads=None):
+    """Truncated geodesic balls {p : d(p, x) <= r_x} of every source x, as CSR.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float64 array_like
+        Vertex positions (any real dtype, converted to float64).
+    faces : (F, 3) integer array_like
+        Triangles, indices into ``vertices``. Boundaries, several connected components and
+        non-manifold edges are allowed (see the module docstring).
+    sources : (S,) integer array_like
+        Source vertex of each row (repeats allowed).
+    radii : float or (S,) float64 array_like
+        Truncation radius r_x of each row (>= 0, finite), in the units of ``vertices``.
+    threads : int, optional
+        Number of Numba threads for this call (default: ``numba.get_num_threads()``); the
+        result is bitwise identical for every value.
+
+    Returns
+    -------
+    indptr : (S+1,) int64
+        Row ``i`` owns entries ``indptr[i]:indptr[i+1]``.
+    indices : (nnz,) int32
+        Vertices of each ball, sorted increasingly within each row; the source is included.
+    distances : (nnz,) float64
+        Approximate geodesic distance of each entry to its row's source, <= ``radii[i]``;
+        exactly 0.0 for the source itself.
+
+    Raises
+    ------
+    ValueError
+        On arrays of the wrong shape, dtype or range (the message names the argument).
+    """
+    vertices, faces, sources, radii = _check_inputs(vertices, faces, sources, radii)
+    nv, ns = vertices.shape[0], sources.shape[0]
+    if threads is not None:
+        if not isinstance(threads, numbers.Integral) or not 1 <= threads <= numba.config.NUMBA_NUM_THREADS:
+            raise ValueError(f"threads must be an integer in 1..{numba.config.NUMBA_NUM_THREADS}, got {threads!r}")
+        threads = int(threads)
+    indptr = np.zeros(ns + 1, dtype=np.int64)
+    if ns == 0:
+        return indptr, np.zeros(0, np.int32), np.zeros(0, np.float64)
+
+    previous = numba.get_num_threads()
+    workers = previous if threads is None else threads
+    vf_ptr, vf_face = _vertex_faces(faces, nv)
+    cap = max(1, _capacity_guess(vertices, faces, float(radii.max())))
+    # per-worker scratch, clean between rows
+    dist = np.full((workers, nv), np.inf)
+    state = np.zeros((workers, nv), dtype=np.int8)
+    pos = np.zeros((workers, nv), dtype=np.int64)
+    heap = np.zeros((workers, nv), dtype=np.int64)
+    touched = np.zeros((workers, nv), dtype=np.int64)
+
+    sizes_all = np.zeros(ns, dtype=np.int64)
+    parts_idx, parts_d = [], []
+    start = 0
+    try:
+        if threads is not None:
+            numba.set_num_threads(threads)
+        while start < ns:
+            rows = max(4 * workers, _SLAB_ENTRIES // cap)
+            stop = min(ns, start + rows)
+            blk_src, blk_r = sources[start:stop], radii[start:stop]
+            nb = stop - start
+            out_idx = np.empty(nb * cap, dtype=np.int32)
+            out_d = np.empty(nb * cap, dtype=np.float64)
+            sizes = np.zeros(nb, dtype=np.int64)
+            _balls_block(vertices, faces, vf_ptr, vf_face, blk_src, blk_r, cap, dist, state, pos, heap, touched,
+                         out_idx, out_d, sizes)
+            if sizes.max() > cap:
+                # some balls did not fit: rerun the block at the now known largest size (the
+                # capacity only grows, so this happens a few times per call at most)
+                cap = int(sizes.max())
+                out_idx = np.empty(nb * cap, dtype=np.int32)
+                out_d = np.empty(nb * cap, dtype=np.float64)
+                _balls_block(vertices, faces, vf_ptr, vf_face, blk_src, blk_r, cap, dist, state, pos, heap,
+                             touched, out_idx, out_d, sizes)
+            keep = np.arange(cap)[None, :] < sizes[:, None]
+            idx_blk = out_idx.reshape(nb, cap)[keep]
+            d_blk = out_d.reshape(nb, cap)[keep]
+            sizes_all[start:stop] = sizes
+            parts_idx.append(idx_blk)
+            parts_d.append(d_blk)
+            start = stop
+    finally:
+        if threads is not None:
+            numba.set_num_threads(previous)
+    np.cumsum(sizes_all, out=indptr[1:])
+    indices = np.concatenate(parts_idx) if len(parts_idx) > 1 else parts_idx[0]
+    distances = np.concatenate(parts_d) if len(parts_d) > 1 else parts_d[0]
+    return indptr, indices, distances
+
+
+def geodesic_distance_matrix(vertices, faces, radius, *, sources=None, threads=None):
+    """Truncated geodesic distances as a sparse (S, V) matrix.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float64 array_like
+    faces : (F, 3) integer array_like
+    radius : float or (S,) float64 array_like
+        Truncation radius of every row (or of each row).
+    sources : (S,) integer array_like, optional
+        Row sources; default every vertex, in order (S = V).
+    threads : int, optional
+        As in :func:`truncated_balls`.
+
+    Returns
+    -------
+    scipy.sparse.csr_matrix, shape (S, V), float64
+        Entry (i, p) is d(p, sources[i]) for every p with d <= radius, with sorted column
+        indices (int32). Vertices beyond the radius (or in another connected component) are
+        absent, i.e. implicit zeros. **The diagonal entries (i, sources[i]) are stored as
+        explicit zeros** (as is any vertex at distance 0, e.g. a duplicate of the source): use
+        the sparsity pattern, not the values, to test membership, and do not call
+        ``eliminate_zeros`` if the pattern matters.
+    """
+    vertices = np.asarray(vertices)
+    if sources is None:
+        sources = np.arange(vertices.shape[0] if vertices.ndim == 2 else 0, dtype=np.int64)
+    indptr, indices, distances = truncated_balls(vertices, faces, sources, radius, threads=threads)
+    return sp.csr_matrix((distances, indices, indptr), shape=(len(indptr) - 1, vertices.shape[0]))
