@@ -56,6 +56,9 @@ _OPEN = 1  # tentative distance, in the heap
 _FROZEN = 2  # one ring of the source: exact edge length, in the heap, never updated
 _FINAL = 3  # popped
 
+# A finalised vertex is reopened when its distance drops below this fraction of its value.
+_REOPEN = 1.0 - 1e-6
+
 # Entries of the per-block output slab (rows x capacity); 12 bytes each.
 _SLAB_ENTRIES = 1 << 21
 
@@ -110,31 +113,19 @@ def _edge_length(vert, a, b):
 
 
 @njit(cache=True, inline="always")
-def _trilaterate(vert, i, j, k, ui, uj):
-    """Distance at k from the virtual source of edge (i, j) in the plane of triangle (i, j, k).
+def _trilaterate(ln, lik, ljk, twice_area, ui, uj):
+    """Distance at k from the virtual source of edge (i, j), in the plane of triangle (i, j, k).
 
+    The triangle is given by its edge lengths |ij| = ln, |ik|, |jk| and twice its area.
     Returns inf when the triangle is degenerate, when no point is at distance ui from i and uj
     from j, or when the segment from the virtual source to k does not cross the edge ij.
     """
-    ex = vert[j, 0] - vert[i, 0]
-    ey = vert[j, 1] - vert[i, 1]
-    ez = vert[j, 2] - vert[i, 2]
-    fx = vert[k, 0] - vert[i, 0]
-    fy = vert[k, 1] - vert[i, 1]
-    fz = vert[k, 2] - vert[i, 2]
-    l2 = ex * ex + ey * ey + ez * ez
-    if l2 <= 0.0:
+    if not (ln > 0.0 and twice_area > 0.0):
         return np.inf
-    ln = math.sqrt(l2)
     # k unfolded: i at (0, 0), j at (ln, 0), k at (kx, ky) with ky > 0
-    kx = (ex * fx + ey * fy + ez * fz) / ln
-    cx = ey * fz - ez * fy
-    cy = ez * fx - ex * fz
-    cz = ex * fy - ey * fx
-    ky = math.sqrt(cx * cx + cy * cy + cz * cz) / ln
-    if not ky > 0.0:
-        return np.inf
-    sx = (ui * ui - uj * uj + l2) / (2.0 * ln)
+    kx = (lik * lik + ln * ln - ljk * ljk) / (2.0 * ln)
+    ky = twice_area / ln
+    sx = (ui * ui - uj * uj + ln * ln) / (2.0 * ln)
     sy2 = ui * ui - sx * sx
     if sy2 < 0.0:
         return np.inf
@@ -153,7 +144,17 @@ def _trilaterate(vert, i, j, k, ui, uj):
 def _relax(k, cand, dist, state, pos, heap, touched, nt, n):
     """Lower k's tentative distance to ``cand``; returns the new (touched count, heap size)."""
     s = state[k]
-    if s == _FINAL or s == _FROZEN:
+    if s == _FROZEN:
+        return nt, n
+    if s == _FINAL:
+        # label correcting: a finalised vertex that gets a clearly shorter distance (through a
+        # triangle whose other corner was finalised after it) is reopened
+        if cand < dist[k] * _REOPEN:
+            dist[k] = cand
+            state[k] = _OPEN
+            heap[n] = k
+            n += 1
+            _sift_up(heap, pos, dist, n - 1)
         return nt, n
     if cand < dist[k]:
         dist[k] = cand
@@ -170,12 +171,13 @@ def _relax(k, cand, dist, state, pos, heap, touched, nt, n):
 
 
 @njit(cache=True)
-def _one_ball(vert, faces, vf_ptr, vf_face, src, radius, dist, state, pos, heap, touched, out_idx, out_d):
+def _one_ball(mesh, src, radius, dist, state, pos, heap, touched, out_idx, out_d):
     """Propagate from ``src`` up to ``radius``; write the sorted ball when it fits.
 
     The scratch arrays (V,) come in clean (dist inf, state _UNSEEN) and are left clean.
     Returns the ball's size (written into ``out_idx``/``out_d`` only if <= their length).
     """
+    faces, face_len, face_2a, vf_ptr, vf_face = mesh
     nt = 0
     n = 0
     dist[src] = 0.0
@@ -184,11 +186,14 @@ def _one_ball(vert, faces, vf_ptr, vf_face, src, radius, dist, state, pos, heap,
     nt += 1
     for e in range(vf_ptr[src], vf_ptr[src + 1]):
         f = vf_face[e]
-        for c in range(3):
+        ca = 0 if faces[f, 0] == src else (1 if faces[f, 1] == src else 2)
+        for side in range(2):
+            c = (ca + 1 + side) % 3
             v = faces[f, c]
             if state[v] != _UNSEEN:
                 continue
-            dist[v] = _edge_length(vert, src, v)
+            # |src v| is the length of the edge opposite the third corner
+            dist[v] = face_len[f, (ca + 2 - side) % 3]
             state[v] = _FROZEN
             touched[nt] = v
             nt += 1
@@ -208,20 +213,22 @@ def _one_ball(vert, faces, vf_ptr, vf_face, src, radius, dist, state, pos, heap,
         state[a] = _FINAL
         for e in range(vf_ptr[a], vf_ptr[a + 1]):
             f = vf_face[e]
-            # the triangle as (a, b, c), in its own orientation
-            if faces[f, 0] == a:
-                b, c = faces[f, 1], faces[f, 2]
-            elif faces[f, 1] == a:
-                b, c = faces[f, 2], faces[f, 0]
-            else:
-                b, c = faces[f, 0], faces[f, 1]
+            # the triangle as (a, b, c) in its own orientation, a at corner ca
+            ca = 0 if faces[f, 0] == a else (1 if faces[f, 1] == a else 2)
+            cb = (ca + 1) % 3
+            cc = (ca + 2) % 3
+            b, c = faces[f, cb], faces[f, cc]
+            l_bc, l_ca, l_ab = face_len[f, ca], face_len[f, cb], face_len[f, cc]
             for side in range(2):
-                k, j = (b, c) if side == 0 else (c, b)
-                if k == a or state[k] == _FINAL or state[k] == _FROZEN:
+                if side == 0:
+                    k, j, l_ak, l_aj = b, c, l_ab, l_ca
+                else:
+                    k, j, l_ak, l_aj = c, b, l_ca, l_ab
+                if k == a or state[k] == _FROZEN:
                     continue
-                cand = ua + _edge_length(vert, a, k)
+                cand = ua + l_ak
                 if j != a and j != k and state[j] == _FINAL:
-                    cand = min(cand, _trilaterate(vert, a, j, k, ua, dist[j]))
+                    cand = min(cand, _trilaterate(l_aj, l_ak, l_bc, face_2a[f], ua, dist[j]))
                 nt, n = _relax(k, cand, dist, state, pos, heap, touched, nt, n)
     # the ball: every finalised vertex (all at distance <= radius)
     m = 0
@@ -244,19 +251,39 @@ def _one_ball(vert, faces, vf_ptr, vf_face, src, radius, dist, state, pos, heap,
 
 
 @njit(cache=True, parallel=True)
-def _balls_block(vert, faces, vf_ptr, vf_face, sources, radii, cap, dist, state, pos, heap, touched,
-                 out_idx, out_d, sizes):
-    """Balls of ``sources`` into a (rows x cap) slab; ``dist``... are (workers, V) scratch.
+def _balls_block(mesh, sources, radii, cap, scratch, out_idx, out_d, sizes):
+    """Balls of ``sources`` into a (rows x cap) slab; ``scratch`` holds (workers, V) arrays.
 
     Worker w takes rows w, w + workers, ...: each row is computed by one thread from clean
     scratch, so the result does not depend on the number of workers.
     """
+    dist, state, pos, heap, touched = scratch
     nw = dist.shape[0]
     nr = sources.shape[0]
     for w in prange(nw):
         for i in range(w, nr, nw):
-            sizes[i] = _one_ball(vert, faces, vf_ptr, vf_face, sources[i], radii[i], dist[w], state[w], pos[w],
-                                 heap[w], touched[w], out_idx[i * cap:(i + 1) * cap], out_d[i * cap:(i + 1) * cap])
+            lo = i * cap
+            sizes[i] = _one_ball(mesh, sources[i], radii[i], dist[w], state[w], pos[w], heap[w], touched[w],
+                                 out_idx[lo:lo + cap], out_d[lo:lo + cap])
+
+
+@njit(cache=True)
+def _compact(sizes, cap, out_idx, out_d, over, big, o_idx, o_d, idx, dst):
+    """Rows of the slab (and, for the rows ``over`` that did not fit, of the rerun slab) end to end."""
+    q = 0
+    r = 0
+    for i in range(sizes.shape[0]):
+        m = sizes[i]
+        if m <= cap:
+            src_i, src_d, lo = out_idx, out_d, i * cap
+        else:
+            while over[r] != i:
+                r += 1
+            src_i, src_d, lo = o_idx, o_d, r * big
+        for t in range(m):
+            idx[q + t] = src_i[lo + t]
+            dst[q + t] = src_d[lo + t]
+        q += m
 
 
 # --------------------------------------------------------------------------------------------
@@ -313,6 +340,14 @@ def _vertex_faces(faces: np.ndarray, nv: int) -> tuple[np.ndarray, np.ndarray]:
     return vf_ptr, vf_face
 
 
+def _face_geometry(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(F, 3) float64 length of the edge opposite each corner, (F,) float64 twice the area."""
+    p = vertices[faces]
+    face_len = np.stack([np.linalg.norm(p[:, (c + 2) % 3] - p[:, (c + 1) % 3], axis=1) for c in range(3)], axis=1)
+    face_2a = np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    return np.ascontiguousarray(face_len), face_2a
+
+
 def _capacity_guess(vertices, faces, radius: float) -> int:
     """Expected vertices in a ball of this radius (flat-disc estimate), with margin."""
     area = float(face_areas(vertices, faces).sum()) if len(faces) else 0.0
@@ -367,13 +402,13 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None):
     previous = numba.get_num_threads()
     workers = previous if threads is None else threads
     vf_ptr, vf_face = _vertex_faces(faces, nv)
+    face_len, face_2a = _face_geometry(vertices, faces)
+    mesh = (faces, face_len, face_2a, vf_ptr, vf_face)
     cap = max(1, _capacity_guess(vertices, faces, float(radii.max())))
-    # per-worker scratch, clean between rows
-    dist = np.full((workers, nv), np.inf)
-    state = np.zeros((workers, nv), dtype=np.int8)
-    pos = np.zeros((workers, nv), dtype=np.int64)
-    heap = np.zeros((workers, nv), dtype=np.int64)
-    touched = np.zeros((workers, nv), dtype=np.int64)
+    # per-worker scratch, clean between rows: distance, state, heap position, heap, touched list
+    scratch = (np.full((workers, nv), np.inf), np.zeros((workers, nv), dtype=np.int8),
+               np.zeros((workers, nv), dtype=np.int64), np.zeros((workers, nv), dtype=np.int64),
+               np.zeros((workers, nv), dtype=np.int64))
 
     sizes_all = np.zeros(ns, dtype=np.int64)
     parts_idx, parts_d = [], []
@@ -382,26 +417,26 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None):
         if threads is not None:
             numba.set_num_threads(threads)
         while start < ns:
-            rows = max(4 * workers, _SLAB_ENTRIES // cap)
-            stop = min(ns, start + rows)
-            blk_src, blk_r = sources[start:stop], radii[start:stop]
+            stop = min(ns, start + max(4 * workers, _SLAB_ENTRIES // cap))
             nb = stop - start
             out_idx = np.empty(nb * cap, dtype=np.int32)
             out_d = np.empty(nb * cap, dtype=np.float64)
             sizes = np.zeros(nb, dtype=np.int64)
-            _balls_block(vertices, faces, vf_ptr, vf_face, blk_src, blk_r, cap, dist, state, pos, heap, touched,
-                         out_idx, out_d, sizes)
-            if sizes.max() > cap:
-                # some balls did not fit: rerun the block at the now known largest size (the
-                # capacity only grows, so this happens a few times per call at most)
-                cap = int(sizes.max())
-                out_idx = np.empty(nb * cap, dtype=np.int32)
-                out_d = np.empty(nb * cap, dtype=np.float64)
-                _balls_block(vertices, faces, vf_ptr, vf_face, blk_src, blk_r, cap, dist, state, pos, heap,
-                             touched, out_idx, out_d, sizes)
-            keep = np.arange(cap)[None, :] < sizes[:, None]
-            idx_blk = out_idx.reshape(nb, cap)[keep]
-            d_blk = out_d.reshape(nb, cap)[keep]
+            _balls_block(mesh, sources[start:stop], radii[start:stop], cap, scratch, out_idx, out_d, sizes)
+            # balls that did not fit: rerun them alone at their now known size
+            over = np.flatnonzero(sizes > cap)
+            big = int(sizes[over].max()) if len(over) else 0
+            o_idx = np.empty(len(over) * big, dtype=np.int32)
+            o_d = np.empty(len(over) * big, dtype=np.float64)
+            if len(over):
+                o_sizes = np.zeros(len(over), dtype=np.int64)
+                _balls_block(mesh, sources[start:stop][over], radii[start:stop][over], big, scratch, o_idx, o_d,
+                             o_sizes)
+                cap = max(cap, big)  # later blocks: room for balls this large
+            idx_blk = np.empty(int(sizes.sum()), dtype=np.int32)
+            d_blk = np.empty(len(idx_blk), dtype=np.float64)
+            _compact(sizes, out_idx.shape[0] // nb, out_idx, out_d, over, big, o_idx, o_d, idx_blk, d_blk)
+            del out_idx, out_d, o_idx, o_d
             sizes_all[start:stop] = sizes
             parts_idx.append(idx_blk)
             parts_d.append(d_blk)
