@@ -59,6 +59,11 @@ _FINAL = 3  # popped
 # A finalised vertex is reopened when its distance drops below this fraction of its value.
 _REOPEN = 1.0 - 1e-6
 
+# The propagation goes on to r + _MARGIN_EDGES * (longest edge): a vertex k just inside r gets
+# its trilateration update from a triangle (i, j, k) whose corner j may lie beyond r; without
+# the margin, the vertices near the rim of the ball fall back to Dijkstra updates.
+_MARGIN_EDGES = 1.0
+
 # Entries of the per-block output slab (rows x capacity); 12 bytes each.
 _SLAB_ENTRIES = 1 << 21
 
@@ -171,7 +176,7 @@ def _relax(k, cand, dist, state, pos, heap, touched, nt, n):
 
 
 @njit(cache=True)
-def _one_ball(mesh, src, radius, dist, state, pos, heap, touched, out_idx, out_d):
+def _one_ball(mesh, src, radius, reach, dist, state, pos, heap, touched, out_idx, out_d):
     """Propagate from ``src`` up to ``radius``; write the sorted ball when it fits.
 
     The scratch arrays (V,) come in clean (dist inf, state _UNSEEN) and are left clean.
@@ -203,7 +208,7 @@ def _one_ball(mesh, src, radius, dist, state, pos, heap, touched, out_idx, out_d
     while n > 0:
         a = heap[0]
         ua = dist[a]
-        if ua > radius:
+        if ua > reach:
             break
         n -= 1
         if n > 0:
@@ -235,7 +240,7 @@ def _one_ball(mesh, src, radius, dist, state, pos, heap, touched, out_idx, out_d
     cap = out_idx.shape[0]
     for t in range(nt):
         v = touched[t]
-        if state[v] == _FINAL:
+        if state[v] == _FINAL and dist[v] <= radius:
             if m < cap:
                 out_idx[m] = v
             m += 1
@@ -251,7 +256,7 @@ def _one_ball(mesh, src, radius, dist, state, pos, heap, touched, out_idx, out_d
 
 
 @njit(cache=True, parallel=True)
-def _balls_block(mesh, sources, radii, cap, scratch, out_idx, out_d, sizes):
+def _balls_block(mesh, sources, radii, margin, cap, scratch, out_idx, out_d, sizes):
     """Balls of ``sources`` into a (rows x cap) slab; ``scratch`` holds (workers, V) arrays.
 
     Worker w takes rows w, w + workers, ...: each row is computed by one thread from clean
@@ -263,8 +268,8 @@ def _balls_block(mesh, sources, radii, cap, scratch, out_idx, out_d, sizes):
     for w in prange(nw):
         for i in range(w, nr, nw):
             lo = i * cap
-            sizes[i] = _one_ball(mesh, sources[i], radii[i], dist[w], state[w], pos[w], heap[w], touched[w],
-                                 out_idx[lo:lo + cap], out_d[lo:lo + cap])
+            sizes[i] = _one_ball(mesh, sources[i], radii[i], radii[i] + margin, dist[w], state[w], pos[w], heap[w],
+                                 touched[w], out_idx[lo:lo + cap], out_d[lo:lo + cap])
 
 
 @njit(cache=True)
@@ -404,6 +409,7 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None):
     vf_ptr, vf_face = _vertex_faces(faces, nv)
     face_len, face_2a = _face_geometry(vertices, faces)
     mesh = (faces, face_len, face_2a, vf_ptr, vf_face)
+    margin = _MARGIN_EDGES * float(face_len.max()) if len(faces) else 0.0
     cap = max(1, _capacity_guess(vertices, faces, float(radii.max())))
     # per-worker scratch, clean between rows: distance, state, heap position, heap, touched list
     scratch = (np.full((workers, nv), np.inf), np.zeros((workers, nv), dtype=np.int8),
@@ -422,7 +428,7 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None):
             out_idx = np.empty(nb * cap, dtype=np.int32)
             out_d = np.empty(nb * cap, dtype=np.float64)
             sizes = np.zeros(nb, dtype=np.int64)
-            _balls_block(mesh, sources[start:stop], radii[start:stop], cap, scratch, out_idx, out_d, sizes)
+            _balls_block(mesh, sources[start:stop], radii[start:stop], margin, cap, scratch, out_idx, out_d, sizes)
             # balls that did not fit: rerun them alone at their now known size
             over = np.flatnonzero(sizes > cap)
             big = int(sizes[over].max()) if len(over) else 0
@@ -430,8 +436,8 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None):
             o_d = np.empty(len(over) * big, dtype=np.float64)
             if len(over):
                 o_sizes = np.zeros(len(over), dtype=np.int64)
-                _balls_block(mesh, sources[start:stop][over], radii[start:stop][over], big, scratch, o_idx, o_d,
-                             o_sizes)
+                _balls_block(mesh, sources[start:stop][over], radii[start:stop][over], margin, big, scratch, o_idx,
+                             o_d, o_sizes)
                 cap = max(cap, big)  # later blocks: room for balls this large
             idx_blk = np.empty(int(sizes.sum()), dtype=np.int32)
             d_blk = np.empty(len(idx_blk), dtype=np.float64)

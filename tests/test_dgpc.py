@@ -1,0 +1,272 @@
+"""Compiled DGPC truncated balls (torch_lbo.dgpc) against exact and analytic distances."""
+
+import numba
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import trimesh
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import Delaunay
+
+from torch_lbo import dgpc
+from torch_lbo.dgpc import geodesic_distance_matrix, truncated_balls
+from torch_lbo.geometry import unique_edges
+
+
+def mean_edge(v, f):
+    e = unique_edges(f)
+    return float(np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1).mean())
+
+
+def grid(n, lo=0.0, hi=1.0):
+    """n x n vertices on [lo, hi]^2 (z = 0), split along one diagonal."""
+    x, y = np.meshgrid(np.linspace(lo, hi, n), np.linspace(lo, hi, n), indexing="ij")
+    v = np.column_stack([x.ravel(), y.ravel(), np.zeros(n * n)])
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    return v, np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
+
+
+@pytest.fixture(scope="module")
+def random_flat():
+    """Delaunay of random points in the unit square: flat, convex, many obtuse triangles."""
+    rng = np.random.default_rng(0)
+    t = np.linspace(0, 1, 21)[:-1]
+    border = np.concatenate([np.column_stack([t, 0 * t]), np.column_stack([1 + 0 * t, t]),
+                             np.column_stack([1 - t, 1 + 0 * t]), np.column_stack([0 * t, 1 - t])])
+    p = np.concatenate([border, rng.uniform(0.02, 0.98, (900, 2))])
+    f = Delaunay(p).simplices.astype(np.int64)
+    return np.column_stack([p, np.zeros(len(p))]), f
+
+
+def rows_of(indptr, indices, distances, i):
+    return indices[indptr[i]:indptr[i + 1]], distances[indptr[i]:indptr[i + 1]]
+
+
+def dijkstra_rows(v, f, sources):
+    e = unique_edges(f)
+    w = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
+    g = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(len(v), len(v))).tocsr()
+    return dijkstra(g, directed=False, indices=sources)
+
+
+def test_flat_obtuse_mesh_matches_euclidean_and_beats_dijkstra(random_flat):
+    v, f = random_flat
+    p = v[:, :2]
+    ab, bc, ca = (np.linalg.norm(p[f[:, i]] - p[f[:, j]], axis=1) for i, j in ((0, 1), (1, 2), (2, 0)))
+    obtuse = (ab**2 + bc**2 < ca**2) | (bc**2 + ca**2 < ab**2) | (ca**2 + ab**2 < bc**2)
+    assert obtuse.mean() > 0.2  # the mesh does exercise obtuse triangles
+    h = mean_edge(v, f)
+    r = 10 * h
+    centre = np.linalg.norm(p - 0.5, axis=1) < 0.15
+    sources = np.flatnonzero(centre)[:40]
+    indptr, indices, distances = truncated_balls(v, f, sources, r)
+    dj = dijkstra_rows(v, f, sources)
+    worst, worst_dijkstra = 0.0, 0.0
+    for i, s in enumerate(sources):
+        cols, d = rows_of(indptr, indices, distances, i)
+        exact = np.linalg.norm(p[cols] - p[s], axis=1)
+        worst = max(worst, np.abs(d - exact).max())
+        inside = np.flatnonzero(np.linalg.norm(p - p[s], axis=1) <= r)
+        worst_dijkstra = max(worst_dijkstra, np.abs(dj[i, inside] - np.linalg.norm(p[inside] - p[s], axis=1)).max())
+    tol = 0.005 * h  # measured: 1e-15 h (the flat metric is recovered exactly)
+    assert worst <= tol
+    assert worst_dijkstra > 10 * tol  # measured: 0.9 h; the tolerance tells DGPC from Dijkstra
+
+
+def l_shape(n=25):
+    """[0, 2]^2 minus the open quadrant (1, 2]^2, a flat non-convex domain with a reflex corner."""
+    v, f = grid(n, 0.0, 2.0)
+    c = v[f].mean(axis=1)
+    f = f[~((c[:, 0] > 1) & (c[:, 1] > 1))]
+    used = np.unique(f)
+    remap = np.full(len(v), -1)
+    remap[used] = np.arange(len(used))
+    return v[used], remap[f]
+
+
+def test_l_shape_goes_around_the_corner_like_pygeodesic():
+    import pygeodesic.geodesic as pg
+
+    v, f = l_shape()
+    h = mean_edge(v, f)
+    s = int(np.argmin(np.linalg.norm(v - [1.75, 0.5, 0], axis=1)))  # lower-right arm
+    r = 2.5
+    indptr, indices, distances = truncated_balls(v, f, [s], r)
+    cols, d = rows_of(indptr, indices, distances, 0)
+    exact, _ = pg.PyGeodesicAlgorithmExact(v, f.astype(np.int32)).geodesicDistances(np.array([s], np.int32), None)
+    # DGPC's known weak spot: behind a reflex boundary corner the geodesic goes through the
+    # corner vertex, and the triangles mixing corner-routed and direct distances fall back to
+    # Dijkstra updates there: measured 0.40 h too long (far behind the corner), never too short
+    err = d - exact[cols]
+    assert err.max() <= 0.5 * h
+    assert err.min() >= -0.01 * h
+    # behind the corner the geodesic is clearly longer than the chord: a shortcut through the
+    # hole (ignoring the boundary) would be 1.2 h too short and fail the bound above
+    chord = np.linalg.norm(v[cols] - v[s], axis=1)
+    assert (exact[cols] - chord > 0.1).sum() > 10
+    # everything exactly inside (with a margin) is present
+    assert np.isin(np.flatnonzero(exact <= r * (1 - 1e-3)), cols).all()
+
+
+def test_against_pygeodesic_on_a_curved_closed_mesh():
+    import pygeodesic.geodesic as pg
+
+    m = trimesh.creation.icosphere(subdivisions=3)
+    v = np.asarray(m.vertices) * [1.0, 0.6, 0.4]
+    f = np.asarray(m.faces)
+    h = mean_edge(v, f)
+    r = 8 * h
+    sources = np.arange(0, len(v), 41)
+    indptr, indices, distances = truncated_balls(v, f, sources, r)
+    alg = pg.PyGeodesicAlgorithmExact(v, f.astype(np.int32))
+    dj = dijkstra_rows(v, f, sources)
+    worst, worst_dijkstra = 0.0, 0.0
+    for i, s in enumerate(sources):
+        exact, _ = alg.geodesicDistances(np.array([s], np.int32), None)
+        cols, d = rows_of(indptr, indices, distances, i)
+        assert cols[0] <= s <= cols[-1]
+        assert d[cols == s][0] == 0.0
+        assert np.all(np.diff(cols) > 0)
+        assert np.all(d <= r)
+        assert cols.dtype == np.int32
+        assert np.isin(np.flatnonzero(exact <= r * (1 - 1e-3)), cols).all()
+        worst = max(worst, np.abs(d - exact[cols]).max())
+        worst_dijkstra = max(worst_dijkstra, np.abs(dj[i, cols] - exact[cols]).max())
+    assert worst <= 0.15 * h  # measured 0.11 h on this coarse (642 vertices) ellipsoid
+    assert worst_dijkstra > 0.5 * h  # measured 3.1 h
+
+
+def test_great_circle_distances_on_a_fine_sphere():
+    m = trimesh.creation.icosphere(subdivisions=4)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    r = 0.5
+    sources = np.arange(0, len(v), 257)
+    indptr, indices, distances = truncated_balls(v, f, sources, r)
+    for i, s in enumerate(sources):
+        cols, d = rows_of(indptr, indices, distances, i)
+        great = np.arccos(np.clip(v[cols] @ v[s], -1, 1))
+        # the polyhedral sphere is slightly smaller than the round one: chords < arcs
+        np.testing.assert_allclose(d, great, atol=0.01 * r)
+
+
+def test_components_touching_in_space_are_never_mixed():
+    v1, f1 = grid(12)
+    v2 = v1 + [0.5, 0.0, 1e-9]  # overlapping in space, not connected
+    v, f = np.concatenate([v1, v2]), np.concatenate([f1, f1 + len(v1)])
+    sources = np.array([0, 70, len(v1) + 5, len(v1) + 70])
+    indptr, indices, _ = truncated_balls(v, f, sources, 2.0)
+    for i, s in enumerate(sources):
+        cols = indices[indptr[i]:indptr[i + 1]]
+        assert ((cols < len(v1)) == (s < len(v1))).all()
+        assert len(cols) == len(v1)  # the whole own component
+
+
+def test_threads_give_bitwise_identical_results(random_flat):
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("needs two Numba threads")
+    v, f = random_flat
+    sources = np.arange(len(v))[::-1]
+    radii = np.linspace(0.05, 0.2, len(v))
+    a = truncated_balls(v, f, sources, radii, threads=1)
+    b = truncated_balls(v, f, sources, radii, threads=2)
+    for x, y in zip(a, b, strict=True):
+        assert x.dtype == y.dtype
+        assert np.array_equal(x, y)
+    # the same rows computed in other blocks (another order, a subset) are bitwise the same too
+    sub = truncated_balls(v, f, sources[5:9], radii[5:9], threads=2)
+    for k in range(4):
+        assert np.array_equal(rows_of(*a, 5 + k)[1], rows_of(*sub, k)[1])
+
+
+def test_overflowing_rows_are_rerun(monkeypatch, random_flat):
+    v, f = random_flat
+    sources = np.arange(0, len(v), 7)
+    want = truncated_balls(v, f, sources, 0.15)
+    monkeypatch.setattr(dgpc, "_capacity_guess", lambda *a: 3)
+    got = truncated_balls(v, f, sources, 0.15)
+    for x, y in zip(want, got, strict=True):
+        assert np.array_equal(x, y)
+
+
+def test_zero_radius_repeated_sources_and_one_ring():
+    v, f = grid(6)
+    indptr, indices, distances = truncated_balls(v, f, [3, 3, 14], [0.0, 0.0, 0.3])
+    assert indptr.tolist()[:3] == [0, 1, 2]
+    assert indices[:2].tolist() == [3, 3]
+    assert distances[:2].tolist() == [0, 0]
+    cols, d = rows_of(indptr, indices, distances, 2)
+    ring = np.unique(f[(f == 14).any(1)])
+    chord = np.linalg.norm(v - v[14], axis=1)
+    assert np.array_equal(cols, np.flatnonzero(chord <= 0.3))  # flat: the Euclidean disc
+    assert np.isin(ring, cols).all()
+    np.testing.assert_allclose(d, chord[cols], rtol=1e-14, atol=0)  # one ring: edge lengths; beyond: unfolded
+    assert truncated_balls(v, f, np.zeros(0, np.int64), 1.0)[0].tolist() == [0]
+
+
+def test_non_manifold_edge_does_not_crash():
+    """Three flat sheets hinged on one edge: each sheet gets its own unfolded distances."""
+    v0, f0 = grid(6)  # hinge: x = 0 column, vertices 0..5
+    sheets_v, sheets_f = [v0], [f0]
+    for angle in (2 * np.pi / 3, 4 * np.pi / 3):
+        rot = v0.copy()
+        rot[:, 0], rot[:, 2] = v0[:, 0] * np.cos(angle), v0[:, 0] * np.sin(angle)
+        remap = np.arange(len(v0)) + sum(len(x) for x in sheets_v) - 6
+        remap[:6] = np.arange(6)  # share the hinge vertices
+        sheets_v.append(rot[6:])
+        sheets_f.append(remap[f0])
+    v, f = np.concatenate(sheets_v), np.concatenate(sheets_f)
+    indptr, indices, distances = truncated_balls(v, f, [2, 20], 0.9)
+    cols, d = rows_of(indptr, indices, distances, 1)  # source on sheet 0, off the hinge
+    # a vertex at the same (u, w) on another sheet: distance through the hinge, by unfolding
+    src_u = v[20, [0, 1]]
+    for sheet in (1, 2):
+        base = len(v0) + (sheet - 1) * (len(v0) - 6)
+        k = base + 20 - 6
+        if k in cols:
+            unfolded = np.hypot(src_u[0] + np.hypot(v[k, 0], v[k, 2]), src_u[1] - v[k, 1])
+            assert d[np.searchsorted(cols, k)] == pytest.approx(unfolded, abs=0.05 * 0.2)
+    assert np.all(np.isfinite(distances))
+
+
+def test_distance_matrix_keeps_the_explicit_diagonal(random_flat):
+    v, f = random_flat
+    m = geodesic_distance_matrix(v, f, 0.1)
+    assert isinstance(m, sp.csr_matrix)
+    assert m.shape == (len(v), len(v))
+    assert m.has_sorted_indices
+    indptr, indices, distances = truncated_balls(v, f, np.arange(len(v)), 0.1)
+    assert np.array_equal(m.indptr, indptr)
+    assert np.array_equal(m.indices, indices)
+    assert m.nnz == len(distances)  # the zero diagonal is stored
+    assert np.all(m.diagonal() == 0)
+    rows = geodesic_distance_matrix(v, f, 0.1, sources=[4, 9])
+    assert rows.shape == (2, len(v))
+    assert np.array_equal(rows[1].indices, indices[indptr[9]:indptr[10]])
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"vertices": np.zeros((4, 2))}, "vertices"),
+        ({"vertices": np.full((4, 3), np.nan)}, "vertices"),
+        ({"faces": np.zeros((2, 4), np.int64)}, "faces"),
+        ({"faces": np.array([[0, 1, 9]])}, "faces"),
+        ({"faces": np.array([[0.0, 1.0, 2.0]])}, "faces"),
+        ({"sources": np.array([[0]])}, "sources"),
+        ({"sources": np.array([4])}, "sources"),
+        ({"sources": np.array([-1])}, "sources"),
+        ({"radii": np.array([1.0, 2.0])}, "radii"),
+        ({"radii": -1.0}, "radii"),
+        ({"radii": np.inf}, "radii"),
+        ({"threads": 0}, "threads"),
+        ({"threads": 1.5}, "threads"),
+    ],
+)
+def test_bad_inputs_raise(kwargs, match):
+    args = {"vertices": np.eye(4, 3), "faces": np.array([[0, 1, 2], [0, 2, 3]]), "sources": np.array([0]),
+            "radii": 1.0}
+    threads = kwargs.pop("threads", None)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        truncated_balls(args["vertices"], args["faces"], args["sources"], args["radii"], threads=threads)
