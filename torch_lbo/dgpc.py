@@ -16,7 +16,19 @@ distances, in the spirit of the discrete geodesic polar coordinates of Melvær &
   always a candidate too (it is the update used when trilateration fails, i.e.
   |U_i - U_j| > |ij|, or when the ray misses the edge: then the geodesic goes through a
   vertex). The minimum is kept;
-* the propagation stops when the popped distance exceeds r_x.
+* label correcting: a vertex already popped whose distance later drops by more than a relative
+  1e-6 (through a triangle whose third corner was popped after it, as happens all the time
+  around obtuse triangles) is put back in the queue. Without this the thin, obtuse triangles
+  of an ellipsoid's rim only ever get Dijkstra updates (measured 1.4 h too long instead of
+  0.01 h);
+* the propagation goes on to r_x + (longest edge of the mesh) and keeps the vertices with
+  d <= r_x: a vertex just inside r_x gets its trilateration from a triangle whose third corner
+  may lie just beyond r_x (without the margin the rim of every ball is Dijkstra-like).
+
+Known weakness: behind a reflex boundary corner (the geodesic bends around a boundary vertex)
+and across saddles, triangles mixing corner-routed and direct distances fall back to Dijkstra
+updates, and the distances there run too long (measured 0.4 h at 25 h behind the corner of a
+flat L-shape, where they are never shorter than exact; up to 0.09 h on a steep graph surface).
 
 The propagation runs on the whole mesh (no patch extraction) and only moves across faces, so
 it never leaves the source's connected component, even when another component touches it in
