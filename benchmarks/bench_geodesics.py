@@ -14,7 +14,7 @@ Meshes (about 40k vertices each):
 
 For each mesh, with h the mean edge length and r = ``--radius-h`` h for every row:
 
-* DGPC: :func:`torch_lbo.dgpc.truncated_balls` on every vertex (or ``--dgpc-rows`` random
+* DGPC: :func:`torch_lbo.geodesics.dgpc.truncated_balls` on every vertex (or ``--dgpc-rows`` random
   rows), 1 thread and all threads, after a warm-up call (compilation excluded);
 * exact: one pygeodesic MMP propagation per row on a local patch, as the ``"exact"`` backend
   does (faces whose three vertices are within Euclidean r' + max edge of the source, r' the
@@ -38,7 +38,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull, cKDTree
 
-from torch_lbo.dgpc import truncated_balls
+from torch_lbo.geodesics.dgpc import truncated_balls
 from torch_lbo.geometry import unique_edges
 
 

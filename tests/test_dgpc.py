@@ -1,4 +1,4 @@
-"""Compiled DGPC truncated balls (torch_lbo.dgpc) against exact and analytic distances."""
+"""Compiled DGPC truncated balls (torch_lbo.geodesics.dgpc) against exact and analytic distances."""
 
 import numba
 import numpy as np
@@ -8,8 +8,8 @@ import trimesh
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import Delaunay
 
-from torch_lbo import dgpc
-from torch_lbo.dgpc import geodesic_distance_matrix, truncated_balls
+from torch_lbo.geodesics import dgpc
+from torch_lbo.geodesics.dgpc import geodesic_distance_matrix, truncated_balls
 from torch_lbo.geometry import unique_edges
 
 

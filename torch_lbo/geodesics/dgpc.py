@@ -58,7 +58,7 @@ import numpy as np
 import scipy.sparse as sp
 from numba import njit, prange
 
-from .geometry import face_areas
+from ..geometry import face_areas
 
 __all__ = ["geodesic_distance_matrix", "truncated_balls"]
 
