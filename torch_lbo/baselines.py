@@ -21,7 +21,7 @@ import torch
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
 from .kernel import close_rows, heat_kernel
-from .mesh_checks import check_mesh, check_rows
+from .mesh_checks import check_mesh, check_rows, mesh_arrays
 from .module import LocalizedLBO
 from .parameters import resolve_parameters
 from .progress import progress_bar
@@ -91,9 +91,9 @@ class CotanLaplacian(SparseOperator):
         Keep only these rows (the operator is (R, V)).
     """
 
-    def __init__(self, vertices: Any, faces: Any, *, rows: Any = None) -> None:
+    def __init__(self, vertices: Any, faces: Any = None, *, rows: Any = None) -> None:
         super().__init__()
-        v, f = check_mesh(vertices, faces)
+        v, f = check_mesh(*mesh_arrays(vertices, faces))
         n = v.shape[0]
         row_idx = check_rows(rows, n)
         row_idx = np.arange(n, dtype=np.int64) if row_idx is None else row_idx

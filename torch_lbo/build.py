@@ -30,7 +30,7 @@ from .correction import CORRECTIONS
 from .geodesics import BACKENDS, TruncatedBalls, truncated_distances
 from .geometry import boundary_vertices, one_ring_areas, vertex_components, vertex_normals
 from .memory import check_build_memory, estimate_entries
-from .mesh_checks import check_manifold_edges, check_mesh, check_rows
+from .mesh_checks import check_manifold_edges, check_mesh, check_rows, mesh_arrays
 from .parameters import VARIANT_RULES, resolve_parameters
 
 __all__ = ["BuiltOperator", "build_operator", "variant_of"]
@@ -109,7 +109,7 @@ def _reaches_boundary(balls: TruncatedBalls, faces: np.ndarray, n: int) -> np.nd
 
 def build_operator(
     vertices: Any,
-    faces: Any,
+    faces: Any = None,
     *,
     preset: str = "unstructured",
     beta: float | None = None,
@@ -127,10 +127,14 @@ def build_operator(
     correction: str | None = None,
     max_memory: float | None = None,
 ) -> BuiltOperator:
-    """Build the operator's arrays; the options are those of :class:`torch_lbo.LocalizedLBO`."""
+    """Build the operator's arrays; the options are those of :class:`torch_lbo.LocalizedLBO`.
+
+    ``vertices`` may be a mesh object (a ``trimesh.Trimesh``, a :class:`torch_lbo.LoadedMesh`,
+    anything with ``.vertices`` and ``.faces``) with ``faces`` left out.
+    """
     start = time.perf_counter()
     # 1. checks
-    v, f = check_mesh(vertices, faces)
+    v, f = check_mesh(*mesh_arrays(vertices, faces))
     n = v.shape[0]
     row_idx = _check_options(f, n, geodesic, dtype, rows, symmetric, correction)
     all_rows = row_idx is None

@@ -13,14 +13,14 @@ from typing import Any
 import torch
 
 from .geometry import vertex_normals
-from .mesh_checks import check_mesh, check_orientation
+from .mesh_checks import check_mesh, check_orientation, mesh_arrays
 from .module import LocalizedLBO
 
 __all__ = ["mean_curvature", "mean_curvature_normal"]
 
 
 def _mesh_and_operator(vertices, faces, operator, options, *, oriented=False):
-    v, f = check_mesh(vertices, faces)
+    v, f = check_mesh(*mesh_arrays(vertices, faces))
     if oriented:
         check_orientation(f)
     if operator is None:
@@ -38,7 +38,7 @@ def _curvature_normal(v, operator):
 
 
 def mean_curvature_normal(
-    vertices: Any, faces: Any, *, operator: LocalizedLBO | None = None, **operator_options: Any
+    vertices: Any, faces: Any = None, *, operator: LocalizedLBO | None = None, **operator_options: Any
 ) -> torch.Tensor:
     """**H**(x) = (L x)(x) / 2 at every built row, shape (R, 3) (R = V without ``rows=``), float64.
 
@@ -56,7 +56,7 @@ def mean_curvature_normal(
 
 
 def mean_curvature(
-    vertices: Any, faces: Any, *, operator: LocalizedLBO | None = None, **operator_options: Any
+    vertices: Any, faces: Any = None, *, operator: LocalizedLBO | None = None, **operator_options: Any
 ) -> torch.Tensor:
     """Signed mean curvature H = -<(L x)/2, n> at every built row, shape (R,), float64.
 

@@ -41,7 +41,9 @@ class LocalizedLBO(SparseOperator):
 
     Parameters
     ----------
-    vertices : (V, 3) float tensor or array
+    vertices : (V, 3) float tensor or array, or a mesh (``trimesh.Trimesh``, :class:`LoadedMesh`,
+        anything with ``.vertices`` and ``.faces``) with ``faces`` left out. Half-precision
+        vertices are converted to float64 with a warning (their rounding is already done).
     faces : (F, 3) integer tensor or array
         Counter-clockwise seen from outside for outward normals (only the sign of
         :func:`torch_lbo.mean_curvature` depends on it).
@@ -124,7 +126,7 @@ class LocalizedLBO(SparseOperator):
     def __init__(
         self,
         vertices: Any,
-        faces: Any,
+        faces: Any = None,
         *,
         preset: str = "unstructured",
         beta: float | None = None,
@@ -225,7 +227,7 @@ class LocalizedLBO(SparseOperator):
         return f"shape=({r}, {v}), nnz={self.nnz}, {law}, scale={self.scale:.4g}, geodesic={self.geodesic!r}{extra}"
 
 
-def localized_lbo(vertices: Any, faces: Any, **options: Any) -> torch.Tensor:
+def localized_lbo(vertices: Any, faces: Any = None, **options: Any) -> torch.Tensor:
     """One call: the sparse COO operator, shape (V, V) or (R, V), coalesced.
 
     Takes the same keyword options as :class:`LocalizedLBO` (and builds no module); use the
