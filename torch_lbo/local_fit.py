@@ -1,0 +1,454 @@
+r"""Polynomial-exact local-fit (GMLS) Laplace-Beltrami operator on triangle meshes (NumPy/SciPy).
+
+The operator is the generalised moving least squares (GMLS) discretisation of the Laplace-Beltrami
+operator on a surface sampled by the mesh vertices, after Liang & Zhao, "Solving partial
+differential equations on point clouds", SIAM J. Sci. Comput. 35 (2013) A1461-A1486, and Gross,
+Trask, Kuberry & Atzberger, "Meshfree methods on manifolds for hydrodynamic flows on curved
+surfaces: a generalized moving least-squares (GMLS) approach", J. Comput. Phys. 409 (2020) 109340.
+The sign convention is :math:`\Delta = \operatorname{div}\operatorname{grad}` (negative
+semi-definite), so applied to the coordinate functions it gives the mean-curvature normal
+:math:`\Delta_S \mathbf{x} = 2H\mathbf{n}` (:math:`-2\mathbf{x}/R^2` on a sphere of radius R).
+
+Formula, for one row (vertex) x with stencil :math:`p_1..p_k` (x included):
+
+1. Stencil: the k nearest vertices (3-D distance) among those reached from x through mesh edges
+   (ring growth over the edge graph until at least ``candidate_factor * k`` vertices are reached),
+   discarding vertices whose area-weighted normal opposes x's (:math:`n_p\cdot n_x \le`
+   ``min_normal_dot``): two sheets a few edge lengths apart are never coupled through the air, and
+   the stencil size follows the local point density (k nearest), not the mean edge length.
+2. Weights :math:`\phi_p = (1 - |p - x|/\varepsilon)^2` with :math:`\varepsilon` = ``support`` times
+   the distance to the farthest stencil vertex; all lengths are then scaled by :math:`\varepsilon`.
+3. Frame :math:`(e_1, e_2, n)`: eigenvectors of the :math:`\phi`-weighted covariance of the
+   stencil, n the one of the smallest eigenvalue, oriented by the vertex normal. Local coordinates
+   :math:`(u_p, v_p, z_p)` of :math:`(p - x)/\varepsilon`.
+4. One weighted least-squares problem per row in the monomials :math:`u^a v^b`, :math:`a+b \le m`
+   (ordered by degree): normal matrix :math:`M = P^T \Phi P`, so the fit of any data ``f`` on the
+   stencil is :math:`c = B f` with :math:`B = M^{-1} P^T \Phi`. The surface is the graph
+   :math:`z = h(u, v)`, fitted with the same B (degree m): :math:`c_h = B z`.
+5. With :math:`h_i, h_{ij}` the fitted gradient and Hessian of h at 0 and
+   :math:`G = 1 + |\nabla h|^2`, the metric is :math:`g = I + \nabla h \nabla h^T`,
+   :math:`g^{ij} = \delta_{ij} - h_i h_j / G` and the Christoffel symbols of a graph are
+   :math:`\Gamma^k_{ij} = h_k h_{ij} / G`, hence
+
+   .. math::  \Delta_S f(0) = \frac{1}{\sqrt{G}}\partial_i(\sqrt{G} g^{ij}\partial_j f)
+              = g^{ij} f_{ij} - \frac{g^{ij} h_{ij}}{G}\, h_k f_k ,
+
+   linear in the fitted gradient :math:`f_k` and Hessian :math:`f_{ij}` of f, i.e. in c. With the
+   functional :math:`a` (:math:`\Delta_S f(0) = a\cdot c`) the row's weights are
+   :math:`w = a^T B / \varepsilon^2 = \Phi P M^{-1} a / \varepsilon^2`: one small solve per row.
+   The diagonal is set to minus the sum of the off-diagonal weights, so constants map to exactly 0.
+   The operator reproduces :math:`\Delta_S` exactly on the polynomials of degree m of the fitted
+   chart (on a plane: on all :math:`u^a v^b`, :math:`a + b \le m`, interior and boundary rows).
+
+Robustness (a-posteriori choice of order per row, recorded in ``level``): high order amplifies what
+a coarse, sharp or thin mesh does not resolve, so each row's order-m weights are accepted only if
+
+* they are finite and their stability constant :math:`S = \varepsilon^2 \sum_{p \ne x} |w_p|` is at
+  most ``max_stability`` (ill-conditioned / degenerate stencils give huge cancelling weights), and
+* the order-m and order-2 mean-curvature vectors of the row (the weights applied to the
+  coordinates) agree: :math:`|L_m x - L_2 x| \le` ``consistency`` :math:`(|L_2 x| + 10^{-3}/\varepsilon)`.
+  On a resolved surface their difference is the order-2 truncation error, far below this; on a
+  crease, a corner or a feature of the stencil's size the fits disagree and order m is not trusted.
+
+Otherwise the order-2 weights from the same stencil (the leading 6x6 block of the same normal
+matrix) are used if finite, :math:`S \le` ``max_stability`` and
+:math:`\varepsilon |L_2 x| \le` ``max_curvature``; otherwise (truly degenerate rows only) a
+positive fallback :math:`w_p = c\,\phi_p` with c such that the row maps :math:`u^2 + v^2` to 4
+(level 0). Rows without any neighbour are zero (level -1).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from torch_lbo.geometry import unique_edges, vertex_normals
+
+__all__ = ["default_neighbours", "fit_operator", "monomial_exponents", "surface_neighbours"]
+
+#: default stencil size per order (entries per row): about 2.1x the number of monomials.
+_DEFAULT_K = {1: 8, 2: 14, 3: 24, 4: 32, 5: 44, 6: 48}
+
+
+def monomial_exponents(order: int) -> np.ndarray:
+    """Exponents (a, b) of the monomials u^a v^b with a + b <= order, ordered by degree, shape (n, 2)."""
+    return np.array([(d - b, b) for d in range(order + 1) for b in range(d + 1)], dtype=np.int64)
+
+
+def default_neighbours(order: int) -> int:
+    """Default stencil size (the row's vertex included) for a fit of the given order."""
+    if order not in _DEFAULT_K:
+        raise ValueError(f"order must be an integer in 2..6, got {order!r}")
+    return _DEFAULT_K[order]
+
+
+def _check_mesh(vertices, faces):
+    v = np.asarray(vertices)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] == 0:
+        raise ValueError(f"vertices must have shape (V, 3) with V > 0, got {v.shape}")
+    if not np.issubdtype(v.dtype, np.number) or not np.isfinite(v).all():
+        raise ValueError("vertices must be finite numbers")
+    if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] == 0:
+        raise ValueError(f"faces must have shape (F, 3) with F > 0, got {f.shape}")
+    if not np.issubdtype(f.dtype, np.integer):
+        raise ValueError(f"faces must be integers, got dtype {f.dtype}")
+    if f.min() < 0 or f.max() >= v.shape[0]:
+        raise ValueError(f"faces index vertices out of range [0, {v.shape[0]})")
+    return np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(f, dtype=np.int64)
+
+
+def _check_rows(rows, n):
+    if rows is None:
+        return np.arange(n, dtype=np.int64)
+    r = np.asarray(rows)
+    if r.ndim != 1 or not np.issubdtype(r.dtype, np.integer):
+        raise ValueError("rows must be a 1-D integer array of vertex indices")
+    if r.size and (r.min() < 0 or r.max() >= n):
+        raise ValueError(f"rows index vertices out of range [0, {n})")
+    return r.astype(np.int64)
+
+
+def _adjacency(n: int, faces: np.ndarray) -> sp.csr_matrix:
+    e = unique_edges(faces)
+    i = np.concatenate([e[:, 0], e[:, 1], np.arange(n)])
+    j = np.concatenate([e[:, 1], e[:, 0], np.arange(n)])
+    a = sp.csr_matrix((np.ones(i.size, dtype=np.float32), (i, j)), shape=(n, n))
+    a.sum_duplicates()
+    a.data[:] = 1.0
+    return a
+
+
+def surface_neighbours(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    rows: np.ndarray | None,
+    k: int,
+    *,
+    normals: np.ndarray | None = None,
+    min_normal_dot: float = 0.0,
+    candidate_factor: float = 1.5,
+    max_rings: int = 64,
+    block: int = 16384,
+) -> sp.csr_matrix:
+    """Stencils through the surface: the k nearest vertices among those reached through mesh edges.
+
+    For each row, rings are grown over the edge graph (sparse products with the adjacency, active
+    rows only) until at least ``ceil(candidate_factor * k)`` vertices are reached, the component is
+    exhausted or ``max_rings`` rings were grown; among the reached vertices whose normal satisfies
+    ``n_p . n_x > min_normal_dot`` the k nearest in 3-D distance are kept (ties by index). The row's
+    own vertex is always kept. A plain 3-D kNN is never used, so sheets that are close in space
+    but far through the surface (or of opposing normals) are not coupled.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float array
+    faces : (F, 3) int array
+    rows : (R,) int array or None
+        Vertices whose stencils are wanted; None means all, in order.
+    k : int
+        Stencil size, the row's vertex included (>= 2).
+    normals : (V, 3) float array, optional
+        Unit vertex normals; default the area-weighted ones of :func:`torch_lbo.geometry.vertex_normals`.
+    min_normal_dot : float
+        Reject neighbours p with ``n_p . n_x <= min_normal_dot``; use -2 to keep all.
+    candidate_factor : float
+        Rings are grown until this many times k vertices are reached (>= 1).
+    max_rings : int
+        Upper bound on the ring growth.
+    block : int
+        Rows processed at a time (memory bound).
+
+    Returns
+    -------
+    scipy.sparse.csr_matrix, shape (R, V), float64
+        Row r holds the stencil of ``rows[r]``: column indices sorted, data the 3-D distance to
+        ``vertices[rows[r]]`` (the row's own vertex is an explicitly stored 0.0).
+    """
+    v, f = _check_mesh(vertices, faces)
+    n = v.shape[0]
+    r = _check_rows(rows, n)
+    if int(k) != k or k < 2:
+        raise ValueError(f"k must be an integer >= 2, got {k!r}")
+    k = int(k)
+    if candidate_factor < 1:
+        raise ValueError(f"candidate_factor must be >= 1, got {candidate_factor!r}")
+    if block < 1 or max_rings < 1:
+        raise ValueError("block and max_rings must be >= 1")
+    nrm = vertex_normals(v, f) if normals is None else np.asarray(normals, dtype=np.float64)
+    if nrm.shape != v.shape:
+        raise ValueError(f"normals must have shape {v.shape}, got {nrm.shape}")
+    adj = _adjacency(n, f)
+    target = int(np.ceil(candidate_factor * k))
+    out_ptr = [np.zeros(1, dtype=np.int64)]
+    out_idx, out_dist = [], []
+    total = 0
+    for b0 in range(0, r.size, block):
+        rb = r[b0 : b0 + block]
+        reach = _grow_rings(adj, rb, target, max_rings)
+        cnt = np.diff(reach.indptr)
+        rowpos = np.repeat(np.arange(rb.size), cnt)
+        col = reach.indices.astype(np.int64)
+        d = np.linalg.norm(v[col] - v[rb[rowpos]], axis=1)
+        ok = (np.einsum("ij,ij->i", nrm[col], nrm[rb[rowpos]]) > min_normal_dot) | (col == rb[rowpos])
+        d = np.where(ok, d, np.inf)
+        d = np.where(col == rb[rowpos], -1.0, d)  # the row's own vertex first, always
+        width = int(cnt.max()) if cnt.size else 0
+        dense_d = np.full((rb.size, max(width, 1)), np.inf)
+        dense_c = np.zeros((rb.size, max(width, 1)), dtype=np.int64)
+        pos = np.arange(col.size) - np.repeat(reach.indptr[:-1], cnt)
+        dense_d[rowpos, pos] = d
+        dense_c[rowpos, pos] = col
+        kk = min(k, dense_d.shape[1])
+        # stable sort by (distance, index): deterministic tie-breaking; columns are index-sorted
+        order = np.argsort(dense_d, axis=1, kind="stable")[:, :kk]
+        sel_d = np.take_along_axis(dense_d, order, axis=1)
+        sel_c = np.take_along_axis(dense_c, order, axis=1)
+        keep = np.isfinite(sel_d)
+        sel_c = np.where(keep, sel_c, n)  # push dropped entries to the end when sorting by index
+        o2 = np.argsort(sel_c, axis=1, kind="stable")
+        sel_c = np.take_along_axis(sel_c, o2, axis=1)
+        sel_d = np.take_along_axis(sel_d, o2, axis=1)
+        keep = sel_c < n
+        nk = keep.sum(1)
+        out_idx.append(sel_c[keep])
+        out_dist.append(np.maximum(sel_d[keep], 0.0))
+        out_ptr.append(total + np.cumsum(nk))
+        total += int(nk.sum())
+    indptr = np.concatenate(out_ptr)
+    indices = np.concatenate(out_idx) if out_idx else np.zeros(0, dtype=np.int64)
+    data = np.concatenate(out_dist) if out_dist else np.zeros(0)
+    return sp.csr_matrix((data, indices.astype(np.int32), indptr), shape=(r.size, n))
+
+
+def _grow_rings(adj: sp.csr_matrix, rows: np.ndarray, target: int, max_rings: int) -> sp.csr_matrix:
+    """Vertices reached from each row through at most enough rings to reach ``target`` of them."""
+    reach = adj[rows]
+    cnt = np.diff(reach.indptr)
+    active = np.flatnonzero(cnt < target)
+    pieces = {}
+    cur = reach[active]
+    for _ in range(max_rings - 1):
+        if active.size == 0:
+            break
+        nxt = cur @ adj
+        nxt.data[:] = 1.0
+        new = np.diff(nxt.indptr)
+        old = np.diff(cur.indptr)
+        fin = (new >= target) | (new == old)
+        if fin.any():
+            pieces[len(pieces)] = (active[fin], nxt[np.flatnonzero(fin)])
+        keep = np.flatnonzero(~fin)
+        active = active[keep]
+        cur = nxt[keep]
+    if active.size:
+        pieces[len(pieces)] = (active, cur)
+    if not pieces:
+        return reach
+    done = np.ones(rows.size, dtype=bool)
+    parts_rows = [np.flatnonzero(cnt >= target)]
+    parts = [reach[parts_rows[0]]]
+    for rr, m in pieces.values():
+        parts_rows.append(rr)
+        parts.append(m)
+    done[:] = True
+    allrows = np.concatenate(parts_rows)
+    stacked = sp.vstack(parts, format="csr")
+    inv = np.empty(rows.size, dtype=np.int64)
+    inv[allrows] = np.arange(allrows.size)
+    out = stacked[inv]
+    out.sort_indices()
+    return out
+
+
+def _frames(x0, pts, wt, normal0):
+    """Weighted-PCA frames: (e1, e2, n) each (R, 3), n oriented like ``normal0``."""
+    sw = wt.sum(1, keepdims=True)
+    c = (wt[..., None] * pts).sum(1) / sw
+    d = pts - c[:, None, :]
+    cov = np.matmul((wt[..., None] * d).transpose(0, 2, 1), d)
+    _, vec = np.linalg.eigh(cov)
+    nn = vec[:, :, 0]
+    sgn = np.where(np.einsum("ri,ri->r", nn, normal0) < 0, -1.0, 1.0)
+    nn = nn * sgn[:, None]
+    e1 = vec[:, :, 2]
+    e2 = np.cross(nn, e1)
+    return e1, e2, nn
+
+
+def _laplacian_functional(ch, idx, nm):
+    """Row vector a with Delta_S f(0) = a . c_f, from the height coefficients ch (R, nm)."""
+    hu, hv = ch[:, idx[(1, 0)]], ch[:, idx[(0, 1)]]
+    huu, huv, hvv = 2 * ch[:, idx[(2, 0)]], ch[:, idx[(1, 1)]], 2 * ch[:, idx[(0, 2)]]
+    g = 1 + hu * hu + hv * hv
+    g11 = 1 - hu * hu / g
+    g12 = -hu * hv / g
+    g22 = 1 - hv * hv / g
+    mean = (g11 * huu + 2 * g12 * huv + g22 * hvv) / g
+    a = np.zeros((ch.shape[0], nm))
+    a[:, idx[(1, 0)]] = -mean * hu
+    a[:, idx[(0, 1)]] = -mean * hv
+    a[:, idx[(2, 0)]] = 2 * g11
+    a[:, idx[(1, 1)]] = 2 * g12
+    a[:, idx[(0, 2)]] = 2 * g22
+    return a
+
+
+def _solve_order(mat, pw, dg, z, nm, idx):
+    """Weights (R, k) in scaled units for the leading nm monomials.
+
+    ``mat`` is the Jacobi-scaled normal matrix D^-1 M D^-1 (R, N, N), ``pw`` = Phi P D^-1 (R, k, N).
+    """
+    ms = mat[:, :nm, :nm]
+    rhs_h = np.einsum("rkm,rk->rm", pw[:, :, :nm], z)
+    ch = np.linalg.solve(ms, rhs_h[..., None])[..., 0] / dg[:, :nm]
+    a = _laplacian_functional(ch, idx, nm)
+    t = np.linalg.solve(ms, (a / dg[:, :nm])[..., None])[..., 0]
+    return np.einsum("rkm,rm->rk", pw[:, :, :nm], t)
+
+
+def fit_operator(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    rows: np.ndarray | None = None,
+    *,
+    order: int = 4,
+    neighbours: int | None = None,
+    support: float = 1.5,
+    min_normal_dot: float = 0.0,
+    adaptive: bool = True,
+    max_stability: float = 1e3,
+    consistency: float = 0.5,
+    max_curvature: float = 8.0,
+    block: int = 4096,
+):
+    """Assemble the GMLS Laplace-Beltrami operator (rows of Delta = div grad) of a triangle mesh.
+
+    See the module docstring for the formula and the per-row choice of order.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float array
+    faces : (F, 3) int array
+    rows : (R,) int array or None
+        The vertices whose rows are assembled, in this order; None means all V.
+    order : int
+        Polynomial order m in 2..6 (4: 15 monomials, fourth-order accurate on smooth surfaces).
+    neighbours : int or None
+        Stencil size k (the row's vertex included); default :func:`default_neighbours` (32 for
+        order 4, 14 for order 2). Must be at least 1.5 times the number of monomials.
+    support : float
+        Weight support radius in units of the farthest stencil distance (> 1).
+    min_normal_dot : float
+        Stencil vertices whose normal has a dot product <= this with the row's are discarded.
+    adaptive : bool
+        Apply the a-posteriori order choice (module docstring); False keeps order m in every row
+        whose weights are finite (the fallback then only replaces non-finite rows).
+    max_stability, consistency, max_curvature : float
+        Thresholds of the order choice (module docstring).
+    block : int
+        Rows per batch of small solves (peak memory about ``block * k * N * 60`` bytes).
+
+    Returns
+    -------
+    indptr : (R + 1,) int64
+    indices : (nnz,) int32
+        Column (vertex) indices, sorted within each row, the diagonal included.
+    values : (nnz,) float64
+        The operator's entries; each row sums to zero.
+    level : (R,) int8
+        Order actually used per row: ``order``, 2, 0 (positive fallback) or -1 (no neighbour:
+        zero row).
+    """
+    v, f = _check_mesh(vertices, faces)
+    r = _check_rows(rows, v.shape[0])
+    if isinstance(order, bool) or int(order) != order or order not in _DEFAULT_K or order < 2:
+        raise ValueError(f"order must be an integer in 2..6, got {order!r}")
+    order = int(order)
+    expo = monomial_exponents(order)
+    nmon = expo.shape[0]
+    k = default_neighbours(order) if neighbours is None else neighbours
+    if isinstance(k, bool) or int(k) != k or k < int(np.ceil(1.5 * nmon)):
+        raise ValueError(f"neighbours must be an integer >= {int(np.ceil(1.5 * nmon))} for order {order}, got {k!r}")
+    k = int(k)
+    if not support > 1:
+        raise ValueError(f"support must be > 1, got {support!r}")
+    if block < 1:
+        raise ValueError(f"block must be >= 1, got {block!r}")
+    nrm = vertex_normals(v, f)
+    st = surface_neighbours(v, f, r, k, normals=nrm, min_normal_dot=min_normal_dot)
+    idx = {(int(a), int(b)): i for i, (a, b) in enumerate(expo)}
+    cnt = np.diff(st.indptr)
+    level = np.full(r.size, order, dtype=np.int8)
+    values = np.zeros(st.nnz)
+    for b0 in range(0, r.size, block):
+        b1 = min(b0 + block, r.size)
+        rb = r[b0:b1]
+        e0, e1_ = st.indptr[b0], st.indptr[b1]
+        c = cnt[b0:b1]
+        rowpos = np.repeat(np.arange(b1 - b0), c)
+        pos = np.arange(e1_ - e0) - np.repeat(st.indptr[b0:b1] - e0, c)
+        kb = int(c.max())
+        cols = np.zeros((b1 - b0, kb), dtype=np.int64)
+        dist = np.full((b1 - b0, kb), np.inf)
+        cols[rowpos, pos] = st.indices[e0:e1_]
+        dist[rowpos, pos] = st.data[e0:e1_]
+        mask = np.isfinite(dist)
+        eps = support * np.max(np.where(mask, dist, 0.0), axis=1)
+        lonely = eps <= 0
+        eps = np.where(lonely, 1.0, eps)
+        x0 = v[rb]
+        pts = (v[cols] - x0[:, None, :]) / eps[:, None, None]
+        wt = np.where(mask, (1 - np.minimum(dist / eps[:, None], 1.0)) ** 2, 0.0)
+        e1, e2, nn = _frames(x0, pts, wt, nrm[rb])
+        uu = np.einsum("rki,ri->rk", pts, e1)
+        vv = np.einsum("rki,ri->rk", pts, e2)
+        zz = np.einsum("rki,ri->rk", pts, nn)
+        pmat = uu[..., None] ** expo[:, 0] * vv[..., None] ** expo[:, 1]
+        pw = pmat * wt[..., None]
+        mat = np.matmul(pw.transpose(0, 2, 1), pmat)
+        dg = np.sqrt(np.maximum(np.einsum("rii->ri", mat), 1e-300))
+        mat = mat / dg[:, :, None] / dg[:, None, :]
+        mat += 1e-13 * np.eye(nmon)
+        pws = pw / dg[:, None, :]
+        with np.errstate(all="ignore"):
+            w_hi = _solve_order(mat, pws, dg, zz, nmon, idx)
+            w_lo = _solve_order(mat, pws, dg, zz, 6, idx) if order > 2 else w_hi
+            # positive fallback: phi_p scaled so that u^2 + v^2 maps to 4
+            rr = uu * uu + vv * vv
+            den = np.einsum("rk,rk->r", wt, rr)
+            w_pos = wt * (4 / np.where(den > 0, den, 1.0))[:, None]
+        offd = (cols != rb[:, None]) & mask
+        choice = _choose(w_hi, w_lo, pts, offd, order, adaptive, max_stability, consistency, max_curvature)
+        choice[lonely | (den <= 0)] = -1
+        w = np.where((choice == order)[:, None], w_hi, np.where((choice == 2)[:, None], w_lo, w_pos))
+        w = np.where(offd & (choice >= 0)[:, None], w, 0.0) / (eps * eps)[:, None]
+        w[~offd] = 0.0
+        # the row's own vertex is always in its stencil: the diagonal makes the row sum exactly 0
+        w[np.arange(b1 - b0), np.argmax(cols == rb[:, None], axis=1)] = -w.sum(1)
+        values[e0:e1_] = w[rowpos, pos]
+        level[b0:b1] = choice
+    return st.indptr.astype(np.int64), st.indices.astype(np.int32), values, level
+
+
+def _choose(w_hi, w_lo, pts, offd, order, adaptive, max_stability, consistency, max_curvature):
+    """Per-row level: order, 2 or 0 (module docstring). Weights in scaled units."""
+    fin_hi = np.isfinite(w_hi).all(1)
+    fin_lo = np.isfinite(w_lo).all(1)
+    w_hi = np.where(offd, np.nan_to_num(w_hi, nan=0.0, posinf=0.0, neginf=0.0), 0.0)
+    w_lo = np.where(offd, np.nan_to_num(w_lo, nan=0.0, posinf=0.0, neginf=0.0), 0.0)
+    s_hi = np.abs(w_hi).sum(1)
+    s_lo = np.abs(w_lo).sum(1)
+    lx_hi = np.einsum("rk,rki->ri", w_hi, pts)
+    lx_lo = np.einsum("rk,rki->ri", w_lo, pts)
+    n_lo = np.linalg.norm(lx_lo, axis=1)
+    ok_lo = fin_lo & (s_lo <= max_stability) & (n_lo <= max_curvature)
+    if not adaptive:
+        ok_hi = fin_hi
+        ok_lo = fin_lo
+    else:
+        ok_hi = fin_hi & (s_hi <= max_stability)
+        if order > 2:
+            ok_hi &= np.linalg.norm(lx_hi - lx_lo, axis=1) <= consistency * (n_lo + 1e-3)
+        ok_hi &= ok_lo | (order > 2)
+    return np.where(ok_hi, order, np.where(ok_lo, 2, 0)).astype(np.int8)
