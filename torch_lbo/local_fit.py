@@ -62,7 +62,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from torch_lbo.geometry import unique_edges, vertex_normals
+from torch_lbo.geometry import vertex_normals
 
 __all__ = ["default_neighbours", "fit_operator", "monomial_exponents", "surface_neighbours"]
 
@@ -110,11 +110,10 @@ def _check_rows(rows, n):
 
 
 def _adjacency(n: int, faces: np.ndarray) -> sp.csr_matrix:
-    e = unique_edges(faces)
-    i = np.concatenate([e[:, 0], e[:, 1], np.arange(n)])
-    j = np.concatenate([e[:, 1], e[:, 0], np.arange(n)])
+    """Edge-graph adjacency with self loops, (V, V) CSR of ones (duplicates summed, then reset)."""
+    i = np.concatenate([faces[:, 0], faces[:, 1], faces[:, 2], faces[:, 1], faces[:, 2], faces[:, 0], np.arange(n)])
+    j = np.concatenate([faces[:, 1], faces[:, 2], faces[:, 0], faces[:, 0], faces[:, 1], faces[:, 2], np.arange(n)])
     a = sp.csr_matrix((np.ones(i.size, dtype=np.float32), (i, j)), shape=(n, n))
-    a.sum_duplicates()
     a.data[:] = 1.0
     return a
 
@@ -180,84 +179,84 @@ def surface_neighbours(
         raise ValueError(f"normals must have shape {v.shape}, got {nrm.shape}")
     adj = _adjacency(n, f)
     target = int(np.ceil(candidate_factor * k))
-    out_ptr = [np.zeros(1, dtype=np.int64)]
-    out_idx, out_dist = [], []
-    total = 0
+    # positions and normals packed in float32 for one gather per candidate (selection only)
+    packed = np.zeros((n, 8), dtype=np.float32)
+    packed[:, :3] = v - v.mean(0)
+    packed[:, 4:7] = nrm
+    sel_cols = np.full((r.size, k), n, dtype=np.int64)
     for b0 in range(0, r.size, block):
         rb = r[b0 : b0 + block]
-        reach = _grow_rings(adj, rb, target, max_rings)
-        cnt = np.diff(reach.indptr)
-        rowpos = np.repeat(np.arange(rb.size), cnt)
-        col = reach.indices.astype(np.int64)
-        d = np.linalg.norm(v[col] - v[rb[rowpos]], axis=1)
-        ok = (np.einsum("ij,ij->i", nrm[col], nrm[rb[rowpos]]) > min_normal_dot) | (col == rb[rowpos])
-        d = np.where(ok, d, np.inf)
-        d = np.where(col == rb[rowpos], -1.0, d)  # the row's own vertex first, always
-        width = int(cnt.max()) if cnt.size else 0
-        dense_d = np.full((rb.size, max(width, 1)), np.inf)
-        dense_c = np.zeros((rb.size, max(width, 1)), dtype=np.int64)
-        pos = np.arange(col.size) - np.repeat(reach.indptr[:-1], cnt)
-        dense_d[rowpos, pos] = d
-        dense_c[rowpos, pos] = col
-        kk = min(k, dense_d.shape[1])
-        # stable sort by (distance, index): deterministic tie-breaking; columns are index-sorted
-        order = np.argsort(dense_d, axis=1, kind="stable")[:, :kk]
-        sel_d = np.take_along_axis(dense_d, order, axis=1)
-        sel_c = np.take_along_axis(dense_c, order, axis=1)
-        keep = np.isfinite(sel_d)
-        sel_c = np.where(keep, sel_c, n)  # push dropped entries to the end when sorting by index
-        o2 = np.argsort(sel_c, axis=1, kind="stable")
-        sel_c = np.take_along_axis(sel_c, o2, axis=1)
-        sel_d = np.take_along_axis(sel_d, o2, axis=1)
-        keep = sel_c < n
-        nk = keep.sum(1)
-        out_idx.append(sel_c[keep])
-        out_dist.append(np.maximum(sel_d[keep], 0.0))
-        out_ptr.append(total + np.cumsum(nk))
-        total += int(nk.sum())
-    indptr = np.concatenate(out_ptr)
-    indices = np.concatenate(out_idx) if out_idx else np.zeros(0, dtype=np.int64)
-    data = np.concatenate(out_dist) if out_dist else np.zeros(0)
+        for pos_rows, reach in _grow_rings(adj, rb, target, max_rings):
+            sel_cols[b0 + pos_rows] = _nearest(reach, rb[pos_rows], packed, k, min_normal_dot, n)
+    sel_cols.sort(axis=1)
+    keep = sel_cols < n
+    indptr = np.concatenate([[0], np.cumsum(keep.sum(1))]).astype(np.int64)
+    indices = sel_cols[keep]
+    rows_rep = np.repeat(r, np.diff(indptr))
+    data = np.linalg.norm(v[indices] - v[rows_rep], axis=1)
     return sp.csr_matrix((data, indices.astype(np.int32), indptr), shape=(r.size, n))
 
 
-def _grow_rings(adj: sp.csr_matrix, rows: np.ndarray, target: int, max_rings: int) -> sp.csr_matrix:
-    """Vertices reached from each row through at most enough rings to reach ``target`` of them."""
-    reach = adj[rows]
+def _nearest(reach, rows, packed, k, min_normal_dot, n):
+    """Columns (R, k) of the k nearest admissible candidates of each row; n marks an empty slot."""
     cnt = np.diff(reach.indptr)
-    active = np.flatnonzero(cnt < target)
-    pieces = {}
-    cur = reach[active]
-    for _ in range(max_rings - 1):
-        if active.size == 0:
-            break
-        nxt = cur @ adj
-        nxt.data[:] = 1.0
-        new = np.diff(nxt.indptr)
-        old = np.diff(cur.indptr)
-        fin = (new >= target) | (new == old)
+    width = max(int(cnt.max()) if cnt.size else 1, 1)
+    rowpos = np.repeat(np.arange(rows.size), cnt)
+    pos = np.arange(reach.nnz) - np.repeat(reach.indptr[:-1], cnt)
+    dense_c = np.full((rows.size, width), n, dtype=np.int64)
+    dense_c[rowpos, pos] = reach.indices
+    pk = np.concatenate([packed, np.zeros((1, 8), dtype=np.float32)])[dense_c]  # (R, width, 8)
+    me = packed[rows]
+    diff = pk[..., :3] - me[:, None, :3]
+    d = np.einsum("rwi,rwi->rw", diff, diff)
+    ok = np.einsum("rwi,ri->rw", pk[..., 4:7], me[:, 4:7]) > min_normal_dot
+    d = np.where(ok & (dense_c < n), d, np.inf)
+    d[dense_c == rows[:, None]] = -1.0  # the row's own vertex, always kept
+    if width > k:
+        part = np.argpartition(d, k - 1, axis=1)[:, :k]
+        d = np.take_along_axis(d, part, axis=1)
+        dense_c = np.take_along_axis(dense_c, part, axis=1)
+    elif width < k:
+        d = np.pad(d, ((0, 0), (0, k - width)), constant_values=np.inf)
+        dense_c = np.pad(dense_c, ((0, 0), (0, k - width)), constant_values=n)
+    return np.where(np.isfinite(d), dense_c, n)
+
+
+def _grow_rings(adj: sp.csr_matrix, rows: np.ndarray, target: int, max_rings: int):
+    """Yield (positions in rows, CSR of reached vertices) for groups of rows, grown ring by ring
+    until each reaches ``target`` vertices, stops growing, or ``max_rings`` rings were grown."""
+    cur = adj[rows]
+    active = np.arange(rows.size)
+    for ring in range(1, max_rings + 1):
+        cnt = np.diff(cur.indptr)
+        fin = cnt >= target
+        if ring > 1:
+            fin |= cnt == prev
+        if ring == max_rings:
+            fin[:] = True
         if fin.any():
-            pieces[len(pieces)] = (active[fin], nxt[np.flatnonzero(fin)])
+            yield active[fin], cur[np.flatnonzero(fin)] if not fin.all() else cur
+        if fin.all():
+            return
         keep = np.flatnonzero(~fin)
         active = active[keep]
-        cur = nxt[keep]
-    if active.size:
-        pieces[len(pieces)] = (active, cur)
-    if not pieces:
-        return reach
-    done = np.ones(rows.size, dtype=bool)
-    parts_rows = [np.flatnonzero(cnt >= target)]
-    parts = [reach[parts_rows[0]]]
-    for rr, m in pieces.values():
-        parts_rows.append(rr)
-        parts.append(m)
-    done[:] = True
-    allrows = np.concatenate(parts_rows)
-    stacked = sp.vstack(parts, format="csr")
-    inv = np.empty(rows.size, dtype=np.int64)
-    inv[allrows] = np.arange(allrows.size)
-    out = stacked[inv]
-    out.sort_indices()
+        cur = cur[keep]
+        prev = cnt[keep]
+        cur = cur @ adj
+        cur.data[:] = 1.0
+
+
+def _monomials(uu, vv, expo):
+    """Transposed design matrix (R, N, k): row i is u^a v^b for (a, b) = expo[i] (powers by products)."""
+    m = int(expo.max())
+    up = [np.ones_like(uu)]
+    vp = [np.ones_like(vv)]
+    for _ in range(m):
+        up.append(up[-1] * uu)
+        vp.append(vp[-1] * vv)
+    out = np.empty((uu.shape[0], expo.shape[0], uu.shape[1]))
+    for i, (ea, eb) in enumerate(expo):
+        np.multiply(up[ea], vp[eb], out=out[:, i, :])
     return out
 
 
@@ -294,17 +293,17 @@ def _laplacian_functional(ch, idx, nm):
     return a
 
 
-def _solve_order(mat, pw, dg, z, nm, idx):
+def _solve_order(mat, pwt, dg, z, nm, idx):
     """Weights (R, k) in scaled units for the leading nm monomials.
 
-    ``mat`` is the Jacobi-scaled normal matrix D^-1 M D^-1 (R, N, N), ``pw`` = Phi P D^-1 (R, k, N).
+    ``mat`` is the Jacobi-scaled normal matrix D^-1 M D^-1 (R, N, N), ``pwt`` = (Phi P D^-1)^T (R, N, k).
     """
     ms = mat[:, :nm, :nm]
-    rhs_h = np.einsum("rkm,rk->rm", pw[:, :, :nm], z)
+    rhs_h = np.matmul(pwt[:, :nm, :], z[:, :, None])[..., 0]
     ch = np.linalg.solve(ms, rhs_h[..., None])[..., 0] / dg[:, :nm]
     a = _laplacian_functional(ch, idx, nm)
     t = np.linalg.solve(ms, (a / dg[:, :nm])[..., None])[..., 0]
-    return np.einsum("rkm,rm->rk", pw[:, :, :nm], t)
+    return np.matmul(t[:, None, :], pwt[:, :nm, :])[:, 0]
 
 
 def fit_operator(
@@ -401,16 +400,16 @@ def fit_operator(
         pts = (v[cols] - x0[:, None, :]) / eps[:, None, None]
         wt = np.where(mask, (1 - np.minimum(dist / eps[:, None], 1.0)) ** 2, 0.0)
         e1, e2, nn = _frames(x0, pts, wt, nrm[rb])
-        uu = np.einsum("rki,ri->rk", pts, e1)
-        vv = np.einsum("rki,ri->rk", pts, e2)
-        zz = np.einsum("rki,ri->rk", pts, nn)
-        pmat = uu[..., None] ** expo[:, 0] * vv[..., None] ** expo[:, 1]
-        pw = pmat * wt[..., None]
-        mat = np.matmul(pw.transpose(0, 2, 1), pmat)
+        uu = np.matmul(pts, e1[:, :, None])[..., 0]
+        vv = np.matmul(pts, e2[:, :, None])[..., 0]
+        zz = np.matmul(pts, nn[:, :, None])[..., 0]
+        pmat = _monomials(uu, vv, expo)
+        pwt = pmat * wt[:, None, :]
+        mat = np.matmul(pwt, pmat.transpose(0, 2, 1))
         dg = np.sqrt(np.maximum(np.einsum("rii->ri", mat), 1e-300))
         mat = mat / dg[:, :, None] / dg[:, None, :]
         mat += 1e-13 * np.eye(nmon)
-        pws = pw / dg[:, None, :]
+        pws = pwt / dg[:, :, None]
         with np.errstate(all="ignore"):
             w_hi = _solve_order(mat, pws, dg, zz, nmon, idx)
             w_lo = _solve_order(mat, pws, dg, zz, 6, idx) if order > 2 else w_hi
@@ -439,8 +438,8 @@ def _choose(w_hi, w_lo, pts, offd, order, adaptive, max_stability, consistency, 
     w_lo = np.where(offd, np.nan_to_num(w_lo, nan=0.0, posinf=0.0, neginf=0.0), 0.0)
     s_hi = np.abs(w_hi).sum(1)
     s_lo = np.abs(w_lo).sum(1)
-    lx_hi = np.einsum("rk,rki->ri", w_hi, pts)
-    lx_lo = np.einsum("rk,rki->ri", w_lo, pts)
+    lx_hi = np.matmul(w_hi[:, None, :], pts)[:, 0]
+    lx_lo = np.matmul(w_lo[:, None, :], pts)[:, 0]
     n_lo = np.linalg.norm(lx_lo, axis=1)
     ok_lo = fin_lo & (s_lo <= max_stability) & (n_lo <= max_curvature)
     if not adaptive:
