@@ -227,10 +227,11 @@ def _grow_rings(adj: sp.csr_matrix, rows: np.ndarray, target: int, max_rings: in
     until each reaches ``target`` vertices, stops growing, or ``max_rings`` rings were grown."""
     cur = adj[rows]
     active = np.arange(rows.size)
+    prev = None
     for ring in range(1, max_rings + 1):
         cnt = np.diff(cur.indptr)
         fin = cnt >= target
-        if ring > 1:
+        if prev is not None:
             fin |= cnt == prev
         if ring == max_rings:
             fin[:] = True
@@ -316,7 +317,7 @@ def fit_operator(
     support: float = 1.5,
     min_normal_dot: float = 0.0,
     adaptive: bool = True,
-    max_stability: float = 1e3,
+    max_stability: float = 1e4,
     consistency: float = 0.5,
     max_curvature: float = 8.0,
     block: int = 4096,
@@ -370,6 +371,7 @@ def fit_operator(
     if isinstance(k, bool) or int(k) != k or k < int(np.ceil(1.5 * nmon)):
         raise ValueError(f"neighbours must be an integer >= {int(np.ceil(1.5 * nmon))} for order {order}, got {k!r}")
     k = int(k)
+    k2 = default_neighbours(2)
     if not support > 1:
         raise ValueError(f"support must be > 1, got {support!r}")
     if block < 1:
@@ -408,17 +410,31 @@ def fit_operator(
         mat = np.matmul(pwt, pmat.transpose(0, 2, 1))
         dg = np.sqrt(np.maximum(np.einsum("rii->ri", mat), 1e-300))
         mat = mat / dg[:, :, None] / dg[:, None, :]
-        mat += 1e-13 * np.eye(nmon)
+        mat += 1e-15 * np.eye(nmon)
         pws = pwt / dg[:, :, None]
         with np.errstate(all="ignore"):
             w_hi = _solve_order(mat, pws, dg, zz, nmon, idx)
-            w_lo = _solve_order(mat, pws, dg, zz, 6, idx) if order > 2 else w_hi
+            if order > 2:
+                # order 2 on the k2 nearest of the stencil (more local: thin and coarse features)
+                dmask = np.where(mask, dist, np.inf)
+                dk2 = np.partition(dmask, min(k2, kb) - 1, axis=1)[:, min(k2, kb) - 1]
+                dk2 = np.where(np.isfinite(dk2), dk2, eps / support)
+                q = np.where(dk2 > 0, support * dk2 / eps, 1.0)  # eps2 / eps
+                wt2 = np.where(mask, (1 - np.minimum(dist / (eps * q)[:, None], 1.0)) ** 2, 0.0)
+                p6 = pmat[:, :6, :]
+                pwt2 = p6 * wt2[:, None, :]
+                mat2 = np.matmul(pwt2, p6.transpose(0, 2, 1))
+                dg2 = np.sqrt(np.maximum(np.einsum("rii->ri", mat2), 1e-300))
+                mat2 = mat2 / dg2[:, :, None] / dg2[:, None, :] + 1e-15 * np.eye(6)
+                w_lo = _solve_order(mat2, pwt2 / dg2[:, :, None], dg2, zz, 6, idx)
+            else:
+                wt2, q, w_lo = wt, np.ones(b1 - b0), w_hi
             # positive fallback: phi_p scaled so that u^2 + v^2 maps to 4
             rr = uu * uu + vv * vv
-            den = np.einsum("rk,rk->r", wt, rr)
-            w_pos = wt * (4 / np.where(den > 0, den, 1.0))[:, None]
+            den = np.einsum("rk,rk->r", wt2, rr)
+            w_pos = wt2 * (4 / np.where(den > 0, den, 1.0))[:, None]
         offd = (cols != rb[:, None]) & mask
-        choice = _choose(w_hi, w_lo, pts, offd, order, adaptive, max_stability, consistency, max_curvature)
+        choice = _choose(w_hi, w_lo, pts, offd, q, order, adaptive, max_stability, consistency, max_curvature)
         choice[lonely | (den <= 0)] = -1
         w = np.where((choice == order)[:, None], w_hi, np.where((choice == 2)[:, None], w_lo, w_pos))
         w = np.where(offd & (choice >= 0)[:, None], w, 0.0) / (eps * eps)[:, None]
@@ -430,18 +446,18 @@ def fit_operator(
     return st.indptr.astype(np.int64), st.indices.astype(np.int32), values, level
 
 
-def _choose(w_hi, w_lo, pts, offd, order, adaptive, max_stability, consistency, max_curvature):
-    """Per-row level: order, 2 or 0 (module docstring). Weights in scaled units."""
+def _choose(w_hi, w_lo, pts, offd, q, order, adaptive, max_stability, consistency, max_curvature):
+    """Per-row level: order, 2 or 0 (module docstring). Weights in units of eps; q = eps2 / eps."""
     fin_hi = np.isfinite(w_hi).all(1)
     fin_lo = np.isfinite(w_lo).all(1)
     w_hi = np.where(offd, np.nan_to_num(w_hi, nan=0.0, posinf=0.0, neginf=0.0), 0.0)
     w_lo = np.where(offd, np.nan_to_num(w_lo, nan=0.0, posinf=0.0, neginf=0.0), 0.0)
     s_hi = np.abs(w_hi).sum(1)
-    s_lo = np.abs(w_lo).sum(1)
+    s_lo = np.abs(w_lo).sum(1) * q * q
     lx_hi = np.matmul(w_hi[:, None, :], pts)[:, 0]
     lx_lo = np.matmul(w_lo[:, None, :], pts)[:, 0]
     n_lo = np.linalg.norm(lx_lo, axis=1)
-    ok_lo = fin_lo & (s_lo <= max_stability) & (n_lo <= max_curvature)
+    ok_lo = fin_lo & (s_lo <= max_stability) & (n_lo * q <= max_curvature)
     if not adaptive:
         ok_hi = fin_hi
         ok_lo = fin_lo

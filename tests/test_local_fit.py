@@ -1,0 +1,217 @@
+"""Tests of the GMLS Laplace-Beltrami operator of torch_lbo.local_fit (fast: small meshes only)."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import trimesh
+from scipy.spatial import Delaunay
+
+from torch_lbo.geometry import boundary_vertices, mean_edge_lengths
+from torch_lbo.local_fit import fit_operator, monomial_exponents, surface_neighbours
+
+
+def _matrix(vertices, faces, **kw):
+    indptr, indices, values, level = fit_operator(vertices, faces, **kw)
+    n = vertices.shape[0]
+    rows = kw.get("rows")
+    r = n if rows is None else len(rows)
+    return sp.csr_matrix((values, indices, indptr), shape=(r, n)), level, (indptr, indices, values)
+
+
+def _plane(n=18, seed=0):
+    """Jittered Delaunay grid on [0, 1]^2 in the plane z = 0 (boundary vertices kept on the square)."""
+    rng = np.random.default_rng(seed)
+    g = np.linspace(0.0, 1.0, n)
+    xy = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
+    inner = ((xy > 0) & (xy < 1)).all(1)
+    xy[inner] += rng.uniform(-0.3, 0.3, (inner.sum(), 2)) / (n - 1)
+    faces = Delaunay(xy).simplices.astype(np.int64)
+    return np.column_stack([xy, np.zeros(len(xy))]), faces
+
+
+def _jittered_sphere(sub, amp=0.35, seed=0):
+    m = trimesh.creation.icosphere(subdivisions=sub)
+    v = np.asarray(m.vertices).copy()
+    f = np.asarray(m.faces)
+    d = mean_edge_lengths(v, f)
+    rng = np.random.default_rng(seed)
+    t = rng.standard_normal(v.shape)
+    t -= (t * v).sum(1, keepdims=True) * v
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    v = v + t * (amp * d * rng.uniform(0, 1, len(v)))[:, None]
+    return v / np.linalg.norm(v, axis=1, keepdims=True), f
+
+
+def _mean_curvature(lap, v):
+    """H = |Lx| / 2, positive where Lx points inward (against x, as on a sphere)."""
+    lx = lap @ v
+    return -np.sign((lx * v).sum(1)) * np.linalg.norm(lx, axis=1) / 2
+
+
+@pytest.mark.parametrize("order", [2, 3, 4])
+def test_plane_exact_on_monomials_interior_and_boundary(order):
+    v, f = _plane()
+    lap, level, _ = _matrix(v, f, order=order)
+    assert (level == order).all()
+    bnd = boundary_vertices(f)
+    assert bnd.size > 0
+    x, y = v[:, 0] - 0.4, v[:, 1] - 0.55
+    for a, b in monomial_exponents(order):
+        fun = x**a * y**b
+        exact = np.zeros_like(x)
+        if a >= 2:
+            exact += a * (a - 1) * x ** (a - 2) * y**b
+        if b >= 2:
+            exact += b * (b - 1) * x**a * y ** (b - 2)
+        err = np.abs(lap @ fun - exact)
+        assert err.max() <= 1e-9, (a, b, err.max(), err[bnd].max())
+
+
+def test_plane_not_exact_beyond_order():
+    v, f = _plane()
+    lap, _, _ = _matrix(v, f, order=2)
+    x = v[:, 0] - 0.4
+    assert np.abs(lap @ x**4 - 12 * x**2).max() > 1e-6
+
+
+def test_row_sums_zero_and_sorted_rows():
+    v, f = _jittered_sphere(3)
+    lap, _, (indptr, indices, values) = _matrix(v, f)
+    assert indptr.dtype == np.int64
+    assert indices.dtype == np.int32
+    assert values.dtype == np.float64
+    scale = np.abs(values).max()
+    assert np.abs(lap @ np.ones(v.shape[0])).max() <= 1e-13 * scale * 48
+    for r in range(0, v.shape[0], 97):
+        row = indices[indptr[r] : indptr[r + 1]]
+        assert (np.diff(row) > 0).all()
+        assert r in row
+    counts = np.diff(indptr)
+    assert counts.mean() <= 48
+    assert counts.max() <= 2 * counts.mean()
+
+
+def test_sphere_mean_curvature_fourth_order():
+    # order 4 reaches ~2e-4 at 2,562 jittered vertices; an order-2 fit, a fit without the metric
+    # (Christoffel) term or a wrong frame is off by 1e-3 or more
+    v, f = _jittered_sphere(4)
+    lap, level, _ = _matrix(v, f)
+    assert (level == 4).all()
+    err = np.abs(_mean_curvature(lap, v) - 1.0)
+    assert err.max() < 4e-4
+    lap2, _, _ = _matrix(v, f, order=2)
+    err2 = np.abs(_mean_curvature(lap2, v) - 1.0)
+    assert err2.max() > 4 * err.max()
+
+
+def test_sphere_radius_scaling_and_rows_subset():
+    v, f = _jittered_sphere(3)
+    rows = np.array([5, 0, 17, 300])
+    lap, _, _ = _matrix(3.0 * v, f, rows=rows)
+    full, _, _ = _matrix(3.0 * v, f)
+    np.testing.assert_allclose(lap.toarray(), full[rows].toarray(), rtol=0, atol=1e-12)
+    h = np.linalg.norm(lap @ (3.0 * v), axis=1) / 2
+    np.testing.assert_allclose(h, 1 / 3.0, rtol=5e-3)
+
+
+def test_two_close_sheets_never_coupled():
+    # two parallel sheets two edge lengths apart (disjoint), and a thin closed box (one surface)
+    v, f = _plane(14)
+    h = 1.0 / 13
+    v2 = np.concatenate([v, v + [0, 0, 2 * h]])
+    f2 = np.concatenate([f, f[:, ::-1] + len(v)])
+    lap, _, _ = _matrix(v2, f2)
+    coo = lap.tocoo()
+    assert not ((coo.row < len(v)) != (coo.col < len(v))).any()
+    box = trimesh.creation.box(extents=[1.0, 1.0, 0.1])
+    bv, bf = trimesh.remesh.subdivide_to_size(box.vertices, box.faces, max_edge=0.05)
+    m = trimesh.Trimesh(bv, bf, process=True)
+    bv, bf = np.asarray(m.vertices), np.asarray(m.faces)
+    lap, _, _ = _matrix(bv, bf)
+    coo = lap.tocoo()
+    top, bottom = bv[:, 2] > 0.049, bv[:, 2] < -0.049
+    assert not (top[coo.row] & bottom[coo.col]).any()
+    st = surface_neighbours(bv, bf, None, 32)
+    c = st.tocoo()
+    assert not (top[c.row] & bottom[c.col]).any()
+
+
+def _hostile_meshes():
+    out = {}
+    box = trimesh.creation.box(extents=[1, 1, 1])
+    v, f = trimesh.remesh.subdivide_to_size(box.vertices, box.faces, max_edge=0.2)
+    m = trimesh.Trimesh(v, f, process=True)
+    out["box"] = (np.asarray(m.vertices), np.asarray(m.faces))
+    m = trimesh.creation.cylinder(radius=0.5, height=1.0, sections=12)
+    out["cylinder"] = (np.asarray(m.vertices), np.asarray(m.faces))
+    m = trimesh.creation.icosphere(subdivisions=1)
+    out["ico1"] = (np.asarray(m.vertices), np.asarray(m.faces))
+    m = trimesh.creation.torus(1.0, 0.1, major_sections=24, minor_sections=5)
+    out["thin_torus"] = (np.asarray(m.vertices), np.asarray(m.faces))
+    rng = np.random.default_rng(1)
+    p = rng.standard_normal((600, 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    from scipy.spatial import ConvexHull
+
+    out["random"] = (p, ConvexHull(p).simplices.astype(np.int64))
+    m = trimesh.creation.icosphere(subdivisions=3)
+    v = np.asarray(m.vertices).copy()
+    f = np.asarray(m.faces)
+    e = f[rng.choice(len(f), 20, replace=False)][:, :2]
+    v[e[:, 0]] = v[e[:, 1]] + 1e-7 * rng.standard_normal((20, 3))
+    out["needles"] = (v, f)
+    return out
+
+
+@pytest.mark.parametrize("name", ["box", "cylinder", "ico1", "thin_torus", "random", "needles"])
+def test_hostile_meshes_finite(name):
+    v, f = _hostile_meshes()[name]
+    lap, level, (_, _, values) = _matrix(v, f)
+    assert np.isfinite(values).all()
+    assert set(np.unique(level)) <= {4, 2, 0, -1}
+    assert np.abs(lap @ np.ones(len(v))).max() <= 1e-10 * np.abs(values).max()
+    assert np.isfinite(lap @ v).all()
+
+
+def test_deterministic():
+    v, f = _jittered_sphere(3, seed=4)
+    a = fit_operator(v, f)
+    b = fit_operator(v, f)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_surface_neighbours_basic():
+    v, f = _jittered_sphere(2)
+    st = surface_neighbours(v, f, np.array([0, 3]), 12)
+    assert st.shape == (2, len(v))
+    assert (np.diff(st.indptr) == 12).all()
+    assert st[0, 0] == 0
+    assert 0 in st.indices[: st.indptr[1]]
+    d = np.linalg.norm(v - v[3], axis=1)
+    # the 12 selected of row 3 are (through the surface) among its nearest
+    assert st.data[st.indptr[1] :].max() <= np.sort(d)[20]
+
+
+def test_bad_inputs_raise():
+    v, f = _plane(6)
+    with pytest.raises(ValueError, match="vertices"):
+        fit_operator(v[:, :2], f)
+    with pytest.raises(ValueError, match="faces"):
+        fit_operator(v, f + len(v))
+    with pytest.raises(ValueError, match="faces"):
+        fit_operator(v, f.astype(float))
+    with pytest.raises(ValueError, match="order"):
+        fit_operator(v, f, order=7)
+    with pytest.raises(ValueError, match="neighbours"):
+        fit_operator(v, f, neighbours=10)
+    with pytest.raises(ValueError, match="rows"):
+        fit_operator(v, f, rows=np.array([len(v)]))
+    with pytest.raises(ValueError, match="support"):
+        fit_operator(v, f, support=1.0)
+    bad = v.copy()
+    bad[0, 0] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        fit_operator(bad, f)
+    with pytest.raises(ValueError, match="k must"):
+        surface_neighbours(v, f, None, 1)
