@@ -66,8 +66,8 @@ from torch_lbo.geometry import vertex_normals
 
 __all__ = ["default_neighbours", "fit_operator", "monomial_exponents", "surface_neighbours"]
 
-#: default stencil size per order (entries per row): about 2.1x the number of monomials.
-_DEFAULT_K = {1: 8, 2: 14, 3: 24, 4: 32, 5: 44, 6: 48}
+#: default stencil size per order (entries per row): about twice the number of monomials.
+_DEFAULT_K = {2: 14, 3: 20, 4: 28, 5: 40, 6: 48}
 
 
 def monomial_exponents(order: int) -> np.ndarray:
@@ -314,7 +314,7 @@ def fit_operator(
     *,
     order: int = 4,
     neighbours: int | None = None,
-    support: float = 1.5,
+    support: float = 1.1,
     min_normal_dot: float = 0.0,
     adaptive: bool = True,
     max_stability: float = 1e4,
@@ -335,7 +335,7 @@ def fit_operator(
     order : int
         Polynomial order m in 2..6 (4: 15 monomials, fourth-order accurate on smooth surfaces).
     neighbours : int or None
-        Stencil size k (the row's vertex included); default :func:`default_neighbours` (32 for
+        Stencil size k (the row's vertex included); default :func:`default_neighbours` (28 for
         order 4, 14 for order 2). Must be at least 1.5 times the number of monomials.
     support : float
         Weight support radius in units of the farthest stencil distance (> 1).
