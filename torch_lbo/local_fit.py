@@ -62,7 +62,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from torch_lbo.geometry import vertex_normals
+from torch_lbo.geometry import boundary_vertices, vertex_normals
 
 __all__ = ["default_neighbours", "fit_operator", "monomial_exponents", "surface_neighbours"]
 
@@ -315,6 +315,7 @@ def fit_operator(
     order: int = 4,
     neighbours: int | None = None,
     support: float = 1.1,
+    boundary_factor: float = 1.0,
     min_normal_dot: float = 0.0,
     adaptive: bool = True,
     max_stability: float = 1e4,
@@ -339,6 +340,9 @@ def fit_operator(
         order 4, 14 for order 2). Must be at least 1.5 times the number of monomials.
     support : float
         Weight support radius in units of the farthest stencil distance (> 1).
+    boundary_factor : float
+        Rows of boundary vertices (one-sided stencils) use ``ceil(boundary_factor * k)`` neighbours
+        (in [0.5, 2]; default 1: measured, larger one-sided stencils are less accurate on a cap).
     min_normal_dot : float
         Stencil vertices whose normal has a dot product <= this with the row's are discarded.
     adaptive : bool
@@ -372,12 +376,28 @@ def fit_operator(
         raise ValueError(f"neighbours must be an integer >= {int(np.ceil(1.5 * nmon))} for order {order}, got {k!r}")
     k = int(k)
     k2 = default_neighbours(2)
+    if not 0.5 <= boundary_factor <= 2:
+        raise ValueError(f"boundary_factor must be in [0.5, 2], got {boundary_factor!r}")
     if not support > 1:
         raise ValueError(f"support must be > 1, got {support!r}")
     if block < 1:
         raise ValueError(f"block must be >= 1, got {block!r}")
     nrm = vertex_normals(v, f)
-    st = surface_neighbours(v, f, r, k, normals=nrm, min_normal_dot=min_normal_dot)
+    kb = int(np.ceil(boundary_factor * k))
+    on_bnd = np.zeros(v.shape[0], dtype=bool)
+    on_bnd[boundary_vertices(f)] = True
+    rb_mask = on_bnd[r]
+    kb = max(kb, int(np.ceil(1.5 * nmon)))
+    if kb != k and rb_mask.any():
+        # one-sided stencils: boundary rows get boundary_factor times more neighbours
+        inner = surface_neighbours(v, f, r[~rb_mask], k, normals=nrm, min_normal_dot=min_normal_dot)
+        outer = surface_neighbours(v, f, r[rb_mask], kb, normals=nrm, min_normal_dot=min_normal_dot)
+        perm = np.empty(r.size, dtype=np.int64)
+        perm[np.concatenate([np.flatnonzero(~rb_mask), np.flatnonzero(rb_mask)])] = np.arange(r.size)
+        st = sp.vstack([inner, outer], format="csr")[perm]
+        st.sort_indices()
+    else:
+        st = surface_neighbours(v, f, r, k, normals=nrm, min_normal_dot=min_normal_dot)
     idx = {(int(a), int(b)): i for i, (a, b) in enumerate(expo)}
     cnt = np.diff(st.indptr)
     level = np.full(r.size, order, dtype=np.int8)
