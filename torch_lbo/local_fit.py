@@ -45,14 +45,15 @@ a coarse, sharp or thin mesh does not resolve, so each row's order-m weights are
 
 * they are finite and their stability constant :math:`S = \varepsilon^2 \sum_{p \ne x} |w_p|` is at
   most ``max_stability`` (ill-conditioned / degenerate stencils give huge cancelling weights), and
-* the order-m and order-2 mean-curvature vectors of the row (the weights applied to the
+* the order-m and order-2 (below) mean-curvature vectors of the row (the weights applied to the
   coordinates) agree: :math:`|L_m x - L_2 x| \le` ``consistency`` :math:`(|L_2 x| + 10^{-3}/\varepsilon)`.
   On a resolved surface their difference is the order-2 truncation error, far below this; on a
   crease, a corner or a feature of the stencil's size the fits disagree and order m is not trusted.
 
-Otherwise the order-2 weights from the same stencil (the leading 6x6 block of the same normal
-matrix) are used if finite, :math:`S \le` ``max_stability`` and
-:math:`\varepsilon |L_2 x| \le` ``max_curvature``; otherwise (truly degenerate rows only) a
+Otherwise the order-2 weights (same frame and coordinates; fit on the 14 nearest vertices of the
+stencil with their own support radius :math:`\varepsilon_2`) are used if finite,
+:math:`S \le` ``max_stability`` and :math:`\varepsilon_2 |L_2 x| \le` ``max_curvature``; otherwise
+(truly degenerate rows only) a
 positive fallback :math:`w_p = c\,\phi_p` with c such that the row maps :math:`u^2 + v^2` to 4
 (level 0). Rows without any neighbour are zero (level -1).
 """
