@@ -1,0 +1,490 @@
+r"""Polynomial-exact local-fit (GMLS) Laplace-Beltrami operator on triangle meshes (NumPy/SciPy).
+
+The operator is the generalised moving least squares (GMLS) discretisation of the Laplace-Beltrami
+operator on a surface sampled by the mesh vertices, after Liang & Zhao, "Solving partial
+differential equations on point clouds", SIAM J. Sci. Comput. 35 (2013) A1461-A1486, and Gross,
+Trask, Kuberry & Atzberger, "Meshfree methods on manifolds for hydrodynamic flows on curved
+surfaces: a generalized moving least-squares (GMLS) approach", J. Comput. Phys. 409 (2020) 109340.
+The sign convention is :math:`\Delta = \operatorname{div}\operatorname{grad}` (negative
+semi-definite), so applied to the coordinate functions it gives the mean-curvature normal
+:math:`\Delta_S \mathbf{x} = 2H\mathbf{n}` (:math:`-2\mathbf{x}/R^2` on a sphere of radius R).
+
+Formula, for one row (vertex) x with stencil :math:`p_1..p_k` (x included):
+
+1. Stencil: the k nearest vertices (3-D distance) among those reached from x through mesh edges
+   (ring growth over the edge graph until at least ``candidate_factor * k`` vertices are reached),
+   discarding vertices whose area-weighted normal opposes x's (:math:`n_p\cdot n_x \le`
+   ``min_normal_dot``): two sheets a few edge lengths apart are never coupled through the air, and
+   the stencil size follows the local point density (k nearest), not the mean edge length.
+2. Weights :math:`\phi_p = (1 - |p - x|/\varepsilon)^2` with :math:`\varepsilon` = ``support`` times
+   the distance to the farthest stencil vertex; all lengths are then scaled by :math:`\varepsilon`.
+3. Frame :math:`(e_1, e_2, n)`: eigenvectors of the :math:`\phi`-weighted covariance of the
+   stencil, n the one of the smallest eigenvalue, oriented by the vertex normal. Local coordinates
+   :math:`(u_p, v_p, z_p)` of :math:`(p - x)/\varepsilon`.
+4. One weighted least-squares problem per row in the monomials :math:`u^a v^b`, :math:`a+b \le m`
+   (ordered by degree): normal matrix :math:`M = P^T \Phi P`, so the fit of any data ``f`` on the
+   stencil is :math:`c = B f` with :math:`B = M^{-1} P^T \Phi`. The surface is the graph
+   :math:`z = h(u, v)`, fitted with the same B (degree m): :math:`c_h = B z`.
+5. With :math:`h_i, h_{ij}` the fitted gradient and Hessian of h at 0 and
+   :math:`G = 1 + |\nabla h|^2`, the metric is :math:`g = I + \nabla h \nabla h^T`,
+   :math:`g^{ij} = \delta_{ij} - h_i h_j / G` and the Christoffel symbols of a graph are
+   :math:`\Gamma^k_{ij} = h_k h_{ij} / G`, hence
+
+   .. math::  \Delta_S f(0) = \frac{1}{\sqrt{G}}\partial_i(\sqrt{G} g^{ij}\partial_j f)
+              = g^{ij} f_{ij} - \frac{g^{ij} h_{ij}}{G}\, h_k f_k ,
+
+   linear in the fitted gradient :math:`f_k` and Hessian :math:`f_{ij}` of f, i.e. in c. With the
+   functional :math:`a` (:math:`\Delta_S f(0) = a\cdot c`) the row's weights are
+   :math:`w = a^T B / \varepsilon^2 = \Phi P M^{-1} a / \varepsilon^2`: one small solve per row.
+   The diagonal is set to minus the sum of the off-diagonal weights, so constants map to exactly 0.
+   The operator reproduces :math:`\Delta_S` exactly on the polynomials of degree m of the fitted
+   chart (on a plane: on all :math:`u^a v^b`, :math:`a + b \le m`, interior and boundary rows).
+
+Robustness (a-posteriori choice of order per row, recorded in ``level``): high order amplifies what
+a coarse, sharp or thin mesh does not resolve, so each row's order-m weights are accepted only if
+
+* they are finite and their stability constant :math:`S = \varepsilon^2 \sum_{p \ne x} |w_p|` is at
+  most ``max_stability`` (ill-conditioned / degenerate stencils give huge cancelling weights), and
+* the order-m and order-2 (below) mean-curvature vectors of the row (the weights applied to the
+  coordinates) agree: :math:`|L_m x - L_2 x| \le` ``consistency`` :math:`(|L_2 x| + 10^{-3}/\varepsilon)`.
+  On a resolved surface their difference is the order-2 truncation error, far below this; on a
+  crease, a corner or a feature of the stencil's size the fits disagree and order m is not trusted.
+
+Otherwise the order-2 weights (same frame and coordinates; fit on the 14 nearest vertices of the
+stencil with their own support radius :math:`\varepsilon_2`) are used if finite,
+:math:`S \le` ``max_stability`` and :math:`\varepsilon_2 |L_2 x| \le` ``max_curvature``; otherwise
+(truly degenerate rows only) a
+positive fallback :math:`w_p = c\,\phi_p` with c such that the row maps :math:`u^2 + v^2` to 4
+(level 0). Rows without any neighbour are zero (level -1).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from torch_lbo.geometry import boundary_vertices, vertex_normals
+
+__all__ = ["default_neighbours", "fit_operator", "monomial_exponents", "surface_neighbours"]
+
+#: default stencil size per order (entries per row): about twice the number of monomials.
+_DEFAULT_K = {2: 14, 3: 20, 4: 28, 5: 40, 6: 48}
+
+
+def monomial_exponents(order: int) -> np.ndarray:
+    """Exponents (a, b) of the monomials u^a v^b with a + b <= order, ordered by degree, shape (n, 2)."""
+    return np.array([(d - b, b) for d in range(order + 1) for b in range(d + 1)], dtype=np.int64)
+
+
+def default_neighbours(order: int) -> int:
+    """Default stencil size (the row's vertex included) for a fit of the given order."""
+    if order not in _DEFAULT_K:
+        raise ValueError(f"order must be an integer in 2..6, got {order!r}")
+    return _DEFAULT_K[order]
+
+
+def _check_mesh(vertices, faces):
+    v = np.asarray(vertices)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] == 0:
+        raise ValueError(f"vertices must have shape (V, 3) with V > 0, got {v.shape}")
+    if not np.issubdtype(v.dtype, np.number) or not np.isfinite(v).all():
+        raise ValueError("vertices must be finite numbers")
+    if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] == 0:
+        raise ValueError(f"faces must have shape (F, 3) with F > 0, got {f.shape}")
+    if not np.issubdtype(f.dtype, np.integer):
+        raise ValueError(f"faces must be integers, got dtype {f.dtype}")
+    if f.min() < 0 or f.max() >= v.shape[0]:
+        raise ValueError(f"faces index vertices out of range [0, {v.shape[0]})")
+    return np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(f, dtype=np.int64)
+
+
+def _check_rows(rows, n):
+    if rows is None:
+        return np.arange(n, dtype=np.int64)
+    r = np.asarray(rows)
+    if r.ndim != 1 or not np.issubdtype(r.dtype, np.integer):
+        raise ValueError("rows must be a 1-D integer array of vertex indices")
+    if r.size and (r.min() < 0 or r.max() >= n):
+        raise ValueError(f"rows index vertices out of range [0, {n})")
+    return r.astype(np.int64)
+
+
+def _adjacency(n: int, faces: np.ndarray) -> sp.csr_matrix:
+    """Edge-graph adjacency with self loops, (V, V) CSR of ones (duplicates summed, then reset)."""
+    i = np.concatenate([faces[:, 0], faces[:, 1], faces[:, 2], faces[:, 1], faces[:, 2], faces[:, 0], np.arange(n)])
+    j = np.concatenate([faces[:, 1], faces[:, 2], faces[:, 0], faces[:, 0], faces[:, 1], faces[:, 2], np.arange(n)])
+    a = sp.csr_matrix((np.ones(i.size, dtype=np.float32), (i, j)), shape=(n, n))
+    a.data[:] = 1.0
+    return a
+
+
+def surface_neighbours(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    rows: np.ndarray | None,
+    k: int,
+    *,
+    normals: np.ndarray | None = None,
+    min_normal_dot: float = 0.0,
+    candidate_factor: float = 1.5,
+    max_rings: int = 64,
+    block: int = 16384,
+) -> sp.csr_matrix:
+    """Stencils through the surface: the k nearest vertices among those reached through mesh edges.
+
+    For each row, rings are grown over the edge graph (sparse products with the adjacency, active
+    rows only) until at least ``ceil(candidate_factor * k)`` vertices are reached, the component is
+    exhausted or ``max_rings`` rings were grown; among the reached vertices whose normal satisfies
+    ``n_p . n_x > min_normal_dot`` the k nearest in 3-D distance are kept (ties by index). The row's
+    own vertex is always kept. A plain 3-D kNN is never used, so sheets that are close in space
+    but far through the surface (or of opposing normals) are not coupled.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float array
+    faces : (F, 3) int array
+    rows : (R,) int array or None
+        Vertices whose stencils are wanted; None means all, in order.
+    k : int
+        Stencil size, the row's vertex included (>= 2).
+    normals : (V, 3) float array, optional
+        Unit vertex normals; default the area-weighted ones of :func:`torch_lbo.geometry.vertex_normals`.
+    min_normal_dot : float
+        Reject neighbours p with ``n_p . n_x <= min_normal_dot``; use -2 to keep all.
+    candidate_factor : float
+        Rings are grown until this many times k vertices are reached (>= 1).
+    max_rings : int
+        Upper bound on the ring growth.
+    block : int
+        Rows processed at a time (memory bound).
+
+    Returns
+    -------
+    scipy.sparse.csr_matrix, shape (R, V), float64
+        Row r holds the stencil of ``rows[r]``: column indices sorted, data the 3-D distance to
+        ``vertices[rows[r]]`` (the row's own vertex is an explicitly stored 0.0).
+    """
+    v, f = _check_mesh(vertices, faces)
+    n = v.shape[0]
+    r = _check_rows(rows, n)
+    if int(k) != k or k < 2:
+        raise ValueError(f"k must be an integer >= 2, got {k!r}")
+    k = int(k)
+    if candidate_factor < 1:
+        raise ValueError(f"candidate_factor must be >= 1, got {candidate_factor!r}")
+    if block < 1 or max_rings < 1:
+        raise ValueError("block and max_rings must be >= 1")
+    nrm = vertex_normals(v, f) if normals is None else np.asarray(normals, dtype=np.float64)
+    if nrm.shape != v.shape:
+        raise ValueError(f"normals must have shape {v.shape}, got {nrm.shape}")
+    adj = _adjacency(n, f)
+    target = int(np.ceil(candidate_factor * k))
+    # positions and normals packed in float32 for one gather per candidate (selection only)
+    packed = np.zeros((n, 8), dtype=np.float32)
+    packed[:, :3] = v - v.mean(0)
+    packed[:, 4:7] = nrm
+    sel_cols = np.full((r.size, k), n, dtype=np.int64)
+    for b0 in range(0, r.size, block):
+        rb = r[b0 : b0 + block]
+        for pos_rows, reach in _grow_rings(adj, rb, target, max_rings):
+            sel_cols[b0 + pos_rows] = _nearest(reach, rb[pos_rows], packed, k, min_normal_dot, n)
+    sel_cols.sort(axis=1)
+    keep = sel_cols < n
+    indptr = np.concatenate([[0], np.cumsum(keep.sum(1))]).astype(np.int64)
+    indices = sel_cols[keep]
+    rows_rep = np.repeat(r, np.diff(indptr))
+    data = np.linalg.norm(v[indices] - v[rows_rep], axis=1)
+    return sp.csr_matrix((data, indices.astype(np.int32), indptr), shape=(r.size, n))
+
+
+def _nearest(reach, rows, packed, k, min_normal_dot, n):
+    """Columns (R, k) of the k nearest admissible candidates of each row; n marks an empty slot."""
+    cnt = np.diff(reach.indptr)
+    width = max(int(cnt.max()) if cnt.size else 1, 1)
+    rowpos = np.repeat(np.arange(rows.size), cnt)
+    pos = np.arange(reach.nnz) - np.repeat(reach.indptr[:-1], cnt)
+    dense_c = np.full((rows.size, width), n, dtype=np.int64)
+    dense_c[rowpos, pos] = reach.indices
+    pk = np.concatenate([packed, np.zeros((1, 8), dtype=np.float32)])[dense_c]  # (R, width, 8)
+    me = packed[rows]
+    diff = pk[..., :3] - me[:, None, :3]
+    d = np.einsum("rwi,rwi->rw", diff, diff)
+    ok = np.einsum("rwi,ri->rw", pk[..., 4:7], me[:, 4:7]) > min_normal_dot
+    d = np.where(ok & (dense_c < n), d, np.inf)
+    d[dense_c == rows[:, None]] = -1.0  # the row's own vertex, always kept
+    if width > k:
+        part = np.argpartition(d, k - 1, axis=1)[:, :k]
+        d = np.take_along_axis(d, part, axis=1)
+        dense_c = np.take_along_axis(dense_c, part, axis=1)
+    elif width < k:
+        d = np.pad(d, ((0, 0), (0, k - width)), constant_values=np.inf)
+        dense_c = np.pad(dense_c, ((0, 0), (0, k - width)), constant_values=n)
+    return np.where(np.isfinite(d), dense_c, n)
+
+
+def _grow_rings(adj: sp.csr_matrix, rows: np.ndarray, target: int, max_rings: int):
+    """Yield (positions in rows, CSR of reached vertices) for groups of rows, grown ring by ring
+    until each reaches ``target`` vertices, stops growing, or ``max_rings`` rings were grown."""
+    cur = adj[rows]
+    active = np.arange(rows.size)
+    prev = None
+    for ring in range(1, max_rings + 1):
+        cnt = np.diff(cur.indptr)
+        fin = cnt >= target
+        if prev is not None:
+            fin |= cnt == prev
+        if ring == max_rings:
+            fin[:] = True
+        if fin.any():
+            yield active[fin], cur[np.flatnonzero(fin)] if not fin.all() else cur
+        if fin.all():
+            return
+        keep = np.flatnonzero(~fin)
+        active = active[keep]
+        cur = cur[keep]
+        prev = cnt[keep]
+        cur = cur @ adj
+        cur.data[:] = 1.0
+
+
+def _monomials(uu, vv, expo):
+    """Transposed design matrix (R, N, k): row i is u^a v^b for (a, b) = expo[i] (powers by products)."""
+    m = int(expo.max())
+    up = [np.ones_like(uu)]
+    vp = [np.ones_like(vv)]
+    for _ in range(m):
+        up.append(up[-1] * uu)
+        vp.append(vp[-1] * vv)
+    out = np.empty((uu.shape[0], expo.shape[0], uu.shape[1]))
+    for i, (ea, eb) in enumerate(expo):
+        np.multiply(up[ea], vp[eb], out=out[:, i, :])
+    return out
+
+
+def _frames(x0, pts, wt, normal0):
+    """Weighted-PCA frames: (e1, e2, n) each (R, 3), n oriented like ``normal0``."""
+    sw = wt.sum(1, keepdims=True)
+    c = (wt[..., None] * pts).sum(1) / sw
+    d = pts - c[:, None, :]
+    cov = np.matmul((wt[..., None] * d).transpose(0, 2, 1), d)
+    _, vec = np.linalg.eigh(cov)
+    nn = vec[:, :, 0]
+    sgn = np.where(np.einsum("ri,ri->r", nn, normal0) < 0, -1.0, 1.0)
+    nn = nn * sgn[:, None]
+    e1 = vec[:, :, 2]
+    e2 = np.cross(nn, e1)
+    return e1, e2, nn
+
+
+def _laplacian_functional(ch, idx, nm):
+    """Row vector a with Delta_S f(0) = a . c_f, from the height coefficients ch (R, nm)."""
+    hu, hv = ch[:, idx[(1, 0)]], ch[:, idx[(0, 1)]]
+    huu, huv, hvv = 2 * ch[:, idx[(2, 0)]], ch[:, idx[(1, 1)]], 2 * ch[:, idx[(0, 2)]]
+    g = 1 + hu * hu + hv * hv
+    g11 = 1 - hu * hu / g
+    g12 = -hu * hv / g
+    g22 = 1 - hv * hv / g
+    mean = (g11 * huu + 2 * g12 * huv + g22 * hvv) / g
+    a = np.zeros((ch.shape[0], nm))
+    a[:, idx[(1, 0)]] = -mean * hu
+    a[:, idx[(0, 1)]] = -mean * hv
+    a[:, idx[(2, 0)]] = 2 * g11
+    a[:, idx[(1, 1)]] = 2 * g12
+    a[:, idx[(0, 2)]] = 2 * g22
+    return a
+
+
+def _solve_order(mat, pwt, dg, z, nm, idx):
+    """Weights (R, k) in scaled units for the leading nm monomials.
+
+    ``mat`` is the Jacobi-scaled normal matrix D^-1 M D^-1 (R, N, N), ``pwt`` = (Phi P D^-1)^T (R, N, k).
+    """
+    ms = mat[:, :nm, :nm]
+    rhs_h = np.matmul(pwt[:, :nm, :], z[:, :, None])[..., 0]
+    ch = np.linalg.solve(ms, rhs_h[..., None])[..., 0] / dg[:, :nm]
+    a = _laplacian_functional(ch, idx, nm)
+    t = np.linalg.solve(ms, (a / dg[:, :nm])[..., None])[..., 0]
+    return np.matmul(t[:, None, :], pwt[:, :nm, :])[:, 0]
+
+
+def fit_operator(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    rows: np.ndarray | None = None,
+    *,
+    order: int = 4,
+    neighbours: int | None = None,
+    support: float = 1.1,
+    boundary_factor: float = 1.0,
+    min_normal_dot: float = 0.0,
+    adaptive: bool = True,
+    max_stability: float = 1e4,
+    consistency: float = 0.5,
+    max_curvature: float = 8.0,
+    block: int = 4096,
+):
+    """Assemble the GMLS Laplace-Beltrami operator (rows of Delta = div grad) of a triangle mesh.
+
+    See the module docstring for the formula and the per-row choice of order.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float array
+    faces : (F, 3) int array
+    rows : (R,) int array or None
+        The vertices whose rows are assembled, in this order; None means all V.
+    order : int
+        Polynomial order m in 2..6 (4: 15 monomials, fourth-order accurate on smooth surfaces).
+    neighbours : int or None
+        Stencil size k (the row's vertex included); default :func:`default_neighbours` (28 for
+        order 4, 14 for order 2). Must be at least 1.5 times the number of monomials.
+    support : float
+        Weight support radius in units of the farthest stencil distance (> 1).
+    boundary_factor : float
+        Rows of boundary vertices (one-sided stencils) use ``ceil(boundary_factor * k)`` neighbours
+        (in [0.5, 2]; default 1: measured, larger one-sided stencils are less accurate on a cap).
+    min_normal_dot : float
+        Stencil vertices whose normal has a dot product <= this with the row's are discarded.
+    adaptive : bool
+        Apply the a-posteriori order choice (module docstring); False keeps order m in every row
+        whose weights are finite (the fallback then only replaces non-finite rows).
+    max_stability, consistency, max_curvature : float
+        Thresholds of the order choice (module docstring).
+    block : int
+        Rows per batch of small solves (peak memory about ``block * k * N * 60`` bytes).
+
+    Returns
+    -------
+    indptr : (R + 1,) int64
+    indices : (nnz,) int32
+        Column (vertex) indices, sorted within each row, the diagonal included.
+    values : (nnz,) float64
+        The operator's entries; each row sums to zero.
+    level : (R,) int8
+        Order actually used per row: ``order``, 2, 0 (positive fallback) or -1 (no neighbour:
+        zero row).
+    """
+    v, f = _check_mesh(vertices, faces)
+    r = _check_rows(rows, v.shape[0])
+    if isinstance(order, bool) or int(order) != order or order not in _DEFAULT_K or order < 2:
+        raise ValueError(f"order must be an integer in 2..6, got {order!r}")
+    order = int(order)
+    expo = monomial_exponents(order)
+    nmon = expo.shape[0]
+    k = default_neighbours(order) if neighbours is None else neighbours
+    if isinstance(k, bool) or int(k) != k or k < int(np.ceil(1.5 * nmon)):
+        raise ValueError(f"neighbours must be an integer >= {int(np.ceil(1.5 * nmon))} for order {order}, got {k!r}")
+    k = int(k)
+    k2 = default_neighbours(2)
+    if not 0.5 <= boundary_factor <= 2:
+        raise ValueError(f"boundary_factor must be in [0.5, 2], got {boundary_factor!r}")
+    if not support > 1:
+        raise ValueError(f"support must be > 1, got {support!r}")
+    if block < 1:
+        raise ValueError(f"block must be >= 1, got {block!r}")
+    nrm = vertex_normals(v, f)
+    kb = int(np.ceil(boundary_factor * k))
+    on_bnd = np.zeros(v.shape[0], dtype=bool)
+    on_bnd[boundary_vertices(f)] = True
+    rb_mask = on_bnd[r]
+    kb = max(kb, int(np.ceil(1.5 * nmon)))
+    if kb != k and rb_mask.any():
+        # one-sided stencils: boundary rows get boundary_factor times more neighbours
+        inner = surface_neighbours(v, f, r[~rb_mask], k, normals=nrm, min_normal_dot=min_normal_dot)
+        outer = surface_neighbours(v, f, r[rb_mask], kb, normals=nrm, min_normal_dot=min_normal_dot)
+        perm = np.empty(r.size, dtype=np.int64)
+        perm[np.concatenate([np.flatnonzero(~rb_mask), np.flatnonzero(rb_mask)])] = np.arange(r.size)
+        st = sp.vstack([inner, outer], format="csr")[perm]
+        st.sort_indices()
+    else:
+        st = surface_neighbours(v, f, r, k, normals=nrm, min_normal_dot=min_normal_dot)
+    idx = {(int(a), int(b)): i for i, (a, b) in enumerate(expo)}
+    cnt = np.diff(st.indptr)
+    level = np.full(r.size, order, dtype=np.int8)
+    values = np.zeros(st.nnz)
+    for b0 in range(0, r.size, block):
+        b1 = min(b0 + block, r.size)
+        rb = r[b0:b1]
+        e0, e1_ = st.indptr[b0], st.indptr[b1]
+        c = cnt[b0:b1]
+        rowpos = np.repeat(np.arange(b1 - b0), c)
+        pos = np.arange(e1_ - e0) - np.repeat(st.indptr[b0:b1] - e0, c)
+        kb = int(c.max())
+        cols = np.zeros((b1 - b0, kb), dtype=np.int64)
+        dist = np.full((b1 - b0, kb), np.inf)
+        cols[rowpos, pos] = st.indices[e0:e1_]
+        dist[rowpos, pos] = st.data[e0:e1_]
+        mask = np.isfinite(dist)
+        eps = support * np.max(np.where(mask, dist, 0.0), axis=1)
+        lonely = eps <= 0
+        eps = np.where(lonely, 1.0, eps)
+        x0 = v[rb]
+        pts = (v[cols] - x0[:, None, :]) / eps[:, None, None]
+        wt = np.where(mask, (1 - np.minimum(dist / eps[:, None], 1.0)) ** 2, 0.0)
+        e1, e2, nn = _frames(x0, pts, wt, nrm[rb])
+        uu = np.matmul(pts, e1[:, :, None])[..., 0]
+        vv = np.matmul(pts, e2[:, :, None])[..., 0]
+        zz = np.matmul(pts, nn[:, :, None])[..., 0]
+        pmat = _monomials(uu, vv, expo)
+        pwt = pmat * wt[:, None, :]
+        mat = np.matmul(pwt, pmat.transpose(0, 2, 1))
+        dg = np.sqrt(np.maximum(np.einsum("rii->ri", mat), 1e-300))
+        mat = mat / dg[:, :, None] / dg[:, None, :]
+        mat += 1e-15 * np.eye(nmon)
+        pws = pwt / dg[:, :, None]
+        with np.errstate(all="ignore"):
+            w_hi = _solve_order(mat, pws, dg, zz, nmon, idx)
+            if order > 2:
+                # order 2 on the k2 nearest of the stencil (more local: thin and coarse features)
+                dmask = np.where(mask, dist, np.inf)
+                dk2 = np.partition(dmask, min(k2, kb) - 1, axis=1)[:, min(k2, kb) - 1]
+                dk2 = np.where(np.isfinite(dk2), dk2, eps / support)
+                q = np.where(dk2 > 0, support * dk2 / eps, 1.0)  # eps2 / eps
+                wt2 = np.where(mask, (1 - np.minimum(dist / (eps * q)[:, None], 1.0)) ** 2, 0.0)
+                p6 = pmat[:, :6, :]
+                pwt2 = p6 * wt2[:, None, :]
+                mat2 = np.matmul(pwt2, p6.transpose(0, 2, 1))
+                dg2 = np.sqrt(np.maximum(np.einsum("rii->ri", mat2), 1e-300))
+                mat2 = mat2 / dg2[:, :, None] / dg2[:, None, :] + 1e-15 * np.eye(6)
+                w_lo = _solve_order(mat2, pwt2 / dg2[:, :, None], dg2, zz, 6, idx)
+            else:
+                wt2, q, w_lo = wt, np.ones(b1 - b0), w_hi
+            # positive fallback: phi_p scaled so that u^2 + v^2 maps to 4
+            rr = uu * uu + vv * vv
+            den = np.einsum("rk,rk->r", wt2, rr)
+            w_pos = wt2 * (4 / np.where(den > 0, den, 1.0))[:, None]
+        offd = (cols != rb[:, None]) & mask
+        choice = _choose(w_hi, w_lo, pts, offd, q, order, adaptive, max_stability, consistency, max_curvature)
+        choice[lonely | (den <= 0)] = -1
+        w = np.where((choice == order)[:, None], w_hi, np.where((choice == 2)[:, None], w_lo, w_pos))
+        w = np.where(offd & (choice >= 0)[:, None], w, 0.0) / (eps * eps)[:, None]
+        w[~offd] = 0.0
+        # the row's own vertex is always in its stencil: the diagonal makes the row sum exactly 0
+        w[np.arange(b1 - b0), np.argmax(cols == rb[:, None], axis=1)] = -w.sum(1)
+        values[e0:e1_] = w[rowpos, pos]
+        level[b0:b1] = choice
+    return st.indptr.astype(np.int64), st.indices.astype(np.int32), values, level
+
+
+def _choose(w_hi, w_lo, pts, offd, q, order, adaptive, max_stability, consistency, max_curvature):
+    """Per-row level: order, 2 or 0 (module docstring). Weights in units of eps; q = eps2 / eps."""
+    fin_hi = np.isfinite(w_hi).all(1)
+    fin_lo = np.isfinite(w_lo).all(1)
+    w_hi = np.where(offd, np.nan_to_num(w_hi, nan=0.0, posinf=0.0, neginf=0.0), 0.0)
+    w_lo = np.where(offd, np.nan_to_num(w_lo, nan=0.0, posinf=0.0, neginf=0.0), 0.0)
+    s_hi = np.abs(w_hi).sum(1)
+    s_lo = np.abs(w_lo).sum(1) * q * q
+    lx_hi = np.matmul(w_hi[:, None, :], pts)[:, 0]
+    lx_lo = np.matmul(w_lo[:, None, :], pts)[:, 0]
+    n_lo = np.linalg.norm(lx_lo, axis=1)
+    ok_lo = fin_lo & (s_lo <= max_stability) & (n_lo * q <= max_curvature)
+    if not adaptive:
+        ok_hi = fin_hi
+        ok_lo = fin_lo
+    else:
+        ok_hi = fin_hi & (s_hi <= max_stability)
+        if order > 2:
+            ok_hi &= np.linalg.norm(lx_hi - lx_lo, axis=1) <= consistency * (n_lo + 1e-3)
+        ok_hi &= ok_lo | (order > 2)
+    return np.where(ok_hi, order, np.where(ok_lo, 2, 0)).astype(np.int8)
