@@ -100,7 +100,9 @@ def main() -> None:
         for name in args.configs:
             kw = CONFIGS[name]
             if kw["geodesic"] != "heat" and 3 * args.sample_rows < n:
-                small, large = (np.sort(rng.choice(n, k, replace=False)) for k in (args.sample_rows, 3 * args.sample_rows))
+                small, large = (
+                    np.sort(rng.choice(n, k, replace=False)) for k in (args.sample_rows, 3 * args.sample_rows)
+                )
                 t_small = timed(LocalizedLBO, v, f, rows=small, progress=False, **kw)[0]
                 t_large, part = timed(LocalizedLBO, v, f, rows=large, progress=False, **kw)
                 per_row = max(t_large - t_small, 0.0) / (len(large) - len(small))

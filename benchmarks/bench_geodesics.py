@@ -108,19 +108,28 @@ class ExactPatches:
         near = np.asarray(self.tree.query_ball_point(self.v[s], r + self.margin), dtype=np.int64)
         inside = np.zeros(len(self.v), dtype=bool)
         inside[near] = True
-        cand = np.unique(np.concatenate([self.vf_face[self.vf_ptr[p]:self.vf_ptr[p + 1]] for p in near]))
+        cand = np.unique(np.concatenate([self.vf_face[self.vf_ptr[p] : self.vf_ptr[p + 1]] for p in near]))
         pf = cand[inside[self.f[cand]].all(1)]
         pverts, local = np.unique(self.f[pf], return_inverse=True)
         pfaces = local.reshape(-1, 3).astype(np.int32)
         src = int(np.searchsorted(pverts, s))
         try:
             d, _ = pg.PyGeodesicAlgorithmExact(self.v[pverts], pfaces).geodesicDistances(
-                np.array([src], dtype=np.int32), None)
+                np.array([src], dtype=np.int32), None
+            )
         except OverflowError:  # pygeodesic's unreached-vertex bug: libigl's binding instead
             import igl
 
-            d = np.asarray(igl.exact_geodesic(self.v[pverts], pfaces.astype(np.int64), np.array([src]),
-                                              np.zeros(0, np.int64), np.arange(len(pverts)), np.zeros(0, np.int64)))
+            d = np.asarray(
+                igl.exact_geodesic(
+                    self.v[pverts],
+                    pfaces.astype(np.int64),
+                    np.array([src]),
+                    np.zeros(0, np.int64),
+                    np.arange(len(pverts)),
+                    np.zeros(0, np.int64),
+                )
+            )
             d = np.where((d == 0) & (np.arange(len(pverts)) != src), np.inf, d)
         d = np.asarray(d, dtype=np.float64)
         keep = d <= r
@@ -152,7 +161,7 @@ def evaluate(name, v, f, args, rng, timing=True):
     ip, ix, dd = truncated_balls(v, f, sample, r_eval)
     worst, total, count, missing = 0.0, 0.0, 0, 0
     for i, (cols, de) in enumerate(ref):
-        got_c, got_d = ix[ip[i]:ip[i + 1]], dd[ip[i]:ip[i + 1]]
+        got_c, got_d = ix[ip[i] : ip[i + 1]], dd[ip[i] : ip[i + 1]]
         sel = de <= r
         cols, de = cols[sel], de[sel]
         pos = np.searchsorted(got_c, cols)
@@ -185,23 +194,30 @@ def main(argv=None) -> int:
     print(f"command: python benchmarks/bench_geodesics.py {' '.join(sys.argv[1:] if argv is None else argv)}")
     print(f"numba {numba.__version__}, {numba.get_num_threads()} threads; r = {args.radius_h} h\n")
     meshes = {"ellipsoid": ellipsoid, "jittered": jittered, "random-sphere": random_sphere, "graph": graph}
-    print("| mesh | V | ball | DGPC 1 thread (ms/row) | DGPC all threads (ms/row) | exact patch (ms/row) "
-          "| speed-up (1 thread) | max err / h | mean err / h | missed |")
+    print(
+        "| mesh | V | ball | DGPC 1 thread (ms/row) | DGPC all threads (ms/row) | exact patch (ms/row) "
+        "| speed-up (1 thread) | max err / h | mean err / h | missed |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for name, make in meshes.items():
         o = evaluate(name, *make(), args, rng)
-        print(f"| {name} | {o['V']} | {o['ball']:.0f} | {1e3 * o['dgpc_1t']:.4f} | {1e3 * o['dgpc_nt']:.4f} "
-              f"| {1e3 * o['exact']:.2f} | {o['exact'] / o['dgpc_1t']:.0f}x | {o['max_err_h']:.4f} "
-              f"| {o['mean_err_h']:.5f} | {o['missing']} |", flush=True)
+        print(
+            f"| {name} | {o['V']} | {o['ball']:.0f} | {1e3 * o['dgpc_1t']:.4f} | {1e3 * o['dgpc_nt']:.4f} "
+            f"| {1e3 * o['exact']:.2f} | {o['exact'] / o['dgpc_1t']:.0f}x | {o['max_err_h']:.4f} "
+            f"| {o['mean_err_h']:.5f} | {o['missing']} |",
+            flush=True,
+        )
     if not args.no_refinement:
-        print("\nRefinement (ellipsoid, r = %g h of each mesh)\n" % args.radius_h)
+        print(f"\nRefinement (ellipsoid, r = {args.radius_h:g} h of each mesh)\n")
         print("| subdivision | V | h | max err / h | mean err / h | missed |")
         print("|---|---|---|---|---|---|")
         for sub in (5, 6) if args.quick else (5, 6, 7):
             v, f = ellipsoid(sub)
             o = evaluate(f"ellipsoid-{sub}", v, f, args, rng, timing=False)
-            print(f"| {sub} | {o['V']} | {o['h']:.5f} | {o['max_err_h']:.4f} | {o['mean_err_h']:.5f} "
-                  f"| {o['missing']} |", flush=True)
+            print(
+                f"| {sub} | {o['V']} | {o['h']:.5f} | {o['max_err_h']:.4f} | {o['mean_err_h']:.5f} | {o['missing']} |",
+                flush=True,
+            )
     return 0
 
 

@@ -103,8 +103,12 @@ def compadre(v, f):
     gmls.addTargets(pycompadre.TargetOperation.LaplacianOfScalarPointEvaluation)
     gmls.generateAlphas(1, False)
     lx = np.column_stack(
-        [helper.applyStencil(np.ascontiguousarray(v[:, c]), pycompadre.TargetOperation.LaplacianOfScalarPointEvaluation)
-         for c in range(3)]
+        [
+            helper.applyStencil(
+                np.ascontiguousarray(v[:, c]), pycompadre.TargetOperation.LaplacianOfScalarPointEvaluation
+            )
+            for c in range(3)
+        ]
     )
     dt = time.perf_counter() - t
     nl = helper.getNeighborLists()
@@ -166,8 +170,10 @@ def hostile_table():
     """Wild values: vertices with |H| above 10x cotan's 99th percentile, ours adaptive and fixed order 4."""
     import robust_laplacian
 
-    print("\n| hostile mesh | V | cotan p99 / max abs H | cotan wild | order 4 fixed: max, wild |"
-          " adaptive: p99, max, wild | levels 4 / 2 / 0 | non-finite |")
+    print(
+        "\n| hostile mesh | V | cotan p99 / max abs H | cotan wild | order 4 fixed: max, wild |"
+        " adaptive: p99, max, wild | levels 4 / 2 / 0 | non-finite |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for name, (v, f) in hostile_meshes().items():
         lc, mass = robust_laplacian.mesh_laplacian(np.ascontiguousarray(v), np.ascontiguousarray(f))
@@ -202,8 +208,10 @@ def main():
         return
     subs = [4, 5] if args.quick else [4, 5, 6]
     rands = [8000, 32000] if args.quick else [8000, 32000, 128000]
-    print("| mesh | V | ours max rel err H | entries/row mean / max | ours build / robust-laplacian | levels |"
-          " pycompadre max rel err | pycompadre neighbours | pycompadre time / robust-laplacian |")
+    print(
+        "| mesh | V | ours max rel err H | entries/row mean / max | ours build / robust-laplacian | levels |"
+        " pycompadre max rel err | pycompadre neighbours | pycompadre time / robust-laplacian |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     errs = [row(f"jittered icosphere {s}", *jittered_icosphere(s)).max() for s in subs]
     print(falls(errs))
@@ -215,7 +223,7 @@ def main():
     bnd[boundary_vertices(f)] = True
     adj = sp.csr_matrix((np.ones(3 * f.size), (np.repeat(f, 3, axis=1).ravel(), np.tile(f, (1, 3)).ravel())))
     near = (adj @ bnd.astype(float) > 0) & ~bnd
-    near2 = (adj @ (bnd | near).astype(float) > 0)
+    near2 = adj @ (bnd | near).astype(float) > 0
     interior = ~(bnd | near2)
 
     def cap(e, c):

@@ -76,22 +76,37 @@ def main() -> None:
     ap.add_argument("--dtype", nargs="+", default=["float64", "float32"])
     ap.add_argument("--variant", nargs="+", default=["plain"], choices=list(VARIANTS))
     args = ap.parse_args()
-    print("| vertices | variant | geodesic | preset | dtype | nonzeros | at rest B/entry | peak B/entry "
-          "| peak / at rest | peak GiB | worker peak GiB | build s |")
+    print(
+        "| vertices | variant | geodesic | preset | dtype | nonzeros | at rest B/entry | peak B/entry "
+        "| peak / at rest | peak GiB | worker peak GiB | build s |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     here = str(Path(__file__).resolve().parent)
     for size in args.sizes:
         for geodesic in args.geodesic:
             for preset in args.preset:
                 for dtype, variant in [(d, x) for x in args.variant for d in args.dtype]:
-                    cmd = [sys.executable, "-c", CHILD, f"{args.mesh}:{size}", geodesic, preset, dtype,
-                           json.dumps(VARIANTS[variant]), str(args.workers), here]
+                    cmd = [
+                        sys.executable,
+                        "-c",
+                        CHILD,
+                        f"{args.mesh}:{size}",
+                        geodesic,
+                        preset,
+                        dtype,
+                        json.dumps(VARIANTS[variant]),
+                        str(args.workers),
+                        here,
+                    ]
                     out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
                     r = json.loads(out.strip().splitlines()[-1])
                     nnz = r["nnz"]
-                    print(f"| {r['vertices']:,} | {variant} | {geodesic} | {preset} | {dtype} | {nnz:,} | "
-                          f"{r['at_rest'] / nnz:.1f} | {r['peak'] / nnz:.1f} | {r['peak'] / r['at_rest']:.2f} | "
-                          f"{r['peak'] / 2**30:.2f} | {r['worker_peak'] / 2**30:.2f} | {r['seconds']:.1f} |", flush=True)
+                    print(
+                        f"| {r['vertices']:,} | {variant} | {geodesic} | {preset} | {dtype} | {nnz:,} | "
+                        f"{r['at_rest'] / nnz:.1f} | {r['peak'] / nnz:.1f} | {r['peak'] / r['at_rest']:.2f} | "
+                        f"{r['peak'] / 2**30:.2f} | {r['worker_peak'] / 2**30:.2f} | {r['seconds']:.1f} |",
+                        flush=True,
+                    )
 
 
 if __name__ == "__main__":

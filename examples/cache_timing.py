@@ -1,6 +1,6 @@
 """What a cache hit saves: build against load of the same operator.
 
-    python examples/cache_timing.py [--quick] [--subdivisions 4]
+python examples/cache_timing.py [--quick] [--subdivisions 4]
 """
 
 from __future__ import annotations
@@ -27,7 +27,9 @@ def main(argv: list[str] | None = None) -> float:
         t0 = time.perf_counter()
         cached_operator(m.vertices, m.faces, cache_dir=cache, progress=False)
         hit = time.perf_counter() - t0
-    print(f"{len(m.vertices):,} vertices, {op.nnz:,} entries: build + save {miss:.2f} s, cache hit {hit:.3f} s ({miss / hit:.0f}x)")
+    print(
+        f"{len(m.vertices):,} vertices, {op.nnz:,} entries: build + save {miss:.2f} s, cache hit {hit:.3f} s ({miss / hit:.0f}x)"
+    )
     return miss / hit
 
 

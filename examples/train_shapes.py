@@ -29,8 +29,9 @@ def make_shape(kind: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndar
         m = trimesh.creation.icosphere(subdivisions=2)
         v = np.asarray(m.vertices) * rng.uniform([1.3, 0.6, 0.6], [1.8, 0.9, 0.9])
     else:
-        m = trimesh.creation.torus(major_radius=1.0, minor_radius=rng.uniform(0.3, 0.5), major_sections=20,
-                                   minor_sections=10)
+        m = trimesh.creation.torus(
+            major_radius=1.0, minor_radius=rng.uniform(0.3, 0.5), major_sections=20, minor_sections=10
+        )
         v = np.asarray(m.vertices)
     v = v + rng.normal(0, 0.01, v.shape)
     v = v @ Rotation.random(random_state=rng).as_matrix().T * rng.uniform(0.5, 2.0)
@@ -76,7 +77,7 @@ def main(argv: list[str] | None = None) -> float:
     data = []
     for k in range(3 * args.per_class):
         v, f = make_shape(k % 3, rng)
-        op = LocalizedLBO(v, f, dtype=torch.float32, progress=False, workers=1)
+        op = LocalizedLBO(v, f, dtype=torch.float32, progress=False, workers=1, correction=None)
         data.append((features(v), op, k % 3))
     train, test = data[: len(data) * 2 // 3], data[len(data) * 2 // 3 :]
     net = Net()
@@ -99,7 +100,9 @@ def main(argv: list[str] | None = None) -> float:
     with torch.no_grad():
         x, packed, offsets, y = test_batch
         acc = (net(x, packed, offsets).argmax(1) == y).float().mean().item()
-    print(f"test accuracy {acc:.1%} on {len(test)} shapes (chance 33%), {args.epochs} epochs, {len(train)} training shapes")
+    print(
+        f"test accuracy {acc:.1%} on {len(test)} shapes (chance 33%), {args.epochs} epochs, {len(train)} training shapes"
+    )
     return acc
 
 

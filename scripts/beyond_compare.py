@@ -39,7 +39,7 @@ def plot(cells: dict[tuple[str, str], list[float]], path: str) -> None:
     for ax, s in zip(axes[0], surfaces, strict=False):
         for m, style in (("ours", "o-"), ("cotan", "s--"), ("corrected", "^-")):
             y = cells[(s, m)]
-            x = [2.0 ** -k for k in range(len(y))]
+            x = [2.0**-k for k in range(len(y))]
             ax.loglog(x, y, style, label={"ours": "eq. (14)"}.get(m, m))
         ax.set_title(s, fontsize=9)
         ax.set_xlabel("relative mesh size", fontsize=8)
@@ -73,7 +73,9 @@ def main() -> None:
             win = c < best
             wins += win
             total += 1
-            print(f"| {s} | {k + 1} | {c:.3g} | {ours:.3g} | {cot:.3g} | {c / best:.3f} | {'yes' if win else '**no**'} |")
+            print(
+                f"| {s} | {k + 1} | {c:.3g} | {ours:.3g} | {cot:.3g} | {c / best:.3f} | {'yes' if win else '**no**'} |"
+            )
     print(f"\ncorrected wins {wins} of {total} cells")
     if png:
         plot(cells, png)

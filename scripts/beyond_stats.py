@@ -47,8 +47,11 @@ def main() -> None:
     print(f"jittered icosphere, {len(v):,} vertices, every row built")
     print("| operator | build | mean ball | nonzeros | negative off-diagonal | max rel. error of H |")
     print("|---|---|---|---|---|---|")
-    for name, kw in [("eq. (14)", {}), ("quadratic correction", {"correction": "quadratic"}),
-                     ("quartic correction", {"correction": "quartic"})]:
+    for name, kw in [
+        ("eq. (14)", {}),
+        ("quadratic correction", {"correction": "quadratic"}),
+        ("quartic correction", {"correction": "quartic"}),
+    ]:
         t0 = time.perf_counter()
         op = LocalizedLBO(v, f, progress=False, **kw)
         secs = time.perf_counter() - t0
@@ -56,16 +59,23 @@ def main() -> None:
         off = a - sp.diags(a.diagonal())
         neg = (off.data < 0).mean()
         h = mean_curvature(v, f, operator=op).numpy()
-        print(f"| {name} | {secs:.1f} s | {op.ball_sizes.mean():.0f} | {op.nnz:,} | {neg:.1%} | {np.abs(h - 1).max():.2e} |", flush=True)
+        print(
+            f"| {name} | {secs:.1f} s | {op.ball_sizes.mean():.0f} | {op.nnz:,} | {neg:.1%} | {np.abs(h - 1).max():.2e} |",
+            flush=True,
+        )
     t0 = time.perf_counter()
     cot = CotanLaplacian(v, f)
     secs = time.perf_counter() - t0
     hn = cot(torch.from_numpy(v)).numpy() / 2
     h = -(hn * vertex_normals(v, f)).sum(1)
-    print(f"| cotangent (mixed Voronoi) | {secs:.2f} s | 7 | {cot.nnz:,} | 0.0% | {np.abs(h - 1).max():.2e} |", flush=True)
+    print(
+        f"| cotangent (mixed Voronoi) | {secs:.2f} s | 7 | {cot.nnz:,} | 0.0% | {np.abs(h - 1).max():.2e} |", flush=True
+    )
     v, f = jittered_sphere(3, args.jitter)
     print("\n642-vertex jittered sphere: spectrum of L (eigenvalues of Delta are <= 0)")
-    print("| operator | max Re(eigenvalue) | spectral radius | explicit Euler step bound 2 / radius (exact for a real spectrum) |")
+    print(
+        "| operator | max Re(eigenvalue) | spectral radius | explicit Euler step bound 2 / radius (exact for a real spectrum) |"
+    )
     print("|---|---|---|---|")
     for name, kw in [("eq. (14)", {}), ("quartic correction", {"correction": "quartic"})]:
         a = to_scipy(LocalizedLBO(v, f, progress=False, **kw)).toarray()

@@ -32,14 +32,18 @@ def main() -> None:
     dist = 1.0 - np.abs(uv).max(axis=1)
     s = dist / np.sqrt(op.t.numpy())
     flagged = op.reaches_boundary.numpy()
-    print(f"{args.intervals} intervals, preset {args.preset!r}, median sqrt(t) = {np.median(np.sqrt(op.t.numpy())):.4f}")
+    print(
+        f"{args.intervals} intervals, preset {args.preset!r}, median sqrt(t) = {np.median(np.sqrt(op.t.numpy())):.4f}"
+    )
     print("| distance / sqrt(t) | rows | flagged | max abs L u | max abs L(u^2+v^2) - 4 |")
     print("|---|---|---|---|---|")
     edges = [0, 0.5, 1, 2, 3, 4, 6, 8, 10, np.inf]
     for lo, hi in itertools.pairwise(edges):
         m = (s >= lo) & (s < hi)
         if m.any():
-            print(f"| [{lo:g}, {hi:g}) | {m.sum()} | {flagged[m].mean():.0%} | {np.abs(lin[m]).max():.3g} | {np.abs(quad[m]).max():.3g} |")
+            print(
+                f"| [{lo:g}, {hi:g}) | {m.sum()} | {flagged[m].mean():.0%} | {np.abs(lin[m]).max():.3g} | {np.abs(quad[m]).max():.3g} |"
+            )
 
 
 if __name__ == "__main__":

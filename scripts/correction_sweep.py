@@ -32,13 +32,15 @@ def main() -> None:
     for table, level in cases:
         uv, faces = paper_mesh(table, level)
         rows = evaluation_rows(table, uv, "mesh1")
-        for name in (SURFACES if table == 1 else ["F1", "F2", "F4"]):
+        for name in SURFACES if table == 1 else ["F1", "F2", "F4"]:
             surface = SURFACES[name]
             v = graph_vertices(surface, uv)
             preset = TABLE_PRESETS[table]
             best = min(
                 error(CotanLaplacian(v, faces, rows=rows), v, surface, uv, rows),
-                error(LocalizedLBO(v, faces, preset=preset, scale=1.0, rows=rows, progress=False), v, surface, uv, rows),
+                error(
+                    LocalizedLBO(v, faces, preset=preset, scale=1.0, rows=rows, progress=False), v, surface, uv, rows
+                ),
             )
             cells = []
             for ratio, cond in THRESHOLDS:

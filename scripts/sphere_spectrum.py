@@ -49,8 +49,10 @@ def main() -> None:
         op = LocalizedLBO(v, f, symmetric=True, progress=False)
         b = eigs(op, args.k + 1)
         t_ours = time.perf_counter() - t0
-        rows = [("localized, symmetric, heat-corrected", b.evals.numpy(), t_ours),
-                ("localized, symmetric, raw", b.raw_evals.numpy(), t_ours)]
+        rows = [
+            ("localized, symmetric, heat-corrected", b.evals.numpy(), t_ours),
+            ("localized, symmetric, raw", b.raw_evals.numpy(), t_ours),
+        ]
         t0 = time.perf_counter()
         c = eigs(CotanLaplacian(v, f), args.k + 1)
         rows.append(("cotan + mixed Voronoi mass", c.evals.numpy(), time.perf_counter() - t0))

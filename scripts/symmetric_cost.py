@@ -39,10 +39,15 @@ def main() -> None:
                 v = graph_vertices(surface, uv)
                 errs = []
                 for symmetric in (False, True):
-                    op = LocalizedLBO(v, faces, preset=TABLE_PRESETS[table], scale=1.0, symmetric=symmetric, progress=False)
+                    op = LocalizedLBO(
+                        v, faces, preset=TABLE_PRESETS[table], scale=1.0, symmetric=symmetric, progress=False
+                    )
                     hn = op(torch.from_numpy(v)).numpy()[rows] / 2
                     errs.append(max_curvature_error(hn, surface, uv[rows]))
-                print(f"| {table} | {level} | {name} | {errs[0]:.6g} | {errs[1]:.6g} | {errs[1] / errs[0]:.3f} |", flush=True)
+                print(
+                    f"| {table} | {level} | {name} | {errs[0]:.6g} | {errs[1]:.6g} | {errs[1] / errs[0]:.3f} |",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

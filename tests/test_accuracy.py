@@ -31,7 +31,9 @@ def test_sphere_defaults_within_one_percent(radius):
     m = trimesh.creation.icosphere(subdivisions=5, radius=radius)  # 10,242 vertices
     valence = np.bincount(m.edges_unique.ravel())
     # the 12 valence-5 vertices and a random sample
-    rows = np.union1d(np.flatnonzero(valence != 6), np.random.default_rng(0).choice(len(m.vertices), 300, replace=False))
+    rows = np.union1d(
+        np.flatnonzero(valence != 6), np.random.default_rng(0).choice(len(m.vertices), 300, replace=False)
+    )
     h = mean_curvature(m.vertices, m.faces, rows=rows).numpy()
     rel = np.abs(h * radius - 1.0)
     assert rel.max() < 0.01, rel.max()

@@ -8,7 +8,7 @@ from torch_lbo import LocalizedLBO, mean_curvature
 
 
 def build(v, f, **kw):
-    return LocalizedLBO(v, f, **kw)
+    return LocalizedLBO(v, f, **{"correction": None, **kw})  # eq. (14), whose checks these are
 
 
 @pytest.fixture
@@ -128,8 +128,10 @@ def test_parameter_checks(mesh, kw, err, pattern):
 
 def test_forward_checks(small_sphere):
     v, f = small_sphere
-    op = LocalizedLBO(v, f, rows=[0, 1])
-    with pytest.raises(ValueError, match=r"`f` should have shape \(V,\), \(V,C\) or \(B,V,C\) with V=162, got \(161, 3\)"):
+    op = LocalizedLBO(v, f, rows=[0, 1], correction=None)
+    with pytest.raises(
+        ValueError, match=r"`f` should have shape \(V,\), \(V,C\) or \(B,V,C\) with V=162, got \(161, 3\)"
+    ):
         op(torch.zeros(161, 3))
     with pytest.raises(ValueError, match="got \\(1, 2, 162, 3\\)"):
         op(torch.zeros(1, 2, 162, 3))
@@ -141,7 +143,7 @@ def test_forward_checks(small_sphere):
 
 def test_operator_mismatch(small_sphere):
     v, f = small_sphere
-    op = LocalizedLBO(v, f, rows=[0])
+    op = LocalizedLBO(v, f, rows=[0], correction=None)
     with pytest.raises(ValueError, match="either `operator` or operator options"):
         mean_curvature(v, f, operator=op, preset="regular")
 
@@ -161,7 +163,7 @@ def test_non_manifold_edge_refused_for_exact_only():
     v2 = np.vstack([v, (v[i] + v[i + 1]) / 2 + [0, 0, 0.1]])
     f2 = np.vstack([f, [[i, i + 1, len(v)]]])  # a fin on an interior edge
     with pytest.raises(ValueError, match=r"non-manifold edge.*\[40, 41\].*geodesic='heat' or 'euclidean'"):
-        build(v2, f2)
+        build(v2, f2, geodesic="exact")  # eq. (14): the local fit needs no manifold edges
     for backend in ("heat", "euclidean"):
         op = build(v2, f2, geodesic=backend)
         assert torch.isfinite(op.matrix.values()).all()
@@ -177,4 +179,4 @@ def test_inconsistent_orientation(small_sphere):
         mean_curvature(v, g)
     # the operator and the mean curvature normal do not depend on orientation
     assert torch.equal(build(v, g).matrix.to_dense(), build(v, f).matrix.to_dense())
-    assert torch.allclose(mean_curvature_normal(v, g), mean_curvature_normal(v, f))
+    assert torch.allclose(mean_curvature_normal(v, g, correction=None), mean_curvature_normal(v, f, correction=None))

@@ -96,7 +96,7 @@ def test_jittered_sphere_accuracy():
     rows = np.arange(0, len(v), 10)
     h = mean_curvature(v, m.faces, rows=rows, correction="quartic").numpy()
     assert np.abs(h - 1).max() <= 1e-3
-    plain = mean_curvature(v, m.faces, rows=rows).numpy()
+    plain = mean_curvature(v, m.faces, rows=rows, correction=None).numpy()
     assert np.abs(plain - 1).max() > 5e-3
 
 
@@ -111,11 +111,11 @@ def test_never_nan_on_hostile_meshes(needle_mesh):
 
 def test_correction_argument_checks(small_sphere):
     v, f = small_sphere
-    with pytest.raises(ValueError, match="`correction` must be None or one of"):
+    with pytest.raises(ValueError, match="`correction` must be .auto. or one of"):
         LocalizedLBO(v, f, correction="cubic")
     with pytest.raises(ValueError, match="do not combine"):
         LocalizedLBO(v, f, correction="quartic", symmetric=True)
     op = LocalizedLBO(v, f, correction="quadratic")
-    base = LocalizedLBO(v, f)
+    base = LocalizedLBO(v, f, correction=None)
     assert torch.allclose(op.t, base.t / 2)
     assert torch.allclose(op.r, 6 * torch.sqrt(op.t))

@@ -25,8 +25,11 @@ def test_precompute_with_process_pool_and_resume(tmp_path):
     with ThreadPoolExecutor(2) as ex:
         again = precompute_operators(
             [data / "a.ply", data / "b.obj", (np.asarray(arrays.vertices), np.asarray(arrays.faces))],
-            cache, executor=ex, progress=False,
+            cache,
+            executor=ex,
+            progress=False,
         )
     assert again[:2] == files and [p.stat().st_mtime_ns for p in files] == stamps
-    assert torch.equal(LocalizedLBO.load(again[2]).matrix.to_dense(),
-                       LocalizedLBO(arrays.vertices, arrays.faces).matrix.to_dense())
+    assert torch.equal(
+        LocalizedLBO.load(again[2]).matrix.to_dense(), LocalizedLBO(arrays.vertices, arrays.faces).matrix.to_dense()
+    )

@@ -32,15 +32,21 @@ def random_flat():
     """Delaunay of random points in the unit square: flat, convex, many obtuse triangles."""
     rng = np.random.default_rng(0)
     t = np.linspace(0, 1, 21)[:-1]
-    border = np.concatenate([np.column_stack([t, 0 * t]), np.column_stack([1 + 0 * t, t]),
-                             np.column_stack([1 - t, 1 + 0 * t]), np.column_stack([0 * t, 1 - t])])
+    border = np.concatenate(
+        [
+            np.column_stack([t, 0 * t]),
+            np.column_stack([1 + 0 * t, t]),
+            np.column_stack([1 - t, 1 + 0 * t]),
+            np.column_stack([0 * t, 1 - t]),
+        ]
+    )
     p = np.concatenate([border, rng.uniform(0.02, 0.98, (900, 2))])
     f = Delaunay(p).simplices.astype(np.int64)
     return np.column_stack([p, np.zeros(len(p))]), f
 
 
 def rows_of(indptr, indices, distances, i):
-    return indices[indptr[i]:indptr[i + 1]], distances[indptr[i]:indptr[i + 1]]
+    return indices[indptr[i] : indptr[i + 1]], distances[indptr[i] : indptr[i + 1]]
 
 
 def dijkstra_rows(v, f, sources):
@@ -157,7 +163,7 @@ def test_components_touching_in_space_are_never_mixed():
     sources = np.array([0, 70, len(v1) + 5, len(v1) + 70])
     indptr, indices, _ = truncated_balls(v, f, sources, 2.0)
     for i, s in enumerate(sources):
-        cols = indices[indptr[i]:indptr[i + 1]]
+        cols = indices[indptr[i] : indptr[i + 1]]
         assert ((cols < len(v1)) == (s < len(v1))).all()
         assert len(cols) == len(v1)  # the whole own component
 
@@ -242,7 +248,7 @@ def test_distance_matrix_keeps_the_explicit_diagonal(random_flat):
     assert np.all(m.diagonal() == 0)
     rows = geodesic_distance_matrix(v, f, 0.1, sources=[4, 9])
     assert rows.shape == (2, len(v))
-    assert np.array_equal(rows[1].indices, indices[indptr[9]:indptr[10]])
+    assert np.array_equal(rows[1].indices, indices[indptr[9] : indptr[10]])
 
 
 @pytest.mark.parametrize(
@@ -264,8 +270,7 @@ def test_distance_matrix_keeps_the_explicit_diagonal(random_flat):
     ],
 )
 def test_bad_inputs_raise(kwargs, match):
-    args = {"vertices": np.eye(4, 3), "faces": np.array([[0, 1, 2], [0, 2, 3]]), "sources": np.array([0]),
-            "radii": 1.0}
+    args = {"vertices": np.eye(4, 3), "faces": np.array([[0, 1, 2], [0, 2, 3]]), "sources": np.array([0]), "radii": 1.0}
     threads = kwargs.pop("threads", None)
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):

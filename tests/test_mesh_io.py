@@ -56,13 +56,19 @@ def test_unreferenced_degenerate_and_duplicate_faces_with_map(tmp_path):
     verts = [[0, 0, 0], [9, 9, 9], [1, 0, 0], [0, 1, 0], [1, 1, 0], [1, 0, 0]]  # 1 unused, 5 = copy of 2
     faces = [[0, 2, 3], [2, 4, 3], [5, 4, 3], [0, 2, 5], [3, 0, 2]]  # face 2 dup of 1, face 3 degenerate, 4 dup of 0
     path.write_text(
-        "OFF\n6 5 0\n" + "".join(f"{a} {b} {c}\n" for a, b, c in verts) + "".join(f"3 {a} {b} {c}\n" for a, b, c in faces)
+        "OFF\n6 5 0\n"
+        + "".join(f"{a} {b} {c}\n" for a, b, c in verts)
+        + "".join(f"3 {a} {b} {c}\n" for a, b, c in faces)
     )
     loaded = load_mesh(path)
     assert loaded.vertices.shape == (4, 3) and loaded.faces.shape == (2, 3)
     assert loaded.report == {
-        "loaded_vertices": 6, "loaded_faces": 5, "merged_vertices": 1,
-        "unreferenced_vertices": 1, "degenerate_faces": 1, "duplicate_faces": 2,
+        "loaded_vertices": 6,
+        "loaded_faces": 5,
+        "merged_vertices": 1,
+        "unreferenced_vertices": 1,
+        "degenerate_faces": 1,
+        "duplicate_faces": 2,
     }
     assert loaded.vertex_map.tolist() == [0, -1, 1, 2, 3, 1]
     assert loaded.source_index.tolist() == [0, 2, 3, 4]
@@ -73,7 +79,9 @@ def test_load_errors(tmp_path):
     with pytest.raises(FileNotFoundError, match="is not a file"):
         load_mesh(tmp_path / "missing.obj")
     bad = tmp_path / "points.ply"
-    bad.write_text("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n")
+    bad.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n"
+    )
     with pytest.raises(ValueError, match="no triangles|could not read"):
         load_mesh(bad)
 
@@ -97,5 +105,5 @@ def test_scanned_bunny_against_cotan():
     assert rho > 0.7, rho
     assert sign_agreement > 0.9, sign_agreement
     assert np.median(h) > 0  # mostly convex with outward faces
-    op = LocalizedLBO(v, f)
+    op = LocalizedLBO(v, f, correction=None)
     assert op.shape == (1241, 1241)

@@ -105,9 +105,9 @@ def ply_strips(path):
     v = [(i, r, 0.1 * i * r) for i in range(n) for r in (0, 1)]
     s = list(range(2 * n))
     text = (
-        "ply\nformat ascii 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\n"
+        f"ply\nformat ascii 1.0\nelement vertex {len(v)}\nproperty float x\nproperty float y\nproperty float z\n"
         "element tristrips 1\nproperty list int int vertex_indices\nend_header\n"
-    ).format(len(v))
+    )
     text += "".join(f"{x} {y} {z}\n" for x, y, z in v) + f"{len(s)} " + " ".join(map(str, s)) + "\n"
     path.with_suffix(".ply").write_text(text)
     return path.with_suffix(".ply"), "ok"
@@ -119,8 +119,16 @@ def textured_obj(path):
     return path.with_suffix(".obj"), "closed"
 
 
-GENERATORS = [scan_with_holes, cad_box, two_cubes_touching_at_a_vertex, cubes_with_a_fin, soup_cubes_touching,
-              unreferenced, ply_strips, textured_obj]
+GENERATORS = [
+    scan_with_holes,
+    cad_box,
+    two_cubes_touching_at_a_vertex,
+    cubes_with_a_fin,
+    soup_cubes_touching,
+    unreferenced,
+    ply_strips,
+    textured_obj,
+]
 
 
 @pytest.mark.parametrize("make", GENERATORS, ids=[g.__name__ for g in GENERATORS])

@@ -98,7 +98,7 @@ def test_zero_area_faces_are_dropped_and_the_result_builds(tmp_path):
     assert loaded.report["degenerate_faces"] == 4
     assert loaded.faces.shape == (len(f), 3)
     assert_builds(loaded)
-    op = LocalizedLBO(loaded.vertices, loaded.faces, geodesic="euclidean")
+    op = LocalizedLBO(loaded.vertices, loaded.faces, geodesic="euclidean", correction=None)
     assert op.shape == (16, 16)
 
 
@@ -214,7 +214,7 @@ def test_vertex_map_counts_the_files_vertex_lines(tmp_path):
     assert loaded.report["unreferenced_vertices"] == 3
     vm = loaded.vertex_map.numpy()
     assert vm.shape == (len(file_v),)
-    assert (vm[at:at + 3] == -1).all()
+    assert (vm[at : at + 3] == -1).all()
     alive = vm >= 0
     np.testing.assert_array_equal(loaded.vertices.numpy()[vm[alive]], file_v[alive])
     np.testing.assert_array_equal(loaded.source_index.numpy(), np.flatnonzero(alive))
@@ -286,11 +286,14 @@ def test_eigs_unpacks_and_keeps_its_attributes():
 # 7 ------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("make", [
-    lambda v: torch.tensor(v, dtype=torch.float16),
-    lambda v: torch.tensor(v, dtype=torch.bfloat16),
-    lambda v: np.asarray(v, dtype=np.float16),
-])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda v: torch.tensor(v, dtype=torch.float16),
+        lambda v: torch.tensor(v, dtype=torch.bfloat16),
+        lambda v: np.asarray(v, dtype=np.float16),
+    ],
+)
 def test_half_precision_vertices_warn_and_become_float64(make):
     m = trimesh.creation.icosphere(subdivisions=1)
     with pytest.warns(UserWarning, match="built in float64.*rounded to half precision"):

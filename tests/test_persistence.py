@@ -34,14 +34,16 @@ def test_round_trip_is_exact(tmp_path, mesh, options):
             assert torch.equal(b, other)
     x = torch.randn(len(v), 3, dtype=torch.float64)
     assert torch.equal(op(x), back(x))
-    assert back.scale == op.scale and back.correction == op.correction and np.array_equal(back.ball_sizes, op.ball_sizes)
+    assert (
+        back.scale == op.scale and back.correction == op.correction and np.array_equal(back.ball_sizes, op.ball_sizes)
+    )
     assert list(tmp_path.iterdir()) == [tmp_path / "op.pt"]  # no temporary left behind
 
 
 def test_corrupt_and_foreign_files(tmp_path, mesh):
     v, f = mesh
     path = tmp_path / "op.pt"
-    LocalizedLBO(v, f, rows=[0, 1]).save(path)
+    LocalizedLBO(v, f, rows=[0, 1], correction=None).save(path)
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
     with pytest.raises(ValueError, match="corrupt, truncated or another format.*build the operator again"):
@@ -80,10 +82,13 @@ def test_cache_key_depends_on_mesh_options_not_on_workers(mesh):
     assert cache_key(v, f, {"t": np.full(len(v), 0.01)}) != cache_key(v, f, {"t": np.full(len(v), 0.02)})
 
 
-@pytest.mark.parametrize(("name", "options"), [
-    ("format2_symmetric.pt", {"symmetric": True, "geodesic": "euclidean"}),
-    ("format2_corrected.pt", {"correction": "quartic", "geodesic": "euclidean", "dtype": torch.float32}),
-])
+@pytest.mark.parametrize(
+    ("name", "options"),
+    [
+        ("format2_symmetric.pt", {"symmetric": True, "geodesic": "euclidean"}),
+        ("format2_corrected.pt", {"correction": "quartic", "geodesic": "euclidean", "dtype": torch.float32}),
+    ],
+)
 def test_files_of_the_previous_format_still_load(name, options):
     """Written by torch_lbo before the state_dict record (format 2: W as COO, M, ball sizes aside)."""
     m = trimesh.creation.icosphere(subdivisions=1)
@@ -97,13 +102,13 @@ def test_files_of_the_previous_format_still_load(name, options):
 
 def test_state_dict_round_trip_without_a_build():
     m = trimesh.creation.icosphere(subdivisions=2)
-    op = LocalizedLBO(m.vertices, m.faces, symmetric=True, geodesic="euclidean")
+    op = LocalizedLBO(m.vertices, m.faces, symmetric=True, geodesic="euclidean", correction=None)
     back = LocalizedLBO.from_state_dict(op.state_dict())
     assert torch.equal(back.matrix.to_dense(), op.matrix.to_dense())
     assert torch.equal(back.W.to_dense(), op.W.to_dense())
     assert back.extra_repr() == op.extra_repr() and np.array_equal(back.ball_sizes, op.ball_sizes)
     # and load_state_dict into an operator of the same mesh restores the attributes too
-    other = LocalizedLBO(m.vertices, m.faces, symmetric=True, geodesic="euclidean")
+    other = LocalizedLBO(m.vertices, m.faces, symmetric=True, geodesic="euclidean", correction=None)
     other.scale = 123.0
     other.load_state_dict(op.state_dict())
     assert other.scale == op.scale

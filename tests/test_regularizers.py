@@ -11,7 +11,7 @@ from torch_lbo.regularizers import dirichlet_energy, laplacian_energy
 @pytest.fixture(scope="module")
 def sphere():
     m = trimesh.creation.icosphere(subdivisions=4)
-    return m, LocalizedLBO(m.vertices, m.faces)
+    return m, LocalizedLBO(m.vertices, m.faces, correction=None)
 
 
 def test_dirichlet_energy_of_spherical_harmonics(sphere):

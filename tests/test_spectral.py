@@ -18,7 +18,7 @@ def sphere_spectrum(k):
 @pytest.fixture(scope="module")
 def sym_sphere():
     m = trimesh.creation.icosphere(subdivisions=3)  # 642 vertices
-    return m, LocalizedLBO(m.vertices, m.faces, symmetric=True)
+    return m, LocalizedLBO(m.vertices, m.faces, symmetric=True, correction=None)
 
 
 def test_symmetric_variant_structure(sym_sphere):
@@ -32,18 +32,18 @@ def test_symmetric_variant_structure(sym_sphere):
     assert torch.allclose(op.matrix.to_dense(), w / op.M[:, None], rtol=1e-12)
     # and it is eq. (14) with t_xp = sqrt(t_x t_p): a dense loop on a few rows
     v = np.asarray(m.vertices)
-    plain = LocalizedLBO(v, m.faces)
+    plain = LocalizedLBO(v, m.faces, correction=None)
     hn = mean_curvature_normal(v, m.faces, operator=op)
     assert (hn.norm(dim=1) - 1).abs().max() < 0.05
     assert (mean_curvature_normal(v, m.faces, operator=plain).norm(dim=1) - 1).abs().max() < 0.05
     with pytest.raises(ValueError, match="needs every row"):
-        LocalizedLBO(v, m.faces, symmetric=True, rows=[0, 1])
+        LocalizedLBO(v, m.faces, symmetric=True, rows=[0, 1], correction=None)
 
 
 def test_symmetric_matches_a_dense_loop():
     m = trimesh.creation.icosphere(subdivisions=1)
     v, f = np.asarray(m.vertices), np.asarray(m.faces)
-    op = LocalizedLBO(v, f, symmetric=True, geodesic="euclidean")
+    op = LocalizedLBO(v, f, symmetric=True, geodesic="euclidean", correction=None)
     t, r = op.t.numpy(), op.r.numpy()
     a = op.M.numpy()
     n = len(v)
@@ -60,7 +60,7 @@ def test_symmetric_matches_a_dense_loop():
 
 def test_eigs_unit_sphere_10k():
     m = trimesh.creation.icosphere(subdivisions=5)  # 10,242 vertices
-    op = LocalizedLBO(m.vertices, m.faces, symmetric=True)
+    op = LocalizedLBO(m.vertices, m.faces, symmetric=True, correction=None)
     basis = eigs(op, 26)
     exact = sphere_spectrum(26)
     assert abs(basis.evals[0]) < 1e-6
@@ -77,7 +77,7 @@ def test_eigs_cotan_and_errors(sym_sphere):
     c = eigs(CotanLaplacian(m.vertices, m.faces), 10)
     assert np.abs(c.evals.numpy()[1:4] - 2).max() < 0.05
     with pytest.raises(TypeError, match="symmetric=True"):
-        eigs(LocalizedLBO(m.vertices, m.faces, rows=[0, 1]), 3)
+        eigs(LocalizedLBO(m.vertices, m.faces, rows=[0, 1], correction=None), 3)
     with pytest.raises(ValueError, match="`k` must be"):
         eigs(op, 0)
 

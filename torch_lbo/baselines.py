@@ -106,9 +106,16 @@ class CotanLaplacian(SparseOperator):
         position[row_idx] = np.arange(len(row_idx))
         keep = position[i] >= 0
         index = torch.from_numpy(np.stack([position[i[keep]], j[keep]]))
-        matrix = torch.sparse_coo_tensor(index, torch.from_numpy(w[keep]), (len(row_idx), n), check_invariants=False).coalesce()
+        matrix = torch.sparse_coo_tensor(
+            index, torch.from_numpy(w[keep]), (len(row_idx), n), check_invariants=False
+        ).coalesce()
         self._register_coo(matrix, row_idx, n)
         self.register_buffer("mass", torch.from_numpy(mass))
+
+    @property
+    def spectrum_bounded(self) -> bool:
+        """L = M^-1 C with C the (symmetric negative semi-definite) P1 stiffness: always bounded."""
+        return True
 
 
 class MeshLaplacian(LocalizedLBO):

@@ -16,6 +16,8 @@ log = logging.getLogger("torch_lbo")
 
 
 def _demo(args: argparse.Namespace) -> int:
+    import tempfile
+
     import trimesh
 
     from .curvature import mean_curvature
@@ -25,32 +27,44 @@ def _demo(args: argparse.Namespace) -> int:
     mesh = trimesh.creation.icosphere(subdivisions=args.subdivisions, radius=radius)
     v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
     print(f"torch-lbo demo: icosphere of radius {radius:g}, {len(v)} vertices, {len(f)} faces")
-    print(f"operator: preset={args.preset!r}, geodesic={args.geodesic!r}, scale='auto'")
-    start = time.perf_counter()
-    op = LocalizedLBO(v, f, preset=args.preset, geodesic=args.geodesic, progress=True)
-    built = time.perf_counter() - start
-    h = mean_curvature(v, f, operator=op).numpy()
-    rel = np.abs(h * radius - 1.0)
-    print(f"build: {built:.2f} s, {op.nnz} nonzeros, mean ball {op.ball_sizes.mean():.0f} vertices")
-    print(f"mean curvature H (exact 1/R = {1 / radius:.6g}):")
-    print(f"  relative error  max {rel.max():.3%}   mean {rel.mean():.3%}   median {np.median(rel):.3%}")
-    if args.out:
-        plt = pyplot()
-        if plt is None:
-            return 0
-        fig = plt.figure(figsize=(11, 4.8))
-        panels = [(h, "mean curvature H", "H"), (rel * 100, "|H R - 1| (%)", "relative error of H (%)")]
-        for k, (values, title, label) in enumerate(panels):
-            ax = fig.add_subplot(1, 2, k + 1, projection="3d")
-            sc = ax.scatter(v[:, 0], v[:, 1], v[:, 2], c=values, s=4, cmap="viridis")
-            ax.set_box_aspect((1, 1, 1))
-            ax.set_title(f"{title}, {len(v)} vertices")
-            fig.colorbar(sc, ax=ax, shrink=0.7, label=label)
-        out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out, dpi=120, bbox_inches="tight")
-        plt.close(fig)
-        print(f"picture: {out}")
+    operators = (
+        {"default": {}} if args.correction == "auto" else {args.correction or "eq14": {"correction": args.correction}}
+    )
+    if args.compare_paper and args.correction != "none":
+        operators["paper eq. (14)"] = {"correction": None, "preset": args.preset, "geodesic": args.geodesic}
+    if args.correction is None:
+        operators = {"paper eq. (14)": {"correction": None, "preset": args.preset, "geodesic": args.geodesic}}
+    maps = []
+    for name, options in operators.items():
+        start = time.perf_counter()
+        op = LocalizedLBO(v, f, progress=True, **options)
+        built = time.perf_counter() - start
+        h = mean_curvature(v, f, operator=op).numpy()
+        rel = np.abs(h * radius - 1.0)
+        print(f"{name}: {op.extra_repr()}")
+        print(
+            f"  build: {built:.2f} s, {op.nnz / len(v):.0f} entries per row; mean curvature H (exact 1/R = {1 / radius:.6g}):"
+        )
+        print(f"  relative error  max {rel.max():.3%}   mean {rel.mean():.3%}   median {np.median(rel):.3%}")
+        maps.append((name, h, rel))
+    out = args.out if args.out is not None else str(Path(tempfile.gettempdir()) / "torch_lbo_demo.png")
+    if not out:
+        return 0
+    plt = pyplot()
+    if plt is None:
+        return 0
+    fig = plt.figure(figsize=(5.5 * len(maps), 4.8))
+    for k, (name, _, rel) in enumerate(maps):
+        ax = fig.add_subplot(1, len(maps), k + 1, projection="3d")
+        sc = ax.scatter(v[:, 0], v[:, 1], v[:, 2], c=rel * 100, s=4, cmap="viridis")
+        ax.set_box_aspect((1, 1, 1))
+        ax.set_title(f"{name}: |H R - 1| (%), {len(v)} vertices", fontsize=9)
+        fig.colorbar(sc, ax=ax, shrink=0.7, label="relative error of H (%)")
+    path = Path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    print(f"picture: {path}")
     return 0
 
 
@@ -102,7 +116,9 @@ def _fit_parameters(args: argparse.Namespace) -> int:
         beta, gamma = PRESETS[mesh_type]
         print(f"{mesh_type}: fitted t = {fit.beta:.4g} d^{fit.gamma:.4f}   (paper: {beta} d^{gamma})")
         for name, ts in fit.best_t.items():
-            cells = ", ".join(f"d={d:.4g}: t={t:.3g} (err {e:.2g})" for d, t, e in zip(fit.d, ts, fit.best_error[name], strict=True))
+            cells = ", ".join(
+                f"d={d:.4g}: t={t:.3g} (err {e:.2g})" for d, t, e in zip(fit.d, ts, fit.best_error[name], strict=True)
+            )
             print(f"  {name}: {cells}")
     return 0
 
@@ -114,43 +130,95 @@ def _atomic_write(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="torch-lbo", description="Localized Laplace-Beltrami operator tools")
+def _choice(value: str) -> str | None:
+    return None if value == "none" else value
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The CLI's parser; a subcommand's options (and the registries behind their choices, which
+    import torch) are only filled in for ``command``, so that ``torch-lbo --help`` stays fast."""
+    parser = argparse.ArgumentParser(prog="torch-lbo", description="Laplace-Beltrami operator tools")
     parser.add_argument("-v", "--verbose", action="store_true", help="log what the library does")
-    sub = parser.add_subparsers(dest="command", required=True)
-
-    demo = sub.add_parser("demo", help="build the operator on a generated sphere and check its mean curvature")
-    demo.add_argument("--subdivisions", type=int, default=4, help="icosphere subdivisions (4: 2,562 vertices)")
-    demo.add_argument("--radius", type=float, default=1.0)
-    demo.add_argument("--preset", default="unstructured", choices=["unstructured", "regular"])
-    demo.add_argument("--geodesic", default="exact", choices=["exact", "heat", "euclidean"])
-    demo.add_argument("--out", default="torch_lbo_demo.png", help="picture of the error ('' for none)")
-    demo.set_defaults(run=_demo)
-
+    sub = parser.add_subparsers(dest="command")
+    demo = sub.add_parser(
+        "demo", help="build the default operator (and the paper's) on a sphere and check its mean curvature"
+    )
     tables = sub.add_parser("paper-tables", help="reproduce the paper's Tables 1 and 2 (paper values beside ours)")
-    tables.add_argument("--table", type=int, default=0, choices=[1, 2], help="one table (default: both)")
-    tables.add_argument("--levels", type=int, nargs="+", default=[1, 2, 3, 4, 5], choices=[1, 2, 3, 4, 5])
-    tables.add_argument("--methods", nargs="+", default=["ours", "cotan", "mesh", "pcd"],
-                        choices=["ours", "cotan", "mesh", "pcd", "corrected"],
-                        help="'corrected' is the moment-corrected operator (docs/beyond.md); no paper values")
-    tables.add_argument("--surfaces", nargs="+", default=["F1", "F2", "F3", "F4", "F5", "F6"],
-                        choices=["F1", "F2", "F3", "F4", "F5", "F6"])
-    tables.add_argument("--points", default="all", choices=["all", "mesh1"],
-                        help="Table 2: every vertex in [-1,1]^2 (the paper's) or mesh 1's vertices at every level")
-    tables.add_argument("--out", default="", help="directory for tableN.md and the log-log plots")
-    tables.set_defaults(run=_paper_tables)
-
     fit = sub.add_parser("fit-parameters", help="the Section 5 fitting of t = beta d^gamma on B0-B2")
-    fit.add_argument("--mesh-types", nargs="+", default=["regular", "unstructured"], choices=["regular", "unstructured"])
-    fit.add_argument("--levels", type=int, default=4)
-    fit.add_argument("--grid", default="log", choices=["log", "paper"],
-                     help="t grid: 1,500 log-spaced values in [1e-6, 0.1], or the paper's j*1e-4, j=1..1000")
+    if command == "demo":
+        from .build import OPERATORS
+        from .geodesics import BACKENDS
+        from .parameters import PRESETS
+
+        names = ["auto"] + ["none" if k is None else k for k in OPERATORS]
+        demo.add_argument("--subdivisions", type=int, default=4, help="icosphere subdivisions (4: 2,562 vertices)")
+        demo.add_argument("--radius", type=float, default=1.0, help="sphere radius (the exact H is 1/radius)")
+        demo.add_argument(
+            "--correction",
+            type=_choice,
+            default="auto",
+            choices=[_choice(n) for n in names],
+            metavar="{" + ",".join(names) + "}",
+            help="the operator: 'auto' the default (local fit), 'none' the paper's eq. (14), ...",
+        )
+        demo.add_argument(
+            "--no-compare",
+            dest="compare_paper",
+            action="store_false",
+            help="do not build the paper's eq. (14) beside the chosen operator",
+        )
+        demo.add_argument("--preset", default="unstructured", choices=list(PRESETS), help="eq. (14)'s law")
+        demo.add_argument("--geodesic", default="exact", choices=list(BACKENDS), help="eq. (14)'s distances")
+        demo.add_argument(
+            "--out",
+            default=None,
+            help="picture of the errors (default: torch_lbo_demo.png in the temp folder; '' for none)",
+        )
+    elif command == "paper-tables":
+        from .experiments import METHODS, SURFACES
+
+        tables.add_argument("--table", type=int, default=0, choices=[1, 2], help="one table (default: both)")
+        tables.add_argument("--levels", type=int, nargs="+", default=[1, 2, 3, 4, 5], choices=[1, 2, 3, 4, 5])
+        tables.add_argument(
+            "--methods",
+            nargs="+",
+            default=["ours", "cotan", "mesh", "pcd"],
+            choices=list(METHODS),
+            help="; ".join(f"{k}: {m.description}" for k, m in METHODS.items()),
+        )
+        tables.add_argument("--surfaces", nargs="+", default=list(SURFACES), choices=list(SURFACES))
+        tables.add_argument(
+            "--points",
+            default="all",
+            choices=["all", "mesh1"],
+            help="Table 2: every vertex in [-1,1]^2 (the paper's) or mesh 1's vertices at every level",
+        )
+        tables.add_argument("--out", default="", help="directory for tableN.md and the log-log plots")
+    elif command == "fit-parameters":
+        from .parameters import PRESETS
+
+        fit.add_argument("--mesh-types", nargs="+", default=list(PRESETS), choices=list(PRESETS))
+        fit.add_argument("--levels", type=int, default=4)
+        fit.add_argument(
+            "--grid",
+            default="log",
+            choices=["log", "paper"],
+            help="t grid: 1,500 log-spaced values in [1e-6, 0.1], or the paper's j*1e-4, j=1..1000",
+        )
+    demo.set_defaults(run=_demo)
+    tables.set_defaults(run=_paper_tables)
     fit.set_defaults(run=_fit_parameters)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(command)
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 0
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s")
     return int(args.run(args))
 

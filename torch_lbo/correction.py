@@ -215,6 +215,9 @@ def correct_weights(
     if (level > 0).any():
         log.info(
             "moment correction (%s): %d rows fell back to quadratic, %d left uncorrected, of %d",
-            kind, int((level == 1).sum()), int((level == 2).sum()), len(level),
+            kind,
+            int((level == 1).sum()),
+            int((level == 2).sum()),
+            len(level),
         )
     return w_new, level

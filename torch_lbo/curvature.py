@@ -2,8 +2,8 @@
 
 Sign convention, stated once for the library: Delta = div grad, so on a sphere of radius R
 Delta x = -(2/R) n with n the outward normal. The mean curvature normal is **H** = (L x) / 2
-and the signed mean curvature is H = -<**H**, n> with n the area-weighted vertex normal of the
-faces' winding: a sphere with outward (counter-clockwise) faces has H = +1/R.
+and the signed mean curvature is H = s |**H**|, s the sign of -<**H**, n> with n the area-weighted
+vertex normal of the faces' winding: a sphere with outward (counter-clockwise) faces has H = +1/R.
 """
 
 from __future__ import annotations
@@ -58,13 +58,16 @@ def mean_curvature_normal(
 def mean_curvature(
     vertices: Any, faces: Any = None, *, operator: LocalizedLBO | None = None, **operator_options: Any
 ) -> torch.Tensor:
-    """Signed mean curvature H = -<(L x)/2, n> at every built row, shape (R,), float64.
+    """Signed mean curvature H = s |(L x)/2| at every built row, shape (R,), float64.
 
-    n is the unit area-weighted vertex normal of the faces' winding; with outward-oriented faces
+    The sign s is that of -<L x, n>, n the unit area-weighted vertex normal of the faces' winding
+    (only its sign is taken from n, whose direction is less accurate than L x); with outward-oriented faces
     a sphere of radius R gets H = +1/R, a saddle about 0. Same arguments as
     :func:`mean_curvature_normal`. Raises ``ValueError`` on inconsistently oriented faces.
     """
     v, f, operator = _mesh_and_operator(vertices, faces, operator, operator_options, oriented=True)
     hn = _curvature_normal(v, operator)
     n = torch.from_numpy(vertex_normals(v, f)).to(hn.device)[operator.rows.to(hn.device)]
-    return -(hn * n).sum(dim=1)
+    # The vertex normal only gives the sign: its direction is first-order accurate on irregular
+    # meshes, which would cap a fourth-order operator's H at ~h (1 - cos of its angle error).
+    return torch.where((hn * n).sum(dim=1) > 0, -1.0, 1.0).to(hn.dtype) * hn.norm(dim=1)

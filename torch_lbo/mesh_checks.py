@@ -54,9 +54,7 @@ def as_numpy(x: Any, name: str) -> np.ndarray:
     try:
         return np.asarray(x)
     except Exception as exc:  # ragged lists and the like
-        raise TypeError(
-            f"`{name}` must be a tensor or array of numbers, got {type(x).__name__} ({exc})"
-        ) from exc
+        raise TypeError(f"`{name}` must be a tensor or array of numbers, got {type(x).__name__} ({exc})") from exc
 
 
 def _check_vertices(vertices: Any) -> np.ndarray:
@@ -64,8 +62,9 @@ def _check_vertices(vertices: Any) -> np.ndarray:
         import torch
 
         if isinstance(vertices, torch.Tensor) and vertices.dtype in (torch.float16, torch.bfloat16):
-            warnings.warn(_HALF_WARNING.format(dtype=str(vertices.dtype).replace("torch.", "")), UserWarning,
-                          stacklevel=3)
+            warnings.warn(
+                _HALF_WARNING.format(dtype=str(vertices.dtype).replace("torch.", "")), UserWarning, stacklevel=3
+            )
             vertices = vertices.detach().to(torch.float64)
     except ImportError:  # pragma: no cover - torch is a hard dependency
         pass
@@ -74,9 +73,7 @@ def _check_vertices(vertices: Any) -> np.ndarray:
         warnings.warn(_HALF_WARNING.format(dtype="float16"), UserWarning, stacklevel=3)
         v = v.astype(np.float64)
     if v.dtype == bool or not (np.issubdtype(v.dtype, np.floating) or np.issubdtype(v.dtype, np.integer)):
-        raise TypeError(
-            f"`vertices` must hold real numbers (float32/float64), got dtype {v.dtype}"
-        )
+        raise TypeError(f"`vertices` must hold real numbers (float32/float64), got dtype {v.dtype}")
     if v.ndim != 2 or v.shape[1] != 3:
         hint = ""
         if v.ndim == 2 and v.shape[0] == 3:

@@ -64,9 +64,22 @@ def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
 
 
 _PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
-    "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
 }
 
 
@@ -109,7 +122,7 @@ def _read_ply_elements(path: Path) -> dict:
                         k += 1
                     else:
                         n = int(tokens[k])
-                        cols[pname].append(np.asarray(tokens[k + 1:k + 1 + n], dtype=np.float64).astype(vtype))
+                        cols[pname].append(np.asarray(tokens[k + 1 : k + 1 + n], dtype=np.float64).astype(vtype))
                         k += 1 + n
             out[name] = {pn: (np.asarray(c) if props[i][1] is None else c) for i, (pn, c) in enumerate(cols.items())}
         return out
@@ -203,5 +216,3 @@ def read_geometry(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
 
 
 # ------------------------------------------------------------------------------------ topology
-
-

@@ -19,14 +19,28 @@ from .persistence import read_state, write_state
 from .sparse_apply import csr_tensor
 from .storage import SparseOperator
 
-__all__ = ["LocalizedLBO", "SparseOperator", "localized_lbo"]
+__all__ = ["LocalizedLBO", "SparseOperator", "diffusion_operator", "localized_lbo"]
 
 #: The plain attributes of a built operator, carried as the module's extra state.
-_ATTRIBUTES = ("scale", "geodesic", "preset", "symmetric", "correction", "all_rows", "build_seconds")
+_ATTRIBUTES = ("scale", "geodesic", "preset", "symmetric", "correction", "order", "all_rows", "build_seconds")
 
 
 class LocalizedLBO(SparseOperator):
-    r"""Localized discrete Laplace-Beltrami operator of Li, Xu & Zhang (2015), eq. (14).
+    r"""A pointwise-convergent discrete Laplace-Beltrami operator on a triangle mesh, as a Module.
+
+    Which operator (``correction=``, docs/operator.md):
+
+    - ``"auto"`` (the default): the local polynomial fit ``"gmls"`` below, unless one of the
+      heat-kernel options (``preset``, ``beta``/``gamma``, ``t``, ``r``, ``eta``, ``scale``,
+      ``geodesic``, ``symmetric=True``) is given, in which case eq. (14);
+    - ``"gmls"``: a generalised moving least squares fit (:mod:`torch_lbo.local_fit`) of order
+      ``order`` (default 4) on the 28 nearest vertices *through the surface*, with a per-row
+      a-posteriori choice of order (``op.correction_level``: 4, 2, 0 for the positive fallback).
+      Fourth-order accurate on resolved surfaces, consistent up to the boundary, 28 entries per
+      row, no geodesics. Its weights can be negative and it is not symmetric: it is the operator
+      for *pointwise* quantities (curvature, features), not for diffusions or energies (those
+      refuse it; use ``symmetric=True``, see :func:`torch_lbo.diffusion_operator`);
+    - ``None``: the paper's eq. (14), exactly as before, with its parameter rules:
 
     For every row vertex x, over the vertices p of its geodesic ball d(p, x) <= r_x,
 
@@ -48,6 +62,8 @@ class LocalizedLBO(SparseOperator):
         Counter-clockwise seen from outside for outward normals (only the sign of
         :func:`torch_lbo.mean_curvature` depends on it).
     preset : {"unstructured", "regular"}
+        (Heat-kernel operators only, like ``beta``, ``gamma``, ``t``, ``r``, ``eta``, ``scale``,
+        ``geodesic`` and ``symmetric``; their defaults are "unstructured", 1e-4, "auto", "exact".)
         The law t_x = beta d_x^gamma of Section 5, d_x the mean length of the edges at x:
         ``"unstructured"`` (beta, gamma) = (0.0568, 0.9215), eq. (21), converges on general
         meshes and is the default; ``"regular"`` (0.2601, 1.7947), eq. (20), has t ~ d^1.8 and
@@ -74,8 +90,11 @@ class LocalizedLBO(SparseOperator):
         dtype of the stored matrix (the build itself is always float64).
     progress : bool, optional
         tqdm progress bar; by default shown for builds of 2,000 rows or more.
-    correction : {None, "quadratic", "quartic"}
-        Moment-corrected weights (docs/beyond.md): each row's weights are changed minimally so
+    order : int
+        Polynomial order of ``"gmls"`` (2..6; 4 by default).
+    correction : {"auto", "gmls", None, "quadratic", "quartic"}
+        The operator (see above). ``"quadratic"``/``"quartic"``: eq. (14) with
+        moment-corrected weights (docs/beyond.md): each row's weights are changed minimally so
         that it is exact on the monomials of degree 1-2 (or 1-4) in tangent coordinates, with a
         per-row fallback (``op.correction_level``: 0 as asked, 1 quadratic, 2 uncorrected). It
         changes the defaults to half the law's t and r = 6 sqrt(t) (explicit ``t``/``r`` win).
@@ -128,27 +147,43 @@ class LocalizedLBO(SparseOperator):
         vertices: Any,
         faces: Any = None,
         *,
-        preset: str = "unstructured",
+        preset: str | None = None,
         beta: float | None = None,
         gamma: float | None = None,
         t: Any = None,
         r: Any = None,
-        eta: float = 1e-4,
-        scale: Any = "auto",
-        geodesic: str = "exact",
+        eta: float | None = None,
+        scale: Any = None,
+        geodesic: str | None = None,
         rows: Any = None,
         dtype: torch.dtype = torch.float64,
         progress: bool | None = None,
         workers: int | None = None,
         symmetric: bool = False,
-        correction: str | None = None,
+        correction: str | None = "auto",
+        order: int = 4,
         max_memory: float | None = None,
     ) -> None:
         super().__init__()
         built = build_operator(
-            vertices, faces, preset=preset, beta=beta, gamma=gamma, t=t, r=r, eta=eta, scale=scale,
-            geodesic=geodesic, rows=rows, dtype=dtype, progress=progress, workers=workers, symmetric=symmetric,
-            correction=correction, max_memory=max_memory,
+            vertices,
+            faces,
+            preset=preset,
+            beta=beta,
+            gamma=gamma,
+            t=t,
+            r=r,
+            eta=eta,
+            scale=scale,
+            geodesic=geodesic,
+            rows=rows,
+            dtype=dtype,
+            progress=progress,
+            workers=workers,
+            symmetric=symmetric,
+            correction=correction,
+            order=order,
+            max_memory=max_memory,
         )
         self._adopt(built)
 
@@ -156,7 +191,7 @@ class LocalizedLBO(SparseOperator):
         """Register a build's arrays as buffers and its attributes as plain attributes."""
         dtype = built.values.dtype
         self._register_csr(built.indptr, built.indices, built.values, built.rows, built.n_vertices)
-        self.register_buffer("t", torch.as_tensor(built.t))
+        self.register_buffer("t", None if built.t is None else torch.as_tensor(built.t))
         self.register_buffer("r", torch.as_tensor(built.r))
         # the lumped mass A(p)/3 of eq. (14), for inner products <f, g>_M (regularizers, spectra)
         self.register_buffer("mass", torch.as_tensor(built.mass).to(dtype))
@@ -174,7 +209,7 @@ class LocalizedLBO(SparseOperator):
 
     def set_extra_state(self, state: dict[str, Any]) -> None:
         for k in _ATTRIBUTES:
-            setattr(self, k, state[k])
+            setattr(self, k, state.get(k))  # files of format 2 have no `order`
         if "n_vertices" in state:
             self.n_vertices = int(state["n_vertices"])
 
@@ -191,6 +226,11 @@ class LocalizedLBO(SparseOperator):
                 op.register_buffer(name, value)
         op.set_extra_state(extra)
         return op
+
+    @property
+    def spectrum_bounded(self) -> bool:
+        """Symmetric W is negative semi-definite; otherwise decided from the values (SparseOperator)."""
+        return True if self.symmetric else super().spectrum_bounded
 
     @property
     def ball_sizes(self) -> np.ndarray:
@@ -220,6 +260,8 @@ class LocalizedLBO(SparseOperator):
 
     def extra_repr(self) -> str:
         r, v = self.shape
+        if self.correction == "gmls":
+            return f"shape=({r}, {v}), nnz={self.nnz}, correction='gmls', order={self.order}"
         law = f"preset={self.preset!r}" if self.preset else "custom t"
         extra = (", symmetric=True" if self.symmetric else "") + (
             f", correction={self.correction!r}" if self.correction else ""
@@ -238,3 +280,16 @@ def localized_lbo(vertices: Any, faces: Any = None, **options: Any) -> torch.Ten
     index = torch.stack([torch.from_numpy(row), torch.from_numpy(built.indices.astype(np.int64))])
     shape = (len(built.rows), built.n_vertices)
     return torch.sparse_coo_tensor(index, built.values, shape, is_coalesced=True, check_invariants=False)
+
+
+def diffusion_operator(vertices: Any, faces: Any = None, **options: Any) -> LocalizedLBO:
+    """The operator for diffusions, energies and eigenbases: eq. (14), symmetric (L = M^-1 W).
+
+    Its spectrum cannot grow (W symmetric negative semi-definite, M positive), on closed and open
+    meshes alike, which the consistent default operator does not promise. Distances are chord
+    lengths restricted to the surface by default (``geodesic="euclidean"``: eq. (14) with them
+    converges, and a diffusion does not need geodesic accuracy); every option of
+    :class:`LocalizedLBO` may be given.
+    """
+    options = {"geodesic": "euclidean", **options, "symmetric": True, "correction": None}
+    return LocalizedLBO(vertices, faces, **options)

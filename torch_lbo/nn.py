@@ -21,7 +21,14 @@ import torch
 from .spectral import Eigenbasis, heat_diffusion
 from .storage import SparseOperator
 
-__all__ = ["DiffusionBlock", "LaplacianDiffusion", "PackedOperator", "pack_features", "pack_operators", "unpack_features"]
+__all__ = [
+    "DiffusionBlock",
+    "LaplacianDiffusion",
+    "PackedOperator",
+    "pack_features",
+    "pack_operators",
+    "unpack_features",
+]
 
 
 class LaplacianDiffusion(torch.nn.Module):
@@ -61,6 +68,7 @@ class LaplacianDiffusion(torch.nn.Module):
             return heat_diffusion(f, basis.evals, basis.evecs, basis.mass, t)
         if operator is None:
             raise ValueError("pass an `operator` (explicit diffusion) or a `basis` (spectral diffusion)")
+        operator.check_bounded("LaplacianDiffusion")
         return f + t * operator(f)
 
 
@@ -117,8 +125,14 @@ class PackedOperator(SparseOperator):
         self._register_coo(matrix, torch.cat(rows).numpy(), v_off[-1])
         self.register_buffer("offsets", torch.tensor(v_off))
         self.register_buffer("row_offsets", torch.tensor(r_off))
+        self._parts_bounded = all(op.spectrum_bounded for op in operators)
         if all(getattr(op, "mass", None) is not None for op in operators):
             self.register_buffer("mass", torch.cat([op.mass.detach().cpu().double() for op in operators]))
+
+    @property
+    def spectrum_bounded(self) -> bool:
+        """Bounded when every packed operator is (the blocks do not interact)."""
+        return self._parts_bounded
 
 
 def pack_operators(operators: Sequence[SparseOperator]) -> PackedOperator:

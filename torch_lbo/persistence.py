@@ -109,8 +109,11 @@ def cache_key(vertices: Any, faces: Any, options: dict[str, Any]) -> str:
         if isinstance(x, torch.Tensor):
             x = x.detach().cpu().numpy()
         if isinstance(x, np.ndarray):
-            return {"array": hashlib.sha256(np.ascontiguousarray(x).tobytes()).hexdigest(), "dtype": str(x.dtype),
-                    "shape": list(x.shape)}
+            return {
+                "array": hashlib.sha256(np.ascontiguousarray(x).tobytes()).hexdigest(),
+                "dtype": str(x.dtype),
+                "shape": list(x.shape),
+            }
         if isinstance(x, torch.dtype):
             return str(x)
         return x

@@ -44,7 +44,13 @@ def _reduce(per_item: torch.Tensor, reduction: str) -> torch.Tensor:
 
 
 def dirichlet_energy(f: torch.Tensor, operator: SparseOperator, reduction: str = "sum") -> torch.Tensor:
-    """-<f, L f>_M for f of shape (V,), (V, C) or (B, V, C); per batch item with ``reduction="none"``."""
+    """-<f, L f>_M for f of shape (V,), (V, C) or (B, V, C); per batch item with ``reduction="none"``.
+
+    Needs an operator whose spectrum cannot grow (``operator.spectrum_bounded``: eq. (14), its
+    symmetric variant, cotan); a consistent operator with negative weights is refused, since the
+    energy would not be bounded below.
+    """
+    operator.check_bounded("dirichlet_energy")
     lf = operator(f)
     m = _mass(operator, f)
     fr = _rows_of(f, operator)

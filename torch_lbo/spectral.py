@@ -61,6 +61,7 @@ class Eigenbasis:
 
 def _stiffness_and_mass(operator: Any) -> tuple[sp.csr_matrix, np.ndarray, float | None]:
     """(-W, M, t_eff) of a symmetric LocalizedLBO or a CotanLaplacian; t_eff None for cotan."""
+
     def to_scipy(m: torch.Tensor) -> sp.csr_matrix:
         m = m.detach().cpu()
         if m.layout == torch.sparse_csr:
@@ -72,9 +73,7 @@ def _stiffness_and_mass(operator: Any) -> tuple[sp.csr_matrix, np.ndarray, float
 
     if isinstance(operator, LocalizedLBO):
         if not getattr(operator, "symmetric", False):
-            raise TypeError(
-                "eigs needs a symmetrizable operator: build it with LocalizedLBO(..., symmetric=True)"
-            )
+            raise TypeError("eigs needs a symmetrizable operator: build it with LocalizedLBO(..., symmetric=True)")
         mass = operator.M.detach().cpu().double().numpy()
         t_eff = float((mass * operator.t.cpu().numpy()).sum() / mass.sum())
         return -to_scipy(operator.W), mass, t_eff
@@ -159,9 +158,7 @@ def eigs(
         v0 = np.random.default_rng(0).standard_normal(n)
         with tqdm(desc=f"eigs (k={k})", unit="solve", disable=disable, leave=False) as bar:
             opinv = _shift_invert(a, m, sigma, bar)
-            vals, vecs = eigsh(
-                a.tocsc(), k=k_solve, M=m, sigma=sigma, which="LM", tol=tol, OPinv=opinv, ncv=ncv, v0=v0
-            )
+            vals, vecs = eigsh(a.tocsc(), k=k_solve, M=m, sigma=sigma, which="LM", tol=tol, OPinv=opinv, ncv=ncv, v0=v0)
     except (RuntimeError, ValueError, np.linalg.LinAlgError) as exc:  # ARPACK no convergence, singular factor
         log.warning("eigsh shift-invert failed (%s); falling back", exc)
         if n <= 3000:
@@ -228,7 +225,9 @@ def wks(evals: torch.Tensor, evecs: torch.Tensor, energies: torch.Tensor, sigma:
     return num / g.sum(-2)[..., None, :].clamp_min(1e-300)
 
 
-def heat_diffusion(f: torch.Tensor, evals: torch.Tensor, evecs: torch.Tensor, mass: torch.Tensor, t: Any) -> torch.Tensor:
+def heat_diffusion(
+    f: torch.Tensor, evals: torch.Tensor, evecs: torch.Tensor, mass: torch.Tensor, t: Any
+) -> torch.Tensor:
     """e^{t Delta} f in the eigenbasis: Psi diag(e^{-lambda t}) Psi^T M f.
 
     Parameters
@@ -250,5 +249,3 @@ def lowpass(f: torch.Tensor, evecs: torch.Tensor, mass: torch.Tensor, k: int | N
     basis = evecs[:, :k] if k is not None else evecs
     basis = basis.to(f)
     return basis @ (basis.T @ (mass.to(f)[:, None] * f))
-
-

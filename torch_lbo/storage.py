@@ -47,8 +47,9 @@ class SparseOperator(torch.nn.Module):
         super().__init__()
         self._cast: dict[tuple[torch.dtype, torch.device], CSRPair] = {}
 
-    def _register_csr(self, indptr: np.ndarray, cols: np.ndarray, values: torch.Tensor, rows: np.ndarray,
-                      n_vertices: int) -> None:
+    def _register_csr(
+        self, indptr: np.ndarray, cols: np.ndarray, values: torch.Tensor, rows: np.ndarray, n_vertices: int
+    ) -> None:
         """Register the CSR buffers; ``cols`` sorted within each row, ``values`` already in the stored dtype."""
         index_dtype = index_dtype_for(len(cols), len(indptr) - 1, n_vertices)
         self.register_buffer("crow_indices", torch.as_tensor(np.asarray(indptr)).to(index_dtype))
@@ -76,6 +77,39 @@ class SparseOperator(torch.nn.Module):
         return self.values.numel()
 
     @property
+    def spectrum_bounded(self) -> bool:
+        """Whether e^{t L} cannot grow: safe to drive diffusions, energies and eigenbases.
+
+        True for operators with a symmetric negative semi-definite stiffness (symmetric
+        LocalizedLBO, cotan: subclasses say so) and for positive kernels: off-diagonal entries
+        >= 0 and zero row sums put every eigenvalue in a Gershgorin disc of the closed left
+        half-plane (eq. (14)). Consistent high-order operators (the local fit, moment
+        corrections) have negative weights and are False: use them for pointwise quantities.
+        """
+        cached = getattr(self, "_bounded", None)
+        if cached is None:
+            vals = self.values.detach().double().cpu()
+            off = self._row_of_entries().cpu() != self.col_indices.long().cpu()
+            rows = self._row_of_entries().cpu()
+            sums = torch.zeros(self.shape[0], dtype=torch.float64).index_add_(0, rows, vals)
+            scale = vals.abs().max() if vals.numel() else torch.tensor(1.0)
+            # row sums are zero up to the rounding of the stored dtype (float32 storage: ~1e-7 of a row)
+            tol = 1e3 * torch.finfo(self.values.dtype).eps * float(scale)
+            cached = bool((vals[off] >= 0).all()) and bool((sums.abs() <= tol).all())
+            self._bounded = cached
+        return cached
+
+    def check_bounded(self, consumer: str) -> None:
+        """Raise a ValueError naming the fix when this operator could blow ``consumer`` up."""
+        if not self.spectrum_bounded:
+            raise ValueError(
+                f"{consumer} needs an operator whose spectrum cannot grow, but this {type(self).__name__} has "
+                "negative weights (a consistent pointwise operator: its eigenvalues can have positive real "
+                "parts, e.g. at boundaries). Use torch_lbo.diffusion_operator(vertices, faces) (eq. (14), "
+                "symmetric) or LocalizedLBO(vertices, faces, symmetric=True) for diffusions, energies and spectra"
+            )
+
+    @property
     def csr(self) -> torch.Tensor:
         """The operator as a sparse CSR tensor (R, V) sharing the buffers' memory."""
         return csr_tensor(self.crow_indices, self.col_indices, self.values, self.shape)
@@ -98,6 +132,7 @@ class SparseOperator(torch.nn.Module):
     def _apply(self, fn, recurse=True):
         # .to()/.cuda()/.double() replace the buffers: cached casts of the old matrix are stale.
         self._cast = {}
+        self._bounded = None
         return super()._apply(fn, recurse)
 
     def _pair_for(self, dtype: torch.dtype, device: torch.device) -> CSRPair:
@@ -160,9 +195,7 @@ class SparseOperator(torch.nn.Module):
         n = self.n_vertices
         vdim = {1: 0, 2: 0, 3: 1}.get(f.dim())
         if vdim is None or f.shape[vdim] != n:
-            raise ValueError(
-                f"`f` should have shape (V,), (V,C) or (B,V,C) with V={n}, got {tuple(f.shape)}"
-            )
+            raise ValueError(f"`f` should have shape (V,), (V,C) or (B,V,C) with V={n}, got {tuple(f.shape)}")
         if f.dim() == 1:
             return self._apply_2d(f.unsqueeze(1)).squeeze(1)
         if f.dim() == 2:

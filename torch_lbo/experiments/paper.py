@@ -131,6 +131,7 @@ PAPER_TABLES = {1: PAPER_TABLE1, 2: PAPER_TABLE2}
 #: Preset of each table: the law the paper fitted on that mesh type.
 TABLE_PRESETS = {1: "regular", 2: "unstructured"}
 
+
 def paper_mesh(table: int, level: int) -> tuple[np.ndarray, np.ndarray]:
     """The parameter-plane mesh of Table ``table`` (1 or 2) at mesh ``level`` (1-5)."""
     if table == 1:
@@ -160,5 +161,5 @@ def evaluation_rows(table: int, uv: np.ndarray, points: str = "all") -> np.ndarr
         raise ValueError(f"`points` must be 'all' or 'mesh1', got {points!r}")
     inside = (np.abs(uv) <= 1.0 + 1e-12).all(axis=1)
     if points == "mesh1":
-        inside[_mesh1_vertex_count():] = False
+        inside[_mesh1_vertex_count() :] = False
     return np.flatnonzero(inside)

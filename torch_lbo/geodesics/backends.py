@@ -120,8 +120,14 @@ def _exact_on_patch(pv: np.ndarray, pf: np.ndarray, source: int, targets: np.nda
         # same algorithm, which marks unreached targets with distance 0.
         import igl
 
-        d = igl.exact_geodesic(pv, pf, np.array([source], dtype=np.int64), np.zeros(0, np.int64),
-                               targets.astype(np.int64), np.zeros(0, np.int64))
+        d = igl.exact_geodesic(
+            pv,
+            pf,
+            np.array([source], dtype=np.int64),
+            np.zeros(0, np.int64),
+            targets.astype(np.int64),
+            np.zeros(0, np.int64),
+        )
         d = np.where((np.asarray(d) == 0) & (targets != source), np.inf, d)
     if d is None:  # pygeodesic prints its errors instead of raising them
         raise RuntimeError("pygeodesic failed on a geodesic patch")
@@ -223,10 +229,12 @@ class HeatBalls(BallBackend):
 
 @register_backend("euclidean")
 class EuclideanBalls(BallBackend):
-    """Chord length ||p - x|| (the choice of Belkin et al. 2008), by KD-tree.
+    """Chord length ||p - x|| (the choice of Belkin et al. 2008), through the surface only.
 
-    Two sheets of one component that pass within r of each other through the air are coupled by
-    this backend (it sees no surface): use a surface backend on thin or folded shapes.
+    The candidates are the vertices within r in space (KD-tree), kept only when the surface
+    connects them to the source inside that ball (a breadth-first search over the mesh's edges
+    among the candidates): two sheets that pass within r of each other through the air (a thin
+    plate, a folded sheet, fingers that nearly touch) are never coupled.
     """
 
     desc = "euclidean balls"
@@ -235,9 +243,34 @@ class EuclideanBalls(BallBackend):
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, labels: np.ndarray) -> None:
         super().__init__(vertices, faces, labels)
         self.tree = cKDTree(vertices)
+        n = vertices.shape[0]
+        e = unique_edges(faces)
+        both = np.concatenate([e, e[:, ::-1]])
+        order = np.lexsort((both[:, 1], both[:, 0]))
+        self.adj_ptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(np.bincount(both[:, 0], minlength=n), out=self.adj_ptr[1:])
+        self.adj = both[order, 1]
+        self._candidate = np.zeros(n, dtype=bool)  # scratch, reset after every ball
+        self._reached = np.zeros(n, dtype=bool)
+
+    def _through_surface(self, source: int, cand: np.ndarray) -> np.ndarray:
+        """The candidates connected to the source by edges between candidates, sorted."""
+        self._candidate[cand] = True
+        self._reached[source] = True
+        frontier, reached = np.array([source], dtype=np.int64), [np.array([source], dtype=np.int64)]
+        while len(frontier):
+            nb = self.adj[csr_gather(self.adj_ptr, frontier)]
+            nb = np.unique(nb[self._candidate[nb] & ~self._reached[nb]])
+            self._reached[nb] = True
+            reached.append(nb)
+            frontier = nb
+        out = np.concatenate(reached)
+        self._candidate[cand] = False
+        self._reached[out] = False
+        return np.sort(out)
 
     def ball(self, source: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
         c = np.asarray(self.tree.query_ball_point(self.vertices[source], radius), dtype=np.int64)
-        c = c[self.labels[c] == self.labels[source]]
+        c = self._through_surface(source, c)
         d = np.linalg.norm(self.vertices[c] - self.vertices[source], axis=1)
         return keep_sorted(c, d, radius, source)

@@ -48,8 +48,9 @@ Chunk = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 _TRIM_BYTES = 8 << 20
 
 
-def pack_chunk(positions: np.ndarray, balls: list[tuple[np.ndarray, np.ndarray]],
-               distance_dtype: type = np.float64) -> Chunk:
+def pack_chunk(
+    positions: np.ndarray, balls: list[tuple[np.ndarray, np.ndarray]], distance_dtype: type = np.float64
+) -> Chunk:
     """Pack per-source (columns, distances) pairs into one :data:`Chunk`."""
     sizes = np.array([len(c) for c, _ in balls], dtype=np.int64)
     if not balls:

@@ -280,8 +280,19 @@ def _balls_block(mesh, sources, radii, margin, cap, scratch, out_idx, out_d, siz
     for w in prange(nw):
         for i in range(w, nr, nw):
             lo = i * cap
-            sizes[i] = _one_ball(mesh, sources[i], radii[i], radii[i] + margin, dist[w], state[w], pos[w], heap[w],
-                                 touched[w], out_idx[lo:lo + cap], out_d[lo:lo + cap])
+            sizes[i] = _one_ball(
+                mesh,
+                sources[i],
+                radii[i],
+                radii[i] + margin,
+                dist[w],
+                state[w],
+                pos[w],
+                heap[w],
+                touched[w],
+                out_idx[lo : lo + cap],
+                out_d[lo : lo + cap],
+            )
 
 
 @njit(cache=True)
@@ -321,8 +332,9 @@ def _check_inputs(vertices, faces, sources, radii):
         raise ValueError(f"faces must be a (F, 3) integer array, got shape {faces.shape} and dtype {faces.dtype}")
     faces = np.ascontiguousarray(faces, dtype=np.int64)
     if faces.size and (faces.min() < 0 or faces.max() >= nv):
-        raise ValueError(f"faces (shape {faces.shape}) index vertices outside 0..{nv - 1} "
-                         f"(min {faces.min()}, max {faces.max()})")
+        raise ValueError(
+            f"faces (shape {faces.shape}) index vertices outside 0..{nv - 1} (min {faces.min()}, max {faces.max()})"
+        )
     if sources is None:
         sources = np.arange(nv, dtype=np.int64)
     sources = np.asarray(sources)
@@ -330,8 +342,10 @@ def _check_inputs(vertices, faces, sources, radii):
         raise ValueError(f"sources must be a (S,) integer array, got shape {sources.shape} and dtype {sources.dtype}")
     sources = np.ascontiguousarray(sources, dtype=np.int64)
     if sources.size and (sources.min() < 0 or sources.max() >= nv):
-        raise ValueError(f"sources (shape {sources.shape}) must index vertices 0..{nv - 1} "
-                         f"(min {sources.min()}, max {sources.max()})")
+        raise ValueError(
+            f"sources (shape {sources.shape}) must index vertices 0..{nv - 1} "
+            f"(min {sources.min()}, max {sources.max()})"
+        )
     radii = np.asarray(radii)
     if not np.issubdtype(radii.dtype, np.number) or np.iscomplexobj(radii):
         raise ValueError(f"radii must be real, got dtype {radii.dtype}")
@@ -424,9 +438,13 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None):
     margin = _MARGIN_EDGES * float(face_len.max()) if len(faces) else 0.0
     cap = max(1, _capacity_guess(vertices, faces, float(radii.max())))
     # per-worker scratch, clean between rows: distance, state, heap position, heap, touched list
-    scratch = (np.full((workers, nv), np.inf), np.zeros((workers, nv), dtype=np.int8),
-               np.zeros((workers, nv), dtype=np.int64), np.zeros((workers, nv), dtype=np.int64),
-               np.zeros((workers, nv), dtype=np.int64))
+    scratch = (
+        np.full((workers, nv), np.inf),
+        np.zeros((workers, nv), dtype=np.int8),
+        np.zeros((workers, nv), dtype=np.int64),
+        np.zeros((workers, nv), dtype=np.int64),
+        np.zeros((workers, nv), dtype=np.int64),
+    )
 
     sizes_all = np.zeros(ns, dtype=np.int64)
     parts_idx, parts_d = [], []
@@ -448,8 +466,9 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None):
             o_d = np.empty(len(over) * big, dtype=np.float64)
             if len(over):
                 o_sizes = np.zeros(len(over), dtype=np.int64)
-                _balls_block(mesh, sources[start:stop][over], radii[start:stop][over], margin, big, scratch, o_idx,
-                             o_d, o_sizes)
+                _balls_block(
+                    mesh, sources[start:stop][over], radii[start:stop][over], margin, big, scratch, o_idx, o_d, o_sizes
+                )
                 cap = max(cap, big)  # later blocks: room for balls this large
             idx_blk = np.empty(int(sizes.sum()), dtype=np.int32)
             d_blk = np.empty(len(idx_blk), dtype=np.float64)

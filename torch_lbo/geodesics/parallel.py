@@ -36,8 +36,7 @@ class _ForkedBackend:
     backend: BallBackend | None = None
 
 
-def _task(backend: BallBackend, positions: np.ndarray, src: np.ndarray, rad: np.ndarray,
-          distance_dtype: type) -> Chunk:
+def _task(backend: BallBackend, positions: np.ndarray, src: np.ndarray, rad: np.ndarray, distance_dtype: type) -> Chunk:
     return pack_chunk(positions, backend.balls(src, rad), distance_dtype)
 
 
@@ -45,8 +44,14 @@ def _worker_task(positions: np.ndarray, src: np.ndarray, rad: np.ndarray, distan
     return _task(_ForkedBackend.backend, positions, src, rad, distance_dtype)
 
 
-def all_balls(backend: BallBackend, sources: np.ndarray, radii: np.ndarray, workers: int,
-              progress: bool | None, distance_dtype: type) -> TruncatedBalls:
+def all_balls(
+    backend: BallBackend,
+    sources: np.ndarray,
+    radii: np.ndarray,
+    workers: int,
+    progress: bool | None,
+    distance_dtype: type,
+) -> TruncatedBalls:
     """The balls of every source, in source order, sequentially or over forked worker processes.
 
     The work is split into the backend's tasks; each ball is computed by the same code from the
@@ -67,8 +72,10 @@ def all_balls(backend: BallBackend, sources: np.ndarray, radii: np.ndarray, work
         _ForkedBackend.backend = backend
         pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"))
         try:
-            futures = {pool.submit(_worker_task, pos, sources[pos], radii[pos], distance_dtype): k
-                       for k, pos in enumerate(tasks)}
+            futures = {
+                pool.submit(_worker_task, pos, sources[pos], radii[pos], distance_dtype): k
+                for k, pos in enumerate(tasks)
+            }
             for fut in as_completed(futures):
                 chunk = fut.result()
                 chunks[futures.pop(fut)] = chunk

@@ -1,0 +1,154 @@
+"""The default operator (the local fit) through the public API, and the two roles."""
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from torch_lbo import LocalizedLBO, diffusion_operator, mean_curvature
+from torch_lbo.experiments import regular_grid
+from torch_lbo.nn import LaplacianDiffusion
+from torch_lbo.regularizers import dirichlet_energy, laplacian_energy
+
+
+def jittered_sphere(subdivisions, seed=0, amount=0.35):
+    m = trimesh.creation.icosphere(subdivisions=subdivisions)
+    v = np.asarray(m.vertices).copy()
+    h = np.asarray(m.edges_unique_length).mean()
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=v.shape)
+    d -= (d * v).sum(1, keepdims=True) * v  # tangential, up to `amount` edge lengths
+    v = v + d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0, amount, (len(v), 1)) * h
+    return v / np.linalg.norm(v, axis=1, keepdims=True), np.asarray(m.faces)
+
+
+def test_default_is_the_local_fit_and_converges_on_a_jittered_sphere():
+    errors = []
+    for sub in (3, 4):
+        v, f = jittered_sphere(sub)
+        op = LocalizedLBO(v, f)
+        assert op.correction == "gmls" and op.t is None
+        assert op.nnz / len(v) <= 48 and np.diff(op.crow_indices.numpy()).max() <= 2 * op.nnz / len(v)
+        errors.append(np.abs(mean_curvature(v, f, operator=op).numpy() - 1).max())
+    assert errors[1] < 5e-4, errors
+    assert errors[0] / errors[1] > 8, errors  # fourth order: ~16x per 4x vertices
+    # eq. (14) on the same mesh is far less accurate
+    v, f = jittered_sphere(3)
+    eq14 = np.abs(mean_curvature(v, f, correction=None, geodesic="euclidean").numpy() - 1).max()
+    assert eq14 > 5 * errors[0]
+
+
+def test_auto_picks_eq14_when_a_kernel_option_is_given():
+    m = trimesh.creation.icosphere(subdivisions=2)
+    assert LocalizedLBO(m, geodesic="euclidean").correction is None
+    assert LocalizedLBO(m, symmetric=True, geodesic="euclidean").symmetric
+    with pytest.raises(ValueError, match="`geodesic`, `t` only apply to the heat-kernel operators.*correction=None"):
+        LocalizedLBO(m, correction="gmls", geodesic="exact", t=0.1)
+    with pytest.raises(ValueError, match="`correction` must be 'auto' or one of"):
+        LocalizedLBO(m, correction="cubic")
+    with pytest.raises(ValueError, match="`order` must be an integer in 2..6"):
+        LocalizedLBO(m, order=7)
+
+
+def test_a_mesh_object_is_accepted():
+    m = trimesh.creation.icosphere(subdivisions=2)
+    assert torch.equal(LocalizedLBO(m).values, LocalizedLBO(m.vertices, m.faces).values)
+
+
+def test_bitwise_identical_for_any_number_of_workers():
+    m = trimesh.creation.icosphere(subdivisions=5)  # 10,242 rows: three chunks
+    a = LocalizedLBO(m, workers=1)
+    b = LocalizedLBO(m, workers=2)
+    assert torch.equal(a.values, b.values) and torch.equal(a.col_indices, b.col_indices)
+
+
+def two_sheets(gap=0.14, n=24):
+    """Two parallel squares `gap` apart (about two edge lengths), one component through a far strip."""
+    uv, f = regular_grid(n, -1, 1)
+    k = len(uv)
+    bottom = np.column_stack([uv, np.zeros(k)])
+    top = np.column_stack([uv, np.full(k, gap)])
+    faces = np.vstack([f, f[:, ::-1] + k])
+    # a bridge between the two sheets' corner (0) vertices: one component, joined far from the middle
+    faces = np.vstack([faces, [[0, 1, k]], [[1, k + 1, k]]])
+    return np.vstack([bottom, top]), faces, k, uv
+
+
+@pytest.mark.parametrize(
+    "options", [{}, {"correction": None, "geodesic": "euclidean"}, {"correction": None, "geodesic": "exact"}]
+)
+def test_thin_gap_sheets_never_couple(options):
+    v, f, k, uv = two_sheets()
+    middle = np.flatnonzero((np.abs(uv) < 0.5).all(1))  # farther than any ball from the bridge
+    rows = np.concatenate([middle, middle + k])
+    op = LocalizedLBO(v, f, rows=rows, **options)
+    m = op.matrix.coalesce()
+    i, j = m.indices().numpy()
+    own = rows[i] < k
+    assert ((j < k) == own).all(), "an entry couples the two sheets through the air"
+
+
+def test_diffusions_and_energies_refuse_the_consistent_operator():
+    m = trimesh.creation.icosphere(subdivisions=2)
+    op = LocalizedLBO(m)
+    assert not op.spectrum_bounded
+    f = torch.randn(len(m.vertices), 4, dtype=torch.float64)
+    with pytest.raises(ValueError, match="spectrum cannot grow.*diffusion_operator"):
+        LaplacianDiffusion(4)(f.float(), op.float())
+    with pytest.raises(ValueError, match="dirichlet_energy needs an operator whose spectrum cannot grow"):
+        dirichlet_energy(f, op)
+    assert laplacian_energy(f, op) >= 0  # <Lf, Lf>_M is never negative: allowed
+    stable = diffusion_operator(m)
+    assert stable.spectrum_bounded and stable.symmetric
+    assert LocalizedLBO(m, correction=None, geodesic="euclidean").spectrum_bounded
+    LaplacianDiffusion(4)(f.float(), stable.float())
+    assert dirichlet_energy(f, stable) >= 0
+
+
+def test_a_diffusion_on_an_open_mesh_does_not_blow_up():
+    """A cap: the consistent operator has eigenvalues with positive real part (it is refused); the
+    diffusion operator's explicit steps within the stability limit never grow."""
+    m = trimesh.creation.icosphere(subdivisions=3)
+    keep = m.vertices[m.faces].mean(1)[:, 2] > 0.3
+    cap = trimesh.Trimesh(m.vertices, m.faces[keep], process=True)
+    dense = LocalizedLBO(cap).matrix.to_dense().numpy()
+    assert np.linalg.eigvals(dense).real.max() > 1e-6  # why it must not drive a diffusion
+    op = diffusion_operator(cap)
+    lam = np.abs(np.linalg.eigvals(op.matrix.to_dense().numpy())).max()
+    f = torch.randn(len(cap.vertices), dtype=torch.float64)
+    norms = [f.abs().max()]
+    for _ in range(200):
+        f = f + (1.0 / lam) * op(f)
+        norms.append(f.abs().max())
+    assert all(b <= a + 1e-12 for a, b in zip(norms, norms[1:], strict=False))
+
+
+def test_eq14_with_heat_distances_warns_that_it_does_not_converge():
+    m = trimesh.creation.icosphere(subdivisions=2)
+    with pytest.warns(UserWarning, match="does not converge"):
+        LocalizedLBO(m, correction=None, geodesic="heat")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        LocalizedLBO(m, correction="quartic", geodesic="heat", scale=1.0)  # corrected rows do converge
+    assert not any("does not converge" in str(w.message) for w in caught)
+
+
+def test_many_fallbacks_warn_with_the_counts():
+    cyl = trimesh.creation.cylinder(radius=1.0, height=2.0, sections=12)
+    cyl = cyl.subdivide().subdivide()
+    with pytest.warns(UserWarning, match=r"local fit \(order 4\): \d+ of \d+ rows .* fell back"):
+        op = LocalizedLBO(cyl)
+    assert (op.correction_level.numpy() < 4).mean() > 0.1
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
+def test_half_precision_features(dtype):
+    m = trimesh.creation.icosphere(subdivisions=2)
+    op = LocalizedLBO(m)
+    f = torch.randn(2, len(m.vertices), 3)
+    out = op(f.to(dtype))
+    assert out.dtype == dtype
+    ref = op(f.to(dtype).float())
+    assert torch.allclose(out.float(), ref, rtol=1e-2, atol=1e-2 * ref.abs().max())

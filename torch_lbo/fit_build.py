@@ -1,0 +1,68 @@
+"""The build stage of the local-fit (GMLS) operator: rows in fixed chunks, over forked workers.
+
+Rows are split into chunks of :data:`CHUNK_ROWS` consecutive rows whatever the number of
+workers, and each chunk is computed by :func:`torch_lbo.local_fit.fit_operator` from the same
+inputs, so the operator is bitwise identical for any ``workers``.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+from .geodesics import default_workers
+from .local_fit import fit_operator
+from .progress import progress_bar
+
+__all__ = ["CHUNK_ROWS", "fit_rows"]
+
+#: Rows per unit of work (one fit_operator call; its own blocks are of the same size).
+CHUNK_ROWS = 4096
+
+
+class _Mesh:
+    """The mesh of the running parallel build, inherited by forked workers (never pickled)."""
+
+    vertices: np.ndarray | None = None
+    faces: np.ndarray | None = None
+
+
+def _chunk(rows: np.ndarray, order: int):
+    return fit_operator(_Mesh.vertices, _Mesh.faces, rows, order=order, block=CHUNK_ROWS)
+
+
+def fit_rows(
+    vertices: np.ndarray, faces: np.ndarray, rows: np.ndarray, order: int, workers: int | None, progress: bool | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(indptr, indices int32, values float64, level int8) of the given rows, in their order."""
+    workers = default_workers() if workers is None else int(workers)
+    if workers < 1:
+        raise ValueError(f"`workers` must be >= 1 or None, got {workers}")
+    chunks = [rows[a : a + CHUNK_ROWS] for a in range(0, len(rows), CHUNK_ROWS)]
+    parallel = workers > 1 and len(chunks) > 1 and "fork" in mp.get_all_start_methods()
+    parts = []
+    _Mesh.vertices, _Mesh.faces = vertices, faces
+    try:
+        with progress_bar(len(rows), "local fit", progress) as bar:
+            if parallel:
+                with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=mp.get_context("fork")) as pool:
+                    for chunk, part in zip(chunks, pool.map(_chunk, chunks, [order] * len(chunks)), strict=True):
+                        parts.append(part)
+                        bar.update(len(chunk))
+            else:
+                for chunk in chunks:
+                    parts.append(_chunk(chunk, order))
+                    bar.update(len(chunk))
+    finally:
+        _Mesh.vertices = _Mesh.faces = None
+    if not parts:
+        return np.zeros(1, np.int64), np.zeros(0, np.int32), np.zeros(0), np.zeros(0, np.int8)
+    sizes = np.concatenate([np.diff(p[0]) for p in parts])
+    indptr = np.zeros(len(rows) + 1, dtype=np.int64)
+    np.cumsum(sizes, out=indptr[1:])
+    indices = np.concatenate([p[1] for p in parts])
+    values = np.concatenate([p[2] for p in parts])
+    level = np.concatenate([p[3] for p in parts])
+    return indptr, indices, values, level

@@ -1,0 +1,181 @@
+"""Stencils through the surface: the k nearest vertices among those reached through mesh edges.
+
+The neighbour stage of the local-fit operator (:mod:`torch_lbo.local_fit`): rings grown over the
+edge graph by sparse products, then the k nearest (3-D distance) of the reached vertices whose
+normals do not oppose the row's. Sheets close in space but far through the surface are never
+coupled, and the stencil follows the local point density.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from .geometry import vertex_normals
+
+__all__ = ["surface_neighbours"]
+
+
+def _check_mesh(vertices, faces):
+    v = np.asarray(vertices)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] == 0:
+        raise ValueError(f"vertices must have shape (V, 3) with V > 0, got {v.shape}")
+    if not np.issubdtype(v.dtype, np.number) or not np.isfinite(v).all():
+        raise ValueError("vertices must be finite numbers")
+    if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] == 0:
+        raise ValueError(f"faces must have shape (F, 3) with F > 0, got {f.shape}")
+    if not np.issubdtype(f.dtype, np.integer):
+        raise ValueError(f"faces must be integers, got dtype {f.dtype}")
+    if f.min() < 0 or f.max() >= v.shape[0]:
+        raise ValueError(f"faces index vertices out of range [0, {v.shape[0]})")
+    return np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(f, dtype=np.int64)
+
+
+def _check_rows(rows, n):
+    if rows is None:
+        return np.arange(n, dtype=np.int64)
+    r = np.asarray(rows)
+    if r.ndim != 1 or not np.issubdtype(r.dtype, np.integer):
+        raise ValueError("rows must be a 1-D integer array of vertex indices")
+    if r.size and (r.min() < 0 or r.max() >= n):
+        raise ValueError(f"rows index vertices out of range [0, {n})")
+    return r.astype(np.int64)
+
+
+def _adjacency(n: int, faces: np.ndarray) -> sp.csr_matrix:
+    """Edge-graph adjacency with self loops, (V, V) CSR of ones (duplicates summed, then reset)."""
+    i = np.concatenate([faces[:, 0], faces[:, 1], faces[:, 2], faces[:, 1], faces[:, 2], faces[:, 0], np.arange(n)])
+    j = np.concatenate([faces[:, 1], faces[:, 2], faces[:, 0], faces[:, 0], faces[:, 1], faces[:, 2], np.arange(n)])
+    a = sp.csr_matrix((np.ones(i.size, dtype=np.float32), (i, j)), shape=(n, n))
+    a.data[:] = 1.0
+    return a
+
+
+def surface_neighbours(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    rows: np.ndarray | None,
+    k: int,
+    *,
+    normals: np.ndarray | None = None,
+    min_normal_dot: float = 0.0,
+    candidate_factor: float = 1.5,
+    max_rings: int = 64,
+    block: int = 16384,
+) -> sp.csr_matrix:
+    """Stencils through the surface: the k nearest vertices among those reached through mesh edges.
+
+    For each row, rings are grown over the edge graph (sparse products with the adjacency, active
+    rows only) until at least ``ceil(candidate_factor * k)`` vertices are reached, the component is
+    exhausted or ``max_rings`` rings were grown; among the reached vertices whose normal satisfies
+    ``n_p . n_x > min_normal_dot`` the k nearest in 3-D distance are kept (ties by index). The row's
+    own vertex is always kept. A plain 3-D kNN is never used, so sheets that are close in space
+    but far through the surface (or of opposing normals) are not coupled.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float array
+    faces : (F, 3) int array
+    rows : (R,) int array or None
+        Vertices whose stencils are wanted; None means all, in order.
+    k : int
+        Stencil size, the row's vertex included (>= 2).
+    normals : (V, 3) float array, optional
+        Unit vertex normals; default the area-weighted ones of :func:`torch_lbo.geometry.vertex_normals`.
+    min_normal_dot : float
+        Reject neighbours p with ``n_p . n_x <= min_normal_dot``; use -2 to keep all.
+    candidate_factor : float
+        Rings are grown until this many times k vertices are reached (>= 1).
+    max_rings : int
+        Upper bound on the ring growth.
+    block : int
+        Rows processed at a time (memory bound).
+
+    Returns
+    -------
+    scipy.sparse.csr_matrix, shape (R, V), float64
+        Row r holds the stencil of ``rows[r]``: column indices sorted, data the 3-D distance to
+        ``vertices[rows[r]]`` (the row's own vertex is an explicitly stored 0.0).
+    """
+    v, f = _check_mesh(vertices, faces)
+    n = v.shape[0]
+    r = _check_rows(rows, n)
+    if int(k) != k or k < 2:
+        raise ValueError(f"k must be an integer >= 2, got {k!r}")
+    k = int(k)
+    if candidate_factor < 1:
+        raise ValueError(f"candidate_factor must be >= 1, got {candidate_factor!r}")
+    if block < 1 or max_rings < 1:
+        raise ValueError("block and max_rings must be >= 1")
+    nrm = vertex_normals(v, f) if normals is None else np.asarray(normals, dtype=np.float64)
+    if nrm.shape != v.shape:
+        raise ValueError(f"normals must have shape {v.shape}, got {nrm.shape}")
+    adj = _adjacency(n, f)
+    target = int(np.ceil(candidate_factor * k))
+    # positions and normals packed in float32 for one gather per candidate (selection only)
+    packed = np.zeros((n, 8), dtype=np.float32)
+    packed[:, :3] = v - v.mean(0)
+    packed[:, 4:7] = nrm
+    sel_cols = np.full((r.size, k), n, dtype=np.int64)
+    for b0 in range(0, r.size, block):
+        rb = r[b0 : b0 + block]
+        for pos_rows, reach in _grow_rings(adj, rb, target, max_rings):
+            sel_cols[b0 + pos_rows] = _nearest(reach, rb[pos_rows], packed, k, min_normal_dot, n)
+    sel_cols.sort(axis=1)
+    keep = sel_cols < n
+    indptr = np.concatenate([[0], np.cumsum(keep.sum(1))]).astype(np.int64)
+    indices = sel_cols[keep]
+    rows_rep = np.repeat(r, np.diff(indptr))
+    data = np.linalg.norm(v[indices] - v[rows_rep], axis=1)
+    return sp.csr_matrix((data, indices.astype(np.int32), indptr), shape=(r.size, n))
+
+
+def _nearest(reach, rows, packed, k, min_normal_dot, n):
+    """Columns (R, k) of the k nearest admissible candidates of each row; n marks an empty slot."""
+    cnt = np.diff(reach.indptr)
+    width = max(int(cnt.max()) if cnt.size else 1, 1)
+    rowpos = np.repeat(np.arange(rows.size), cnt)
+    pos = np.arange(reach.nnz) - np.repeat(reach.indptr[:-1], cnt)
+    dense_c = np.full((rows.size, width), n, dtype=np.int64)
+    dense_c[rowpos, pos] = reach.indices
+    pk = np.concatenate([packed, np.zeros((1, 8), dtype=np.float32)])[dense_c]  # (R, width, 8)
+    me = packed[rows]
+    diff = pk[..., :3] - me[:, None, :3]
+    d = np.einsum("rwi,rwi->rw", diff, diff)
+    ok = np.einsum("rwi,ri->rw", pk[..., 4:7], me[:, 4:7]) > min_normal_dot
+    d = np.where(ok & (dense_c < n), d, np.inf)
+    d[dense_c == rows[:, None]] = -1.0  # the row's own vertex, always kept
+    if width > k:
+        part = np.argpartition(d, k - 1, axis=1)[:, :k]
+        d = np.take_along_axis(d, part, axis=1)
+        dense_c = np.take_along_axis(dense_c, part, axis=1)
+    elif width < k:
+        d = np.pad(d, ((0, 0), (0, k - width)), constant_values=np.inf)
+        dense_c = np.pad(dense_c, ((0, 0), (0, k - width)), constant_values=n)
+    return np.where(np.isfinite(d), dense_c, n)
+
+
+def _grow_rings(adj: sp.csr_matrix, rows: np.ndarray, target: int, max_rings: int):
+    """Yield (positions in rows, CSR of reached vertices) for groups of rows, grown ring by ring
+    until each reaches ``target`` vertices, stops growing, or ``max_rings`` rings were grown."""
+    cur = adj[rows]
+    active = np.arange(rows.size)
+    prev = None
+    for ring in range(1, max_rings + 1):
+        cnt = np.diff(cur.indptr)
+        fin = cnt >= target
+        if prev is not None:
+            fin |= cnt == prev
+        if ring == max_rings:
+            fin[:] = True
+        if fin.any():
+            yield active[fin], cur[np.flatnonzero(fin)] if not fin.all() else cur
+        if fin.all():
+            return
+        keep = np.flatnonzero(~fin)
+        active = active[keep]
+        cur = cur[keep]
+        prev = cnt[keep]
+        cur = cur @ adj
+        cur.data[:] = 1.0
