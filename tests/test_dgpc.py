@@ -95,11 +95,10 @@ def test_l_shape_goes_around_the_corner_like_pygeodesic():
     indptr, indices, distances = truncated_balls(v, f, [s], r)
     cols, d = rows_of(indptr, indices, distances, 0)
     exact, _ = pg.PyGeodesicAlgorithmExact(v, f.astype(np.int32)).geodesicDistances(np.array([s], np.int32), None)
-    # DGPC's known weak spot: behind a reflex boundary corner the geodesic goes through the
-    # corner vertex, and the triangles mixing corner-routed and direct distances fall back to
-    # Dijkstra updates there: measured 0.40 h too long (far behind the corner), never too short
+    # behind a reflex boundary corner the geodesic goes through the corner vertex, which
+    # becomes a pseudo-source: measured 0.013 h (0.40 h without pseudo-sources), never too short
     err = d - exact[cols]
-    assert err.max() <= 0.5 * h
+    assert err.max() <= 0.02 * h
     assert err.min() >= -0.01 * h
     # behind the corner the geodesic is clearly longer than the chord: a shortcut through the
     # hole (ignoring the boundary) would be 1.2 h too short and fail the bound above

@@ -157,9 +157,42 @@ def _trilaterate(ln, lik, ljk, twice_area, ui, uj):
     return math.sqrt(dx * dx + dy * dy)
 
 
+@njit(cache=True, inline="always")
+def _trilaterate_at(ln, lik, ljk, twice_area, ui, uj):
+    """As :func:`_trilaterate`, also returning the virtual source (qx, qy) and k (kx, ky) in the
+    triangle's frame (i at the origin, j at (ln, 0), k above)."""
+    if not (ln > 0.0 and twice_area > 0.0):
+        return np.inf, 0.0, 0.0, 0.0, 1.0
+    kx = (lik * lik + ln * ln - ljk * ljk) / (2.0 * ln)
+    ky = twice_area / ln
+    sx = (ui * ui - uj * uj + ln * ln) / (2.0 * ln)
+    sy2 = ui * ui - sx * sx
+    if sy2 < 0.0:
+        return np.inf, 0.0, 0.0, kx, ky
+    sy = -math.sqrt(sy2)
+    t = -sy / (ky - sy)
+    x = sx + t * (kx - sx)
+    if x < 0.0 or x > ln:
+        return np.inf, 0.0, 0.0, kx, ky
+    dx = kx - sx
+    dy = ky - sy
+    return math.sqrt(dx * dx + dy * dy), sx, sy, kx, ky
+
+
+@njit(cache=True, inline="always")
+def _normal(vert, a, b, c, twice_area):
+    """Unit normal of the triangle (a, b, c) of this doubled area (> 0)."""
+    ux, uy, uz = vert[b, 0] - vert[a, 0], vert[b, 1] - vert[a, 1], vert[b, 2] - vert[a, 2]
+    vx, vy, vz = vert[c, 0] - vert[a, 0], vert[c, 1] - vert[a, 1], vert[c, 2] - vert[a, 2]
+    return (uy * vz - uz * vy) / twice_area, (uz * vx - ux * vz) / twice_area, (ux * vy - uy * vx) / twice_area
+
+
 @njit(cache=True)
-def _relax(k, cand, dist, state, pos, heap, touched, nt, n):
-    """Lower k's tentative distance to ``cand``; returns the new (touched count, heap size)."""
+def _relax(k, cand, cs, co, sx, sy, sz, dist, state, pos, heap, touched, psrc, poff, spos, nt, n):
+    """Lower k's tentative distance to ``cand`` (via pseudo-source ``cs`` at offset ``co``).
+
+    Returns the new (touched count, heap size).
+    """
     s = state[k]
     if s == _FROZEN:
         return nt, n
@@ -168,6 +201,9 @@ def _relax(k, cand, dist, state, pos, heap, touched, nt, n):
         # triangle whose other corner was finalised after it) is reopened
         if cand < dist[k] * _REOPEN:
             dist[k] = cand
+            psrc[k] = cs
+            poff[k] = co
+            spos[k, 0], spos[k, 1], spos[k, 2] = sx, sy, sz
             state[k] = _OPEN
             heap[n] = k
             n += 1
@@ -175,6 +211,9 @@ def _relax(k, cand, dist, state, pos, heap, touched, nt, n):
         return nt, n
     if cand < dist[k]:
         dist[k] = cand
+        psrc[k] = cs
+        poff[k] = co
+        spos[k, 0], spos[k, 1], spos[k, 2] = sx, sy, sz
         if s == _UNSEEN:
             state[k] = _OPEN
             touched[nt] = k
@@ -188,16 +227,18 @@ def _relax(k, cand, dist, state, pos, heap, touched, nt, n):
 
 
 @njit(cache=True)
-def _one_ball(mesh, src, radius, reach, dist, state, pos, heap, touched, out_idx, out_d):
+def _one_ball(mesh, src, radius, reach, dist, state, pos, heap, touched, psrc, poff, spos, out_idx, out_d):
     """Propagate from ``src`` up to ``radius``; write the sorted ball when it fits.
 
     The scratch arrays (V,) come in clean (dist inf, state _UNSEEN) and are left clean.
     Returns the ball's size (written into ``out_idx``/``out_d`` only if <= their length).
     """
-    faces, face_len, face_2a, vf_ptr, vf_face = mesh
+    faces, face_len, face_2a, vf_ptr, vf_face, vert, corner = mesh
     nt = 0
     n = 0
     dist[src] = 0.0
+    psrc[src] = src
+    poff[src] = 0.0
     state[src] = _FINAL
     touched[nt] = src
     nt += 1
@@ -211,6 +252,8 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, heap, touched, out_idx
                 continue
             # |src v| is the length of the edge opposite the third corner
             dist[v] = face_len[f, (ca + 2 - side) % 3]
+            psrc[v] = src
+            poff[v] = 0.0
             state[v] = _FROZEN
             touched[nt] = v
             nt += 1
@@ -228,6 +271,8 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, heap, touched, out_idx
             pos[heap[0]] = 0
             _sift_down(heap, pos, dist, 0, n)
         state[a] = _FINAL
+        psa = psrc[a]
+        poa = poff[a]
         for e in range(vf_ptr[a], vf_ptr[a + 1]):
             f = vf_face[e]
             # the triangle as (a, b, c) in its own orientation, a at corner ca
@@ -244,9 +289,55 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, heap, touched, out_idx
                 if k == a or state[k] == _FROZEN:
                     continue
                 cand = ua + l_ak
+                if corner[a]:
+                    # Dijkstra through a saddle or reflex boundary corner: a becomes the
+                    # pseudo-source of k (its own family of distances U_a + |a x|)
+                    cs, co, sx, sy, sz = a, ua, vert[a, 0], vert[a, 1], vert[a, 2]
+                else:
+                    cs, co, sx, sy, sz = src, 0.0, 0.0, 0.0, 0.0
+                if psa != src:
+                    # the virtual source of a's family, in space (exact on flat pieces)
+                    dx = spos[a, 0] - vert[k, 0]
+                    dy = spos[a, 1] - vert[k, 1]
+                    dz = spos[a, 2] - vert[k, 2]
+                    t = poa + math.sqrt(dx * dx + dy * dy + dz * dz)
+                    # (only outwards, t > U_a: no update cycles between a and k)
+                    if ua < t < cand and face_2a[f] > 0.0:
+                        # k's virtual source: in the triangle's plane, at distance t - poa from
+                        # k towards a's (so that the chord never spans more than one triangle)
+                        nx, ny, nz = _normal(vert, a, b, c, face_2a[f])
+                        w = dx * nx + dy * ny + dz * nz
+                        dx -= w * nx
+                        dy -= w * ny
+                        dz -= w * nz
+                        ln = math.sqrt(dx * dx + dy * dy + dz * dz)
+                        if ln > 0.0:
+                            g = (t - poa) / ln
+                            cand, cs, co = t, psa, poa
+                            sx, sy, sz = vert[k, 0] + g * dx, vert[k, 1] + g * dy, vert[k, 2] + g * dz
                 if j != a and j != k and state[j] == _FINAL:
-                    cand = min(cand, _trilaterate(l_aj, l_ak, l_bc, face_2a[f], ua, dist[j]))
-                nt, n = _relax(k, cand, dist, state, pos, heap, touched, nt, n)
+                    if psa != src and psrc[j] == psa and poff[j] == poa:
+                        # a and j in one pseudo-source's family: trilaterate its virtual
+                        # source from the distances to it, in the triangle's plane
+                        d, qx, qy, kx, ky = _trilaterate_at(l_aj, l_ak, l_bc, face_2a[f], ua - poa, dist[j] - poa)
+                        if poa + d < cand:
+                            cand, cs, co = poa + d, psa, poa
+                            # back to space: a + qx e1 + qy e2 (e1 along aj, e2 towards k)
+                            e1x = (vert[j, 0] - vert[a, 0]) / l_aj
+                            e1y = (vert[j, 1] - vert[a, 1]) / l_aj
+                            e1z = (vert[j, 2] - vert[a, 2]) / l_aj
+                            e2x = (vert[k, 0] - vert[a, 0] - kx * e1x) / ky
+                            e2y = (vert[k, 1] - vert[a, 1] - kx * e1y) / ky
+                            e2z = (vert[k, 2] - vert[a, 2] - kx * e1z) / ky
+                            sx = vert[a, 0] + qx * e1x + qy * e2x
+                            sy = vert[a, 1] + qx * e1y + qy * e2y
+                            sz = vert[a, 2] + qx * e1z + qy * e2z
+                    else:
+                        # the root's family (or mixed): trilaterate from the plain distances
+                        t = _trilaterate(l_aj, l_ak, l_bc, face_2a[f], ua, dist[j])
+                        if t < cand:
+                            cand, cs, co, sx, sy, sz = t, src, 0.0, 0.0, 0.0, 0.0
+                nt, n = _relax(k, cand, cs, co, sx, sy, sz, dist, state, pos, heap, touched, psrc, poff, spos, nt, n)
     # the ball: every finalised vertex (all at distance <= radius)
     m = 0
     cap = out_idx.shape[0]
@@ -274,14 +365,15 @@ def _balls_block(mesh, sources, radii, margin, cap, scratch, out_idx, out_d, siz
     Worker w takes rows w, w + workers, ...: each row is computed by one thread from clean
     scratch, so the result does not depend on the number of workers.
     """
-    dist, state, pos, heap, touched = scratch
+    dist, state, pos, heap, touched, psrc, poff, spos = scratch
     nw = dist.shape[0]
     nr = sources.shape[0]
     for w in prange(nw):
         for i in range(w, nr, nw):
             lo = i * cap
             sizes[i] = _one_ball(mesh, sources[i], radii[i], radii[i] + margin, dist[w], state[w], pos[w], heap[w],
-                                 touched[w], out_idx[lo:lo + cap], out_d[lo:lo + cap])
+                                 touched[w], psrc[w], poff[w], spos[w], out_idx[lo:lo + cap],
+                                 out_d[lo:lo + cap])
 
 
 @njit(cache=True)
@@ -365,6 +457,29 @@ def _face_geometry(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray,
     return np.ascontiguousarray(face_len), face_2a
 
 
+def _corners(faces: np.ndarray, face_len: np.ndarray, nv: int) -> np.ndarray:
+    """(V,) bool: reflex boundary vertices (angle sum > pi), the pseudo-source candidates.
+
+    Shortest paths bend through these vertices and through saddles (interior angle sum > 2 pi).
+    Saddles are left out on purpose: on the steep graph surface of the benchmark, half of the
+    vertices are saddles and treating them as pseudo-sources made the distances up to 1.3 h too
+    short (against 0.11 h without); the virtual-source chords cut across the curved surface.
+    """
+    if len(faces) == 0:
+        return np.zeros(nv, dtype=np.bool_)
+    a = face_len  # a[:, c] is the length opposite corner c
+    b, c = np.roll(a, -1, axis=1), np.roll(a, -2, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = np.clip((b * b + c * c - a * a) / (2 * b * c), -1.0, 1.0)
+    ang = np.nan_to_num(np.arccos(cos))
+    total = np.bincount(faces.ravel(), weights=ang.ravel(), minlength=nv)
+    e = np.sort(np.stack([faces[:, [1, 2]], faces[:, [2, 0]], faces[:, [0, 1]]], axis=1).reshape(-1, 2), axis=1)
+    edges, count = np.unique(e, axis=0, return_counts=True)
+    boundary = np.zeros(nv, dtype=np.bool_)
+    boundary[edges[count == 1].ravel()] = True
+    return boundary & (total > np.pi * (1 + 1e-9) + 1e-9)
+
+
 def _capacity_guess(vertices, faces, radius: float) -> int:
     """Expected vertices in a ball of this radius (flat-disc estimate), with margin."""
     area = float(face_areas(vertices, faces).sum()) if len(faces) else 0.0
@@ -420,13 +535,14 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None):
     workers = previous if threads is None else threads
     vf_ptr, vf_face = _vertex_faces(faces, nv)
     face_len, face_2a = _face_geometry(vertices, faces)
-    mesh = (faces, face_len, face_2a, vf_ptr, vf_face)
+    mesh = (faces, face_len, face_2a, vf_ptr, vf_face, vertices, _corners(faces, face_len, nv))
     margin = _MARGIN_EDGES * float(face_len.max()) if len(faces) else 0.0
     cap = max(1, _capacity_guess(vertices, faces, float(radii.max())))
     # per-worker scratch, clean between rows: distance, state, heap position, heap, touched list
     scratch = (np.full((workers, nv), np.inf), np.zeros((workers, nv), dtype=np.int8),
                np.zeros((workers, nv), dtype=np.int64), np.zeros((workers, nv), dtype=np.int64),
-               np.zeros((workers, nv), dtype=np.int64))
+               np.zeros((workers, nv), dtype=np.int64), np.zeros((workers, nv), dtype=np.int64),
+               np.zeros((workers, nv), dtype=np.float64), np.zeros((workers, nv, 3), dtype=np.float64))
 
     sizes_all = np.zeros(ns, dtype=np.int64)
     parts_idx, parts_d = [], []
