@@ -269,3 +269,20 @@ def test_bad_inputs_raise(kwargs, match):
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         truncated_balls(args["vertices"], args["faces"], args["sources"], args["radii"], threads=threads)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_dgpc_backend_equals_truncated_balls_bitwise(random_flat, workers):
+    from torch_lbo.geodesics import BACKENDS, truncated_distances
+
+    assert "dgpc" in BACKENDS
+    v, f = random_flat
+    r = 6 * mean_edge(v, f)
+    sources = np.arange(0, len(v), 2)  # 460 sources: over the runner's parallel threshold
+    truncated_balls(v, f, sources[:4], r)  # the parent has used the kernels before forking
+    indptr, indices, distances = truncated_balls(v, f, sources, r)
+    got = truncated_distances(v, f, sources, np.full(len(sources), r), method="dgpc", workers=workers,
+                              progress=False)
+    assert np.array_equal(got.indptr, indptr)
+    assert np.array_equal(got.indices, indices)
+    assert np.array_equal(got.distances, distances)  # bitwise, whatever the workers

@@ -10,6 +10,9 @@ Backends (the registry :data:`BACKENDS`, one class each in :mod:`.backends`):
     sources. A few percent short near the source: eq. (14) on it does not converge.
 ``"euclidean"``
     Chord length ||p - x|| by KD-tree.
+``"dgpc"``
+    Compiled DGPC-style propagation (Numba) on the whole mesh: approximate geodesics, a small
+    fraction of an edge off the exact ones, one task for all sources (docs/geodesics-dgpc.md).
 
 Every backend returns the ball of each source as one CSR row (:class:`TruncatedBalls`: source
 included at distance 0, columns sorted) and never crosses between connected components.
@@ -25,11 +28,13 @@ from ..geometry import vertex_components
 from .backends import BACKENDS, BallBackend, register_backend
 from .balls import TruncatedBalls
 from .colouring import colour_sources
+from .dgpc_backend import DGPCBalls
 from .parallel import all_balls, default_workers
 
 __all__ = [
     "BACKENDS",
     "BallBackend",
+    "DGPCBalls",
     "TruncatedBalls",
     "colour_sources",
     "default_workers",
