@@ -37,6 +37,11 @@ METHODS: dict[str, Method] = {
         "eq. (14), exact geodesics, the table's preset, scale=1.0, eta=1e-4",
         lambda v, f, rows, preset: LocalizedLBO(v, f, preset=preset, scale=1.0, rows=rows, progress=False),
     ),
+    "ours-dgpc": Method(
+        "eq. (14) as 'ours' with compiled DGPC geodesics (geodesic='dgpc', docs/geodesics-dgpc.md)",
+        lambda v, f, rows, preset: LocalizedLBO(v, f, preset=preset, scale=1.0, rows=rows, geodesic="dgpc",
+                                                progress=False),
+    ),
     "cotan": Method(
         "cotangent scheme, mixed Voronoi mass (Meyer et al. 2003), no edge flips",
         lambda v, f, rows, preset: CotanLaplacian(v, f, rows=rows),
