@@ -25,10 +25,16 @@ distances, in the spirit of the discrete geodesic polar coordinates of Melvær &
   d <= r_x: a vertex just inside r_x gets its trilateration from a triangle whose third corner
   may lie just beyond r_x (without the margin the rim of every ball is Dijkstra-like).
 
-Known weakness: behind a reflex boundary corner (the geodesic bends around a boundary vertex)
-and across saddles, triangles mixing corner-routed and direct distances fall back to Dijkstra
-updates, and the distances there run too long (measured 0.4 h at 25 h behind the corner of a
-flat L-shape, where they are never shorter than exact; up to 0.09 h on a steep graph surface).
+* pseudo-sources (reflex boundary corners): a vertex reached by a Dijkstra step through a
+  boundary vertex with interior angle > pi belongs to that corner's family (offset U_c, virtual
+  source position in space); two family members trilaterate the family's virtual source with
+  the offset removed, and a member also offers U_c + |S k| (S its virtual source, moved into
+  the triangle's plane, only outwards). Behind the corner of a flat L-shape: 0.013 h instead of
+  0.40 h. Saddles are not pseudo-sources (measured worse on a steep graph surface, see
+  :func:`_corners`).
+
+Known weakness: on steep, strongly curved surfaces the trilateration runs short by up to
+0.11 h (benchmark graph surface; mean 0.005 h): not fixed.
 
 The propagation runs on the whole mesh (no patch extraction) and only moves across faces, so
 it never leaves the source's connected component, even when another component touches it in
