@@ -67,9 +67,11 @@ from ._dgpc_kernels import _balls_block, _balls_block_serial, _compact
 
 __all__ = ["geodesic_distance_matrix", "truncated_balls"]
 
-# The propagation goes on to r + _MARGIN_EDGES * (longest edge): a vertex k just inside r gets
+# The propagation goes on to r + _MARGIN_EDGES * (mean edge): a vertex k just inside r gets
 # its trilateration update from a triangle (i, j, k) whose corner j may lie beyond r; without
 # the margin, the vertices near the rim of the ball fall back to Dijkstra updates.
+# One mean edge rather than one longest edge (dgpc2): same max errors on the benchmark meshes,
+# 5% (ellipsoid) to 1.5x (random-point sphere, long hull edges) faster.
 _MARGIN_EDGES = 1.0
 
 # Entries of the per-block output slab (rows x capacity); 12 bytes each.
@@ -220,7 +222,7 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None):
     vf_ptr, vf_face = _vertex_faces(faces, nv)
     face_len, face_2a = _face_geometry(vertices, faces)
     mesh = (faces, face_len, face_2a, vf_ptr, vf_face, vertices, _corners(faces, face_len, nv))
-    margin = _MARGIN_EDGES * float(face_len.max()) if len(faces) else 0.0
+    margin = _MARGIN_EDGES * float(face_len.mean()) if len(faces) else 0.0
     cap = max(1, _capacity_guess(vertices, faces, float(radii.max())))
     # per-worker scratch, clean between rows: distance, state, heap position, heap, touched list
     scratch = (np.full((workers, nv), np.inf), np.zeros((workers, nv), dtype=np.int8),
