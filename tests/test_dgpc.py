@@ -286,3 +286,13 @@ def test_dgpc_backend_equals_truncated_balls_bitwise(random_flat, workers):
     assert np.array_equal(got.indptr, indptr)
     assert np.array_equal(got.indices, indices)
     assert np.array_equal(got.distances, distances)  # bitwise, whatever the workers
+
+
+def test_fork_safe_kernel_is_bitwise_identical(random_flat):
+    v, f = random_flat
+    r = 6 * mean_edge(v, f)
+    sources = np.arange(0, len(v), 7)
+    a = truncated_balls(v, f, sources, r, threads=1)
+    b = truncated_balls(v, f, sources, r, fork_safe=True)
+    for x, y in zip(a, b, strict=True):
+        assert np.array_equal(x, y)

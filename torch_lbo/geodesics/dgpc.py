@@ -174,7 +174,7 @@ def _capacity_guess(vertices, faces, radius: float) -> int:
     return int(min(len(vertices), 1.5 * est + 32))
 
 
-def truncated_balls(vertices, faces, sources, radii, *, threads=None):
+def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=False):
     """Truncated geodesic balls {p : d(p, x) <= r_x} of every source x, as CSR.
 
     Parameters
@@ -191,6 +191,10 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None):
     threads : int, optional
         Number of Numba threads for this call (default: ``numba.get_num_threads()``); the
         result is bitwise identical for every value.
+    fork_safe : bool
+        Run one thread with a copy of the kernel compiled without ``parallel=True``, which never
+        touches Numba's threading layer: for processes forked from one that used it (the OpenMP
+        layer aborts them). Same results bit for bit, but measured 1.8x slower per row.
 
     Returns
     -------
@@ -217,8 +221,8 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None):
     if ns == 0:
         return indptr, np.zeros(0, np.int32), np.zeros(0, np.float64)
 
-    previous = numba.get_num_threads() if threads != 1 else 1  # (not in forked workers: not fork safe)
-    workers = previous if threads is None else threads
+    previous = 1 if fork_safe else numba.get_num_threads()  # (not fork safe)
+    workers = 1 if fork_safe else (previous if threads is None else threads)
     vf_ptr, vf_face = _vertex_faces(faces, nv)
     face_len, face_2a = _face_geometry(vertices, faces)
     mesh = (faces, face_len, face_2a, vf_ptr, vf_face, vertices, _corners(faces, face_len, nv))
@@ -230,7 +234,7 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None):
                np.zeros((workers, nv), dtype=np.int64), np.zeros((workers, nv), dtype=np.int64),
                np.zeros((workers, nv), dtype=np.float64), np.zeros((workers, nv, 3), dtype=np.float64))
 
-    block = _balls_block_serial if workers == 1 else _balls_block
+    block = _balls_block_serial if fork_safe else _balls_block
     sizes_all = np.zeros(ns, dtype=np.int64)
     parts_idx, parts_d = [], []
     start = 0

@@ -21,8 +21,10 @@ class DGPCBalls(BallBackend):
     Tasks: the kernel already runs its rows over Numba threads, so with one worker the whole
     build is ONE task (one call, all threads). With ``workers`` > 1 the runner forks that many
     processes: the sources are then split into ``workers`` contiguous tasks, each computed
-    single-threaded in its process (no oversubscription). Each row is computed by one thread
-    from clean scratch either way, so the result is bitwise identical for any ``workers``.
+    single-threaded in its process by the fork-safe serial kernel (Numba's OpenMP layer aborts
+    forked children; that kernel is 1.8x slower per row, so ``workers=1`` is the fast choice).
+    Each row is computed by one thread from clean scratch either way, so the result is bitwise
+    identical for any ``workers``.
     """
 
     desc = "DGPC geodesics"
@@ -31,20 +33,21 @@ class DGPCBalls(BallBackend):
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, labels: np.ndarray) -> None:
         super().__init__(vertices, faces, labels)
-        self.threads: int | None = None
+        self.fork_safe = False
 
     def tasks(self, sources: np.ndarray, radii: np.ndarray, workers: int) -> list[np.ndarray]:
         """One task (workers == 1) or ``workers`` contiguous tasks, each single-threaded."""
         n = len(sources)
         if workers <= 1:
-            self.threads = None
+            self.fork_safe = False
             return [np.arange(n, dtype=np.int64)]
-        self.threads = 1
+        self.fork_safe = True
         bounds = np.linspace(0, n, workers + 1).astype(np.int64)
         return [np.arange(a, b, dtype=np.int64) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
 
     def balls(self, sources: np.ndarray, radii: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-        indptr, indices, distances = truncated_balls(self.vertices, self.faces, sources, radii, threads=self.threads)
+        indptr, indices, distances = truncated_balls(self.vertices, self.faces, sources, radii,
+                                                     fork_safe=self.fork_safe)
         cols = np.split(indices.astype(np.int64), indptr[1:-1])
         dist = np.split(distances, indptr[1:-1])
         return list(zip(cols, dist, strict=True))
