@@ -296,3 +296,31 @@ def test_fork_safe_kernel_is_bitwise_identical(random_flat):
     b = truncated_balls(v, f, sources, r, fork_safe=True)
     for x, y in zip(a, b, strict=True):
         assert np.array_equal(x, y)
+
+
+_FORKED = {}
+
+
+def _forked_balls(sources, r):
+    return _FORKED["backend"].balls(sources, np.full(len(sources), r))
+
+
+def test_dgpc_backend_in_a_forked_process_is_bitwise_identical(random_flat):
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from torch_lbo.geodesics import BACKENDS
+
+    v, f = random_flat
+    r = 6 * mean_edge(v, f)
+    sources = np.arange(0, len(v), 5)
+    backend = BACKENDS["dgpc"](v, f, np.zeros(len(v), np.int64))
+    here = backend.balls(sources, np.full(len(sources), r))  # the parent uses the threading layer first
+    _FORKED["backend"] = backend
+    with ProcessPoolExecutor(1, mp_context=mp.get_context("fork")) as pool:
+        there = pool.submit(_forked_balls, sources, r).result()  # serial kernel: no OpenMP abort
+    _FORKED.clear()
+    for (c1, d1), (c2, d2) in zip(here, there, strict=True):
+        assert np.array_equal(c1, c2)
+        assert np.array_equal(d1, d2)
+        assert c1.dtype == np.int64

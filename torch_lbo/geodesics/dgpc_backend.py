@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from .backends import BallBackend, register_backend
@@ -18,13 +20,12 @@ class DGPCBalls(BallBackend):
     smooth meshes (docs/geodesics-dgpc.md). Only moves across faces, so components never mix;
     boundaries and non-manifold edges are allowed.
 
-    Tasks: the kernel already runs its rows over Numba threads, so with one worker the whole
-    build is ONE task (one call, all threads). With ``workers`` > 1 the runner forks that many
-    processes: the sources are then split into ``workers`` contiguous tasks, each computed
-    single-threaded in its process by the fork-safe serial kernel (Numba's OpenMP layer aborts
-    forked children; that kernel is 1.8x slower per row, so ``workers=1`` is the fast choice).
-    Each row is computed by one thread from clean scratch either way, so the result is bitwise
-    identical for any ``workers``.
+    Tasks: the kernel already runs its rows over Numba threads (all cores), so :meth:`tasks`
+    returns ONE task for all sources whatever ``workers`` is, and the runner runs a single task
+    in this process without forking. Should it be run in a forked process anyway, :meth:`balls`
+    notices (another pid) and uses the fork-safe serial kernel (Numba's OpenMP layer aborts
+    forked children), 1.8x slower per row. Each row is computed by one thread from clean
+    scratch either way, so the result is bitwise identical for any ``workers``.
     """
 
     desc = "DGPC geodesics"
@@ -33,21 +34,15 @@ class DGPCBalls(BallBackend):
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, labels: np.ndarray) -> None:
         super().__init__(vertices, faces, labels)
-        self.fork_safe = False
+        self.pid = os.getpid()
 
     def tasks(self, sources: np.ndarray, radii: np.ndarray, workers: int) -> list[np.ndarray]:
-        """One task (workers == 1) or ``workers`` contiguous tasks, each single-threaded."""
-        n = len(sources)
-        if workers <= 1:
-            self.fork_safe = False
-            return [np.arange(n, dtype=np.int64)]
-        self.fork_safe = True
-        bounds = np.linspace(0, n, workers + 1).astype(np.int64)
-        return [np.arange(a, b, dtype=np.int64) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+        """One task for all sources (the kernel is multithreaded)."""
+        return [np.arange(len(sources), dtype=np.int64)]
 
     def balls(self, sources: np.ndarray, radii: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         indptr, indices, distances = truncated_balls(self.vertices, self.faces, sources, radii,
-                                                     fork_safe=self.fork_safe)
+                                                     fork_safe=os.getpid() != self.pid)
         cols = np.split(indices.astype(np.int64), indptr[1:-1])
         dist = np.split(distances, indptr[1:-1])
         return list(zip(cols, dist, strict=True))

@@ -57,6 +57,8 @@ def all_balls(backend: BallBackend, sources: np.ndarray, radii: np.ndarray, work
     n = len(sources)
     parallel = workers > 1 and n >= _PARALLEL_MIN_SOURCES and "fork" in mp.get_all_start_methods()
     tasks = backend.tasks(sources, radii, workers if parallel else 1)
+    # one task (a backend that parallelises inside, e.g. "dgpc"): no pool, run it here
+    parallel = parallel and len(tasks) > 1
     chunks: list = [None] * len(tasks)
     with progress_bar(n, backend.desc, progress) as bar:
         if not parallel:
