@@ -82,8 +82,6 @@ def test_no_function_body_import_of_a_higher_module():
 
 @pytest.mark.parametrize("path", sorted(PACKAGE.rglob("*.py")), ids=lambda p: str(p.relative_to(PACKAGE)))
 def test_modules_stay_small(path):
-    if path.name == "dgpc.py":  # the compiled kernels of issue #15 (open): to be split with that work
-        return
     assert len(path.read_text().splitlines()) <= 420, f"{path.name} is over ~400 lines: split it"
 
 

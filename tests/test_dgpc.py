@@ -101,11 +101,10 @@ def test_l_shape_goes_around_the_corner_like_pygeodesic():
     indptr, indices, distances = truncated_balls(v, f, [s], r)
     cols, d = rows_of(indptr, indices, distances, 0)
     exact, _ = pg.PyGeodesicAlgorithmExact(v, f.astype(np.int32)).geodesicDistances(np.array([s], np.int32), None)
-    # DGPC's known weak spot: behind a reflex boundary corner the geodesic goes through the
-    # corner vertex, and the triangles mixing corner-routed and direct distances fall back to
-    # Dijkstra updates there: measured 0.40 h too long (far behind the corner), never too short
+    # behind a reflex boundary corner the geodesic goes through the corner vertex, which
+    # becomes a pseudo-source: measured 0.013 h (0.40 h without pseudo-sources), never too short
     err = d - exact[cols]
-    assert err.max() <= 0.5 * h
+    assert err.max() <= 0.02 * h
     assert err.min() >= -0.01 * h
     # behind the corner the geodesic is clearly longer than the chord: a shortcut through the
     # hole (ignoring the boundary) would be 1.2 h too short and fail the bound above
@@ -275,3 +274,57 @@ def test_bad_inputs_raise(kwargs, match):
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         truncated_balls(args["vertices"], args["faces"], args["sources"], args["radii"], threads=threads)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_dgpc_backend_equals_truncated_balls_bitwise(random_flat, workers):
+    from torch_lbo.geodesics import BACKENDS, truncated_distances
+
+    assert "dgpc" in BACKENDS
+    v, f = random_flat
+    r = 6 * mean_edge(v, f)
+    sources = np.arange(0, len(v), 2)  # 460 sources: over the runner's parallel threshold
+    truncated_balls(v, f, sources[:4], r)  # the parent has used the kernels before forking
+    indptr, indices, distances = truncated_balls(v, f, sources, r)
+    got = truncated_distances(v, f, sources, np.full(len(sources), r), method="dgpc", workers=workers, progress=False)
+    assert np.array_equal(got.indptr, indptr)
+    assert np.array_equal(got.indices, indices)
+    assert np.array_equal(got.distances, distances)  # bitwise, whatever the workers
+
+
+def test_fork_safe_kernel_is_bitwise_identical(random_flat):
+    v, f = random_flat
+    r = 6 * mean_edge(v, f)
+    sources = np.arange(0, len(v), 7)
+    a = truncated_balls(v, f, sources, r, threads=1)
+    b = truncated_balls(v, f, sources, r, fork_safe=True)
+    for x, y in zip(a, b, strict=True):
+        assert np.array_equal(x, y)
+
+
+_FORKED = {}
+
+
+def _forked_balls(sources, r):
+    return _FORKED["backend"].balls(sources, np.full(len(sources), r))
+
+
+def test_dgpc_backend_in_a_forked_process_is_bitwise_identical(random_flat):
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from torch_lbo.geodesics import BACKENDS
+
+    v, f = random_flat
+    r = 6 * mean_edge(v, f)
+    sources = np.arange(0, len(v), 5)
+    backend = BACKENDS["dgpc"](v, f, np.zeros(len(v), np.int64))
+    here = backend.balls(sources, np.full(len(sources), r))  # the parent uses the threading layer first
+    _FORKED["backend"] = backend
+    with ProcessPoolExecutor(1, mp_context=mp.get_context("fork")) as pool:
+        there = pool.submit(_forked_balls, sources, r).result()  # serial kernel: no OpenMP abort
+    _FORKED.clear()
+    for (c1, d1), (c2, d2) in zip(here, there, strict=True):
+        assert np.array_equal(c1, c2)
+        assert np.array_equal(d1, d2)
+        assert c1.dtype == np.int64

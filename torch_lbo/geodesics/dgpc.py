@@ -25,10 +25,16 @@ distances, in the spirit of the discrete geodesic polar coordinates of Melvær &
   d <= r_x: a vertex just inside r_x gets its trilateration from a triangle whose third corner
   may lie just beyond r_x (without the margin the rim of every ball is Dijkstra-like).
 
-Known weakness: behind a reflex boundary corner (the geodesic bends around a boundary vertex)
-and across saddles, triangles mixing corner-routed and direct distances fall back to Dijkstra
-updates, and the distances there run too long (measured 0.4 h at 25 h behind the corner of a
-flat L-shape, where they are never shorter than exact; up to 0.09 h on a steep graph surface).
+* pseudo-sources (reflex boundary corners): a vertex reached by a Dijkstra step through a
+  boundary vertex with interior angle > pi belongs to that corner's family (offset U_c, virtual
+  source position in space); two family members trilaterate the family's virtual source with
+  the offset removed, and a member also offers U_c + |S k| (S its virtual source, moved into
+  the triangle's plane, only outwards). Behind the corner of a flat L-shape: 0.013 h instead of
+  0.40 h. Saddles are not pseudo-sources (measured worse on a steep graph surface, see
+  :func:`_corners`).
+
+Known weakness: on steep, strongly curved surfaces the trilateration runs short by up to
+0.11 h (benchmark graph surface; mean 0.005 h): not fixed.
 
 The propagation runs on the whole mesh (no patch extraction) and only moves across faces, so
 it never leaves the source's connected component, even when another component touches it in
@@ -50,268 +56,26 @@ few seconds, later processes load the cache (see docs/geodesics-dgpc.md for the 
 
 from __future__ import annotations
 
-import math
 import numbers
 
 import numba
 import numpy as np
 import scipy.sparse as sp
-from numba import njit, prange
 
 from ..geometry import face_areas
+from ._dgpc_kernels import _balls_block, _balls_block_serial, _compact
 
 __all__ = ["geodesic_distance_matrix", "truncated_balls"]
 
-# Vertex states in the per-thread scratch.
-_UNSEEN = 0  # distance inf, not in the heap
-_OPEN = 1  # tentative distance, in the heap
-_FROZEN = 2  # one ring of the source: exact edge length, in the heap, never updated
-_FINAL = 3  # popped
-
-# A finalised vertex is reopened when its distance drops below this fraction of its value.
-_REOPEN = 1.0 - 1e-6
-
-# The propagation goes on to r + _MARGIN_EDGES * (longest edge): a vertex k just inside r gets
+# The propagation goes on to r + _MARGIN_EDGES * (mean edge): a vertex k just inside r gets
 # its trilateration update from a triangle (i, j, k) whose corner j may lie beyond r; without
 # the margin, the vertices near the rim of the ball fall back to Dijkstra updates.
+# One mean edge rather than one longest edge (dgpc2): same max errors on the benchmark meshes,
+# 5% (ellipsoid) to 1.5x (random-point sphere, long hull edges) faster.
 _MARGIN_EDGES = 1.0
 
 # Entries of the per-block output slab (rows x capacity); 12 bytes each.
 _SLAB_ENTRIES = 1 << 21
-
-
-# --------------------------------------------------------------------------------------------
-# compiled kernels
-# --------------------------------------------------------------------------------------------
-
-
-@njit(cache=True, inline="always")
-def _sift_up(heap, pos, key, p):
-    v = heap[p]
-    kv = key[v]
-    while p > 0:
-        parent = (p - 1) >> 1
-        u = heap[parent]
-        if key[u] <= kv:
-            break
-        heap[p] = u
-        pos[u] = p
-        p = parent
-    heap[p] = v
-    pos[v] = p
-
-
-@njit(cache=True, inline="always")
-def _sift_down(heap, pos, key, p, n):
-    v = heap[p]
-    kv = key[v]
-    while True:
-        c = 2 * p + 1
-        if c >= n:
-            break
-        if c + 1 < n and key[heap[c + 1]] < key[heap[c]]:
-            c += 1
-        u = heap[c]
-        if key[u] >= kv:
-            break
-        heap[p] = u
-        pos[u] = p
-        p = c
-    heap[p] = v
-    pos[v] = p
-
-
-@njit(cache=True, inline="always")
-def _edge_length(vert, a, b):
-    dx = vert[b, 0] - vert[a, 0]
-    dy = vert[b, 1] - vert[a, 1]
-    dz = vert[b, 2] - vert[a, 2]
-    return math.sqrt(dx * dx + dy * dy + dz * dz)
-
-
-@njit(cache=True, inline="always")
-def _trilaterate(ln, lik, ljk, twice_area, ui, uj):
-    """Distance at k from the virtual source of edge (i, j), in the plane of triangle (i, j, k).
-
-    The triangle is given by its edge lengths |ij| = ln, |ik|, |jk| and twice its area.
-    Returns inf when the triangle is degenerate, when no point is at distance ui from i and uj
-    from j, or when the segment from the virtual source to k does not cross the edge ij.
-    """
-    if not (ln > 0.0 and twice_area > 0.0):
-        return np.inf
-    # k unfolded: i at (0, 0), j at (ln, 0), k at (kx, ky) with ky > 0
-    kx = (lik * lik + ln * ln - ljk * ljk) / (2.0 * ln)
-    ky = twice_area / ln
-    sx = (ui * ui - uj * uj + ln * ln) / (2.0 * ln)
-    sy2 = ui * ui - sx * sx
-    if sy2 < 0.0:
-        return np.inf
-    sy = -math.sqrt(sy2)
-    # the segment from s to k meets the line y = 0 at s + t (k - s)
-    t = -sy / (ky - sy)
-    x = sx + t * (kx - sx)
-    if x < 0.0 or x > ln:
-        return np.inf
-    dx = kx - sx
-    dy = ky - sy
-    return math.sqrt(dx * dx + dy * dy)
-
-
-@njit(cache=True)
-def _relax(k, cand, dist, state, pos, heap, touched, nt, n):
-    """Lower k's tentative distance to ``cand``; returns the new (touched count, heap size)."""
-    s = state[k]
-    if s == _FROZEN:
-        return nt, n
-    if s == _FINAL:
-        # label correcting: a finalised vertex that gets a clearly shorter distance (through a
-        # triangle whose other corner was finalised after it) is reopened
-        if cand < dist[k] * _REOPEN:
-            dist[k] = cand
-            state[k] = _OPEN
-            heap[n] = k
-            n += 1
-            _sift_up(heap, pos, dist, n - 1)
-        return nt, n
-    if cand < dist[k]:
-        dist[k] = cand
-        if s == _UNSEEN:
-            state[k] = _OPEN
-            touched[nt] = k
-            nt += 1
-            heap[n] = k
-            n += 1
-            _sift_up(heap, pos, dist, n - 1)
-        else:
-            _sift_up(heap, pos, dist, pos[k])
-    return nt, n
-
-
-@njit(cache=True)
-def _one_ball(mesh, src, radius, reach, dist, state, pos, heap, touched, out_idx, out_d):
-    """Propagate from ``src`` up to ``radius``; write the sorted ball when it fits.
-
-    The scratch arrays (V,) come in clean (dist inf, state _UNSEEN) and are left clean.
-    Returns the ball's size (written into ``out_idx``/``out_d`` only if <= their length).
-    """
-    faces, face_len, face_2a, vf_ptr, vf_face = mesh
-    nt = 0
-    n = 0
-    dist[src] = 0.0
-    state[src] = _FINAL
-    touched[nt] = src
-    nt += 1
-    for e in range(vf_ptr[src], vf_ptr[src + 1]):
-        f = vf_face[e]
-        ca = 0 if faces[f, 0] == src else (1 if faces[f, 1] == src else 2)
-        for side in range(2):
-            c = (ca + 1 + side) % 3
-            v = faces[f, c]
-            if state[v] != _UNSEEN:
-                continue
-            # |src v| is the length of the edge opposite the third corner
-            dist[v] = face_len[f, (ca + 2 - side) % 3]
-            state[v] = _FROZEN
-            touched[nt] = v
-            nt += 1
-            heap[n] = v
-            n += 1
-            _sift_up(heap, pos, dist, n - 1)
-    while n > 0:
-        a = heap[0]
-        ua = dist[a]
-        if ua > reach:
-            break
-        n -= 1
-        if n > 0:
-            heap[0] = heap[n]
-            pos[heap[0]] = 0
-            _sift_down(heap, pos, dist, 0, n)
-        state[a] = _FINAL
-        for e in range(vf_ptr[a], vf_ptr[a + 1]):
-            f = vf_face[e]
-            # the triangle as (a, b, c) in its own orientation, a at corner ca
-            ca = 0 if faces[f, 0] == a else (1 if faces[f, 1] == a else 2)
-            cb = (ca + 1) % 3
-            cc = (ca + 2) % 3
-            b, c = faces[f, cb], faces[f, cc]
-            l_bc, l_ca, l_ab = face_len[f, ca], face_len[f, cb], face_len[f, cc]
-            for side in range(2):
-                if side == 0:
-                    k, j, l_ak, l_aj = b, c, l_ab, l_ca
-                else:
-                    k, j, l_ak, l_aj = c, b, l_ca, l_ab
-                if k == a or state[k] == _FROZEN:
-                    continue
-                cand = ua + l_ak
-                if j != a and j != k and state[j] == _FINAL:
-                    cand = min(cand, _trilaterate(l_aj, l_ak, l_bc, face_2a[f], ua, dist[j]))
-                nt, n = _relax(k, cand, dist, state, pos, heap, touched, nt, n)
-    # the ball: every finalised vertex (all at distance <= radius)
-    m = 0
-    cap = out_idx.shape[0]
-    for t in range(nt):
-        v = touched[t]
-        if state[v] == _FINAL and dist[v] <= radius:
-            if m < cap:
-                out_idx[m] = v
-            m += 1
-    if m <= cap:
-        out_idx[:m].sort()
-        for q in range(m):
-            out_d[q] = dist[out_idx[q]]
-    for t in range(nt):
-        v = touched[t]
-        dist[v] = np.inf
-        state[v] = _UNSEEN
-    return m
-
-
-@njit(cache=True, parallel=True)
-def _balls_block(mesh, sources, radii, margin, cap, scratch, out_idx, out_d, sizes):
-    """Balls of ``sources`` into a (rows x cap) slab; ``scratch`` holds (workers, V) arrays.
-
-    Worker w takes rows w, w + workers, ...: each row is computed by one thread from clean
-    scratch, so the result does not depend on the number of workers.
-    """
-    dist, state, pos, heap, touched = scratch
-    nw = dist.shape[0]
-    nr = sources.shape[0]
-    for w in prange(nw):
-        for i in range(w, nr, nw):
-            lo = i * cap
-            sizes[i] = _one_ball(
-                mesh,
-                sources[i],
-                radii[i],
-                radii[i] + margin,
-                dist[w],
-                state[w],
-                pos[w],
-                heap[w],
-                touched[w],
-                out_idx[lo : lo + cap],
-                out_d[lo : lo + cap],
-            )
-
-
-@njit(cache=True)
-def _compact(sizes, cap, out_idx, out_d, over, big, o_idx, o_d, idx, dst):
-    """Rows of the slab (and, for the rows ``over`` that did not fit, of the rerun slab) end to end."""
-    q = 0
-    r = 0
-    for i in range(sizes.shape[0]):
-        m = sizes[i]
-        if m <= cap:
-            src_i, src_d, lo = out_idx, out_d, i * cap
-        else:
-            while over[r] != i:
-                r += 1
-            src_i, src_d, lo = o_idx, o_d, r * big
-        for t in range(m):
-            idx[q + t] = src_i[lo + t]
-            dst[q + t] = src_d[lo + t]
-        q += m
 
 
 # --------------------------------------------------------------------------------------------
@@ -379,6 +143,32 @@ def _face_geometry(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray,
     return np.ascontiguousarray(face_len), face_2a
 
 
+def _corners(faces: np.ndarray, face_len: np.ndarray, nv: int) -> np.ndarray:
+    """(V,) bool: reflex boundary vertices (angle sum > pi), the pseudo-source candidates.
+
+    Shortest paths bend through these vertices and through saddles (interior angle sum > 2 pi).
+    Saddles are left out on purpose: on the steep graph surface of the benchmark, half of the
+    vertices are saddles and treating them as pseudo-sources made the distances up to 1.3 h too
+    short (against 0.11 h without); the virtual-source chords cut across the curved surface.
+    """
+    if len(faces) == 0:
+        return np.zeros(nv, dtype=np.bool_)
+    a = face_len  # a[:, c] is the length opposite corner c
+    b, c = np.roll(a, -1, axis=1), np.roll(a, -2, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = np.clip((b * b + c * c - a * a) / (2 * b * c), -1.0, 1.0)
+    ang = np.nan_to_num(np.arccos(cos))
+    total = np.bincount(faces.ravel(), weights=ang.ravel(), minlength=nv)
+    e = np.sort(np.stack([faces[:, [1, 2]], faces[:, [2, 0]], faces[:, [0, 1]]], axis=1).reshape(-1, 2), axis=1)
+    # edges as int64 keys: np.unique(axis=0) took 0.23 s on 82k faces, this 0.02 s
+    keys, count = np.unique(e[:, 0] * np.int64(nv) + e[:, 1], return_counts=True)
+    once = keys[count == 1]
+    boundary = np.zeros(nv, dtype=np.bool_)
+    boundary[once // nv] = True
+    boundary[once % nv] = True
+    return boundary & (total > np.pi * (1 + 1e-9) + 1e-9)
+
+
 def _capacity_guess(vertices, faces, radius: float) -> int:
     """Expected vertices in a ball of this radius (flat-disc estimate), with margin."""
     area = float(face_areas(vertices, faces).sum()) if len(faces) else 0.0
@@ -387,7 +177,7 @@ def _capacity_guess(vertices, faces, radius: float) -> int:
     return int(min(len(vertices), 1.5 * est + 32))
 
 
-def truncated_balls(vertices, faces, sources, radii, *, threads=None):
+def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=False):
     """Truncated geodesic balls {p : d(p, x) <= r_x} of every source x, as CSR.
 
     Parameters
@@ -404,6 +194,10 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None):
     threads : int, optional
         Number of Numba threads for this call (default: ``numba.get_num_threads()``); the
         result is bitwise identical for every value.
+    fork_safe : bool
+        Run one thread with a copy of the kernel compiled without ``parallel=True``, which never
+        touches Numba's threading layer: for processes forked from one that used it (the OpenMP
+        layer aborts them). Same results bit for bit, but measured 1.8x slower per row.
 
     Returns
     -------
@@ -430,12 +224,12 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None):
     if ns == 0:
         return indptr, np.zeros(0, np.int32), np.zeros(0, np.float64)
 
-    previous = numba.get_num_threads()
-    workers = previous if threads is None else threads
+    previous = 1 if fork_safe else numba.get_num_threads()  # (not fork safe)
+    workers = 1 if fork_safe else (previous if threads is None else threads)
     vf_ptr, vf_face = _vertex_faces(faces, nv)
     face_len, face_2a = _face_geometry(vertices, faces)
-    mesh = (faces, face_len, face_2a, vf_ptr, vf_face)
-    margin = _MARGIN_EDGES * float(face_len.max()) if len(faces) else 0.0
+    mesh = (faces, face_len, face_2a, vf_ptr, vf_face, vertices, _corners(faces, face_len, nv))
+    margin = _MARGIN_EDGES * float(face_len.mean()) if len(faces) else 0.0
     cap = max(1, _capacity_guess(vertices, faces, float(radii.max())))
     # per-worker scratch, clean between rows: distance, state, heap position, heap, touched list
     scratch = (
@@ -444,13 +238,17 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None):
         np.zeros((workers, nv), dtype=np.int64),
         np.zeros((workers, nv), dtype=np.int64),
         np.zeros((workers, nv), dtype=np.int64),
+        np.zeros((workers, nv), dtype=np.int64),
+        np.zeros((workers, nv), dtype=np.float64),
+        np.zeros((workers, nv, 3), dtype=np.float64),
     )
 
+    block = _balls_block_serial if fork_safe else _balls_block
     sizes_all = np.zeros(ns, dtype=np.int64)
     parts_idx, parts_d = [], []
     start = 0
     try:
-        if threads is not None:
+        if block is _balls_block and threads is not None:
             numba.set_num_threads(threads)
         while start < ns:
             stop = min(ns, start + max(4 * workers, _SLAB_ENTRIES // cap))
@@ -458,7 +256,7 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None):
             out_idx = np.empty(nb * cap, dtype=np.int32)
             out_d = np.empty(nb * cap, dtype=np.float64)
             sizes = np.zeros(nb, dtype=np.int64)
-            _balls_block(mesh, sources[start:stop], radii[start:stop], margin, cap, scratch, out_idx, out_d, sizes)
+            block(mesh, sources[start:stop], radii[start:stop], margin, cap, scratch, out_idx, out_d, sizes)
             # balls that did not fit: rerun them alone at their now known size
             over = np.flatnonzero(sizes > cap)
             big = int(sizes[over].max()) if len(over) else 0
@@ -466,7 +264,7 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None):
             o_d = np.empty(len(over) * big, dtype=np.float64)
             if len(over):
                 o_sizes = np.zeros(len(over), dtype=np.int64)
-                _balls_block(
+                block(
                     mesh, sources[start:stop][over], radii[start:stop][over], margin, big, scratch, o_idx, o_d, o_sizes
                 )
                 cap = max(cap, big)  # later blocks: room for balls this large
@@ -479,7 +277,7 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None):
             parts_d.append(d_blk)
             start = stop
     finally:
-        if threads is not None:
+        if block is _balls_block and threads is not None:
             numba.set_num_threads(previous)
     np.cumsum(sizes_all, out=indptr[1:])
     indices = np.concatenate(parts_idx) if len(parts_idx) > 1 else parts_idx[0]
