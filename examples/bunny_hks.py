@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 
 from torch_lbo import LocalizedLBO, load_mesh
-from torch_lbo.plotting import pyplot
+from torch_lbo.plotting import picture_path, pyplot
 from torch_lbo.spectral import eigs, hks
 
 BUNNY = Path(__file__).resolve().parent.parent / "tests" / "data" / "bunny_small.ply"
@@ -24,7 +24,7 @@ def main(argv: list[str] | None = None) -> torch.Tensor:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--k", type=int, default=60)
-    ap.add_argument("--out", default="")
+    ap.add_argument("--out", default=None, help="picture (default: bunny_hks.png in the temp folder; '' for none)")
     args = ap.parse_args(argv)
     k = 20 if args.quick else args.k
     v, f = load_mesh(BUNNY)
@@ -34,7 +34,8 @@ def main(argv: list[str] | None = None) -> torch.Tensor:
     sig = hks(basis.evals, basis.evecs, times)  # (V, 4)
     print(f"bunny: {len(v)} vertices, first eigenvalues {[round(x, 3) for x in basis.evals[:6].tolist()]}")
     print(f"HKS at t = {[f'{t:.3g}' for t in times.tolist()]}: range {sig.min().item():.3g} .. {sig.max().item():.3g}")
-    if args.out:
+    out = picture_path(args.out, "bunny_hks.png")
+    if out is not None:
         plt = pyplot()
         if plt is None:
             return sig
@@ -44,8 +45,8 @@ def main(argv: list[str] | None = None) -> torch.Tensor:
             ax.scatter(v[:, 0], v[:, 2], v[:, 1], c=sig[:, j].log().numpy(), s=3, cmap="magma")
             ax.set_title(f"log HKS, t = {times[j]:.3g}", fontsize=8)
             ax.set_axis_off()
-        fig.savefig(args.out, dpi=100, bbox_inches="tight")
-        print(f"picture: {args.out}")
+        fig.savefig(out, dpi=100, bbox_inches="tight")
+        print(f"picture: {out}")
     return sig
 
 

@@ -16,14 +16,14 @@ import torch
 import trimesh
 
 from torch_lbo import LocalizedLBO
-from torch_lbo.plotting import pyplot
+from torch_lbo.plotting import picture_path, pyplot
 from torch_lbo.regularizers import dirichlet_energy
 
 
 def main(argv: list[str] | None = None) -> dict[float, float]:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", default="")
+    ap.add_argument("--out", default=None, help="picture (default: smoothing_fit.png in the temp folder; '' for none)")
     args = ap.parse_args(argv)
     m = trimesh.creation.icosphere(subdivisions=3 if args.quick else 4)
     v = np.asarray(m.vertices)
@@ -44,7 +44,8 @@ def main(argv: list[str] | None = None) -> dict[float, float]:
         err = torch.sqrt((mass * (f.detach() - clean) ** 2).sum() / mass.sum()).item()
         results[lam] = err
         print(f"lambda = {lam:g}: RMS error against the clean texture {err:.4f}")
-    if args.out:
+    out = picture_path(args.out, "smoothing_fit.png")
+    if out is not None:
         plt = pyplot()
         if plt is None:
             return results
@@ -53,8 +54,8 @@ def main(argv: list[str] | None = None) -> dict[float, float]:
         ax.semilogx(lams, list(results.values()), "o-")
         ax.set_xlabel("lambda (0 plotted at 1e-4)")
         ax.set_ylabel("RMS error vs clean")
-        fig.savefig(args.out, dpi=100, bbox_inches="tight")
-        print(f"plot: {args.out}")
+        fig.savefig(out, dpi=100, bbox_inches="tight")
+        print(f"picture: {out}")
     return results
 
 

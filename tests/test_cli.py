@@ -27,3 +27,37 @@ def test_paper_tables_level1(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "0.106606 / 0.106606 (=)" in text  # F2, ours, mesh 1
     assert (tmp_path / "table1.md").exists() and (tmp_path / "table1_F3.png").exists()
+
+
+def test_no_command_prints_the_help(capsys):
+    assert main([]) == 0
+    out = capsys.readouterr().out
+    assert "demo" in out and "paper-tables" in out
+
+
+def test_top_level_help_does_not_import_torch():
+    code = "import sys; from torch_lbo.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass\nprint('torch' in sys.modules)"
+    res = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
+    assert res.stdout.strip().endswith("False"), res.stdout
+
+
+def test_demo_shows_the_default_and_the_paper_operator(tmp_path, capsys):
+    assert main(["demo", "--subdivisions", "2", "--geodesic", "euclidean", "--out", ""]) == 0
+    text = capsys.readouterr().out
+    assert "default: " in text and "correction='gmls'" in text and "paper eq. (14): " in text
+    assert main(["demo", "--subdivisions", "2", "--correction", "none", "--geodesic", "euclidean", "--out", ""]) == 0
+    assert "default" not in capsys.readouterr().out
+
+
+def test_demo_options_have_help():
+    res = subprocess.run(
+        [sys.executable, "-m", "torch_lbo.cli", "demo", "--help"], check=True, capture_output=True, text=True
+    )
+    assert "exact H is 1/radius" in res.stdout and "--correction" in res.stdout
+
+
+def test_demo_warns_for_eq14_with_heat_geodesics(capsys):
+    import pytest
+
+    with pytest.warns(UserWarning, match="does not converge"):
+        main(["demo", "--subdivisions", "2", "--correction", "none", "--geodesic", "heat", "--out", ""])

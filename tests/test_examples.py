@@ -43,3 +43,12 @@ def test_every_user_example_accepts_quick():
     """Examples are what users copy: each one has a --quick mode (measurement scripts live in scripts/)."""
     for path in sorted(EXAMPLES.glob("*.py")):
         assert "--quick" in path.read_text(), f"{path.name} has no --quick mode"
+
+
+def test_pictures_are_written_by_default_into_the_temp_folder(tmp_path, monkeypatch, capsys):
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    load("smoothing_fit").main(["--quick"])
+    assert (tmp_path / "smoothing_fit.png").exists()
+    assert f"picture: {tmp_path / 'smoothing_fit.png'}" in capsys.readouterr().out

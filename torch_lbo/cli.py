@@ -10,14 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .plotting import pyplot
+from .plotting import picture_path, pyplot
 
 log = logging.getLogger("torch_lbo")
 
 
 def _demo(args: argparse.Namespace) -> int:
-    import tempfile
-
     import trimesh
 
     from .curvature import mean_curvature
@@ -47,8 +45,8 @@ def _demo(args: argparse.Namespace) -> int:
         )
         print(f"  relative error  max {rel.max():.3%}   mean {rel.mean():.3%}   median {np.median(rel):.3%}")
         maps.append((name, h, rel))
-    out = args.out if args.out is not None else str(Path(tempfile.gettempdir()) / "torch_lbo_demo.png")
-    if not out:
+    path = picture_path(args.out, "torch_lbo_demo.png")
+    if path is None:
         return 0
     plt = pyplot()
     if plt is None:
@@ -60,7 +58,6 @@ def _demo(args: argparse.Namespace) -> int:
         ax.set_box_aspect((1, 1, 1))
         ax.set_title(f"{name}: |H R - 1| (%), {len(v)} vertices", fontsize=9)
         fig.colorbar(sc, ax=ax, shrink=0.7, label="relative error of H (%)")
-    path = Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)

@@ -20,13 +20,9 @@ weights. Corrected weights can be negative: the operator is no longer a positive
 
 from __future__ import annotations
 
-import logging
-
 import numpy as np
 
 __all__ = ["CORRECTIONS", "correct_weights", "monomial_exponents", "tangent_frames"]
-
-log = logging.getLogger(__name__)
 
 CORRECTIONS = ("quadratic", "quartic")
 
@@ -212,12 +208,4 @@ def correct_weights(
         best[failed] = ww[failed]
         level[rows] = lvl
         w_new[idx[mask]] = best[mask]
-    if (level > 0).any():
-        log.info(
-            "moment correction (%s): %d rows fell back to quadratic, %d left uncorrected, of %d",
-            kind,
-            int((level == 1).sum()),
-            int((level == 2).sum()),
-            len(level),
-        )
     return w_new, level

@@ -2,9 +2,18 @@
 
 from __future__ import annotations
 
+import tempfile
+from pathlib import Path
 from typing import Any
 
-__all__ = ["pyplot"]
+__all__ = ["picture_path", "pyplot"]
+
+
+def picture_path(out: str | None, name: str) -> Path | None:
+    """Where a picture goes: ``out`` when given, ``name`` in the temp folder when None, nowhere for ''."""
+    if out is None:
+        return Path(tempfile.gettempdir()) / name
+    return Path(out) if out else None
 
 
 def pyplot() -> Any | None:
