@@ -3,9 +3,10 @@ load_mesh refuses it and says what to fix."""
 
 import numpy as np
 import pytest
+import torch
 import trimesh
 
-from torch_lbo import load_mesh
+from torch_lbo import LocalizedLBO, load_mesh, mean_curvature
 from torch_lbo.mesh_checks import check_manifold_edges, check_mesh, check_orientation
 
 
@@ -145,6 +146,11 @@ def test_public_style_files(tmp_path, make):
     v, f = check_mesh(loaded.vertices, loaded.faces)
     check_manifold_edges(f)
     check_orientation(f)
+    # whatever load_mesh returns builds, with the default and with the paper's operator
+    for options in ({}, {"correction": None, "geodesic": "exact"}):
+        op = LocalizedLBO(loaded, **options)
+        assert torch.isfinite(op.values).all(), options
+        assert torch.isfinite(mean_curvature(loaded, operator=op)).all(), options
     if expect == "closed":
         tm = trimesh.Trimesh(v, f, process=False)
         assert tm.is_watertight, loaded.report
