@@ -28,6 +28,7 @@ from ..geometry import vertex_components
 from .backends import BACKENDS, BallBackend, register_backend
 from .balls import TruncatedBalls
 from .colouring import colour_sources
+from .dgpc import geodesic_distance_matrix
 from .dgpc_backend import DGPCBalls
 from .parallel import all_balls, default_workers
 
@@ -38,6 +39,7 @@ __all__ = [
     "TruncatedBalls",
     "colour_sources",
     "default_workers",
+    "geodesic_distance_matrix",
     "register_backend",
     "truncated_distances",
 ]
