@@ -152,3 +152,13 @@ def test_half_precision_features(dtype):
     assert out.dtype == dtype
     ref = op(f.to(dtype).float())
     assert torch.allclose(out.float(), ref, rtol=1e-2, atol=1e-2 * ref.abs().max())
+
+
+def test_a_corrected_build_logs_one_line_and_no_line_per_block(caplog):
+    import logging
+
+    m = trimesh.creation.icosphere(subdivisions=4)  # 2,562 rows, many correction blocks
+    with caplog.at_level(logging.INFO, logger="torch_lbo"):
+        LocalizedLBO(m, correction="quartic", geodesic="euclidean", progress=False)
+    lines = [r for r in caplog.records if "moment correction" in r.getMessage()]
+    assert len(lines) == 1, [r.getMessage() for r in lines]
