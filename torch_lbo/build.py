@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from .assembly import assemble, corrected_assemble, symmetric_assemble
-from .correction import CORRECTIONS
+from .correction import CORRECTIONS, log_levels
 from .fit_build import fit_rows
 from .geodesics import BACKENDS, TruncatedBalls, truncated_distances
 from .geometry import boundary_vertices, one_ring_areas, vertex_components, vertex_normals
@@ -120,7 +120,6 @@ def resolve_operator(correction: str | None, kernel_options: dict[str, Any]) -> 
 def _warn_fallbacks(level: np.ndarray, asked: int, name: str) -> None:
     """One warning (and one log line) when many rows fell back from what was asked."""
     lower = int((level != asked).sum())
-    log.info("%s: %d of %d rows below the asked level", name, lower, len(level))
     if len(level) and lower > _FALLBACK_WARN * len(level):
         values, counts = np.unique(level, return_counts=True)
         detail = ", ".join(f"{c} at level {v}" for v, c in zip(values.tolist(), counts.tolist(), strict=True))
@@ -267,6 +266,7 @@ def build_operator(
     else:
         if variant == "corrected":
             vals, level = corrected_assemble(balls, params, mass, v, vertex_normals(v, f), correction)
+            log_levels(level, correction)
             _warn_fallbacks(level, 0, f"moment correction ({correction})")
         else:
             # in place: the distances become the values, no second 8 bytes per entry

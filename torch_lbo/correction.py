@@ -20,9 +20,13 @@ weights. Corrected weights can be negative: the operator is no longer a positive
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
-__all__ = ["CORRECTIONS", "correct_weights", "monomial_exponents", "tangent_frames"]
+__all__ = ["CORRECTIONS", "correct_weights", "log_levels", "monomial_exponents", "tangent_frames"]
+
+log = logging.getLogger(__name__)
 
 CORRECTIONS = ("quadratic", "quartic")
 
@@ -209,3 +213,15 @@ def correct_weights(
         level[rows] = lvl
         w_new[idx[mask]] = best[mask]
     return w_new, level
+
+
+def log_levels(level: np.ndarray, kind: str) -> None:
+    """One log line for a whole build: how many rows fell back (``correct_weights`` runs per block)."""
+    if len(level):
+        log.info(
+            "moment correction (%s): %d rows fell back to quadratic, %d left uncorrected, of %d",
+            kind,
+            int((level == 1).sum()),
+            int((level == 2).sum()),
+            len(level),
+        )
