@@ -459,9 +459,9 @@ def plot(results: dict, path: str) -> None:
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="tiny meshes and data, few epochs (under a minute)")
-    ap.add_argument("--per-class", type=int, default=18, help="shapes per family (2/3 train, 1/3 test)")
+    ap.add_argument("--per-class", type=int, default=24, help="shapes per family (2/3 train, 1/3 test)")
     ap.add_argument("--size", type=int, default=3, help="icosphere level of the meshes (3: 642 vertices)")
-    ap.add_argument("--epochs", type=int, default=40)
+    ap.add_argument("--epochs", type=int, default=60)
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--width", type=int, default=32)
     ap.add_argument("--blocks", type=int, default=3)
