@@ -425,6 +425,25 @@ def train_one(data: dict, name: str, task: str, seed: int, args) -> dict:
     return res
 
 
+def feature_errors(data: dict, op_names) -> dict:
+    """Mass-weighted RMS error of each operator's H feature against the exact H (held-out shapes)."""
+    out = {}
+    for name in op_names:
+        if name == "none":
+            continue
+        out[name] = {}
+        for m in MESHINGS:
+            err, mass = 0.0, 0.0
+            for it in data["items"][m]:
+                if not it["train"]:
+                    feats, op = it["ops"][name]
+                    w = op.mass.double()
+                    err += float((w * (feats[:, 0] - it["target"]) ** 2).sum())
+                    mass += float(w.sum())
+            out[name][m] = float(np.sqrt(err / mass))
+    return out
+
+
 def summarise(runs: list) -> dict:
     keys = ["train", *MESHINGS, "epoch_s"]
     return {k: {"mean": float(np.mean([r[k] for r in runs])), "std": float(np.std([r[k] for r in runs]))} for k in keys}
@@ -493,7 +512,11 @@ def main(argv: list[str] | None = None) -> dict:
         "n_test": data["n_test"],
         "build_s_per_mesh": {n: float(np.mean(data["build"][n])) for n in op_names},
         "tasks": {},
+        "feature_rms": feature_errors(data, op_names),
     }
+    for name in results["feature_rms"]:
+        row = "  ".join(f"{m} {e:.3f}" for m, e in results["feature_rms"][name].items())
+        print(f"H feature RMS error, {name:8s} {row}")
     for task in ("cls", "reg"):
         results["tasks"][task] = {}
         for name in op_names:

@@ -29,11 +29,7 @@ def test_remeshing_quick(tmp_path):
             assert set(s) == {"train", *bench.MESHINGS, "epoch_s"}
             for key, stat in s.items():
                 ok = math.isfinite(stat["mean"]) and math.isfinite(stat["std"]) and stat["std"] >= 0
-                assert ok, (
-                    task,
-                    name,
-                    key,
-                )
+                assert ok, f"{task} {name} {key}"
             if task == "cls":
                 assert s["train"]["mean"] > chance, name  # fitted the training meshing
                 assert all(0 <= s[m]["mean"] <= 1 for m in bench.MESHINGS)
