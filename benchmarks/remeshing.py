@@ -2,8 +2,8 @@
 
     python benchmarks/remeshing.py [--quick] [--out results.json] [--plot docs/learning-remeshing.png]
 
-Generated shapes of four families (sphere, ellipsoid, bumpy sphere, torus; random size, axes,
-bumps and rotation), each meshed four ways from its parametrisation:
+Generated shapes of five families (sphere, ellipsoid, sphere with bumps of frequency 3 or 5, torus;
+random size, axes, bump amplitude and directions, rotation), each meshed four ways from its parametrisation:
 
 - ``regular``: icosphere directions (tori: a uv grid with near-square cells);
 - ``jittered``: the regular mesh with every vertex moved tangentially by up to ~0.35 of an edge;
@@ -55,7 +55,7 @@ from torch_lbo.storage import SparseOperator
 
 MESHINGS = ("regular", "jittered", "random", "anisotropic")
 OPERATORS = ("none", "cotan", "robust", "eq14", "default")
-CLASSES = ("sphere", "ellipsoid", "bumpy", "torus")
+CLASSES = ("sphere", "ellipsoid", "bumps3", "bumps5", "torus")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -68,9 +68,13 @@ def random_shape(kind: int, rng: np.random.Generator) -> dict:
         return {"kind": "radial", "axes": np.ones(3), "bumps": None}
     if kind == 1:
         return {"kind": "radial", "axes": rng.uniform([1.25, 0.6, 0.6], [1.7, 0.95, 0.95]), "bumps": None}
-    if kind == 2:
+    if kind in (2, 3):  # the same bump amplitudes, two spatial frequencies: told apart by curvature
         dirs = Rotation.random(3, random_state=rng).apply([1.0, 0.0, 0.0])
-        return {"kind": "radial", "axes": np.ones(3), "bumps": (rng.uniform(0.08, 0.14), dirs, 3.0)}
+        return {
+            "kind": "radial",
+            "axes": np.ones(3),
+            "bumps": (rng.uniform(0.06, 0.12), dirs, 3.0 if kind == 2 else 5.0),
+        }
     return {"kind": "torus", "R": 1.0, "r": rng.uniform(0.3, 0.5)}
 
 
@@ -478,7 +482,7 @@ def plot(results: dict, path: str) -> None:
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="tiny meshes and data, few epochs (under a minute)")
-    ap.add_argument("--per-class", type=int, default=24, help="shapes per family (2/3 train, 1/3 test)")
+    ap.add_argument("--per-class", type=int, default=20, help="shapes per family (2/3 train, 1/3 test)")
     ap.add_argument("--size", type=int, default=3, help="icosphere level of the meshes (3: 642 vertices)")
     ap.add_argument("--epochs", type=int, default=60)
     ap.add_argument("--seeds", type=int, default=3)
@@ -491,7 +495,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--plot", help="write the figure (PNG) here")
     args = ap.parse_args(argv)
     if args.quick:
-        args.per_class, args.size, args.epochs, args.seeds, args.width, args.blocks, args.batch = 6, 2, 60, 2, 16, 2, 4
+        args.per_class, args.size, args.epochs, args.seeds, args.width, args.blocks, args.batch = 5, 2, 40, 2, 16, 2, 4
     torch.set_num_threads(1)
     # the local fit reports its per-row order fallbacks (poles of the lat-long grid): expected here
     warnings.filterwarnings("ignore", message="local fit")
