@@ -25,6 +25,8 @@ with the mesh scaled to area 4 pi) and the operator of the explicit diffusions i
 - ``eq14``: ``torch_lbo.diffusion_operator`` (eq. (14), symmetric; features and diffusion);
 - ``default``: features from the library's default operator (GMLS local fit), diffusion from
   ``torch_lbo.diffusion_operator`` (the local fit may not drive diffusions);
+- ``default-cotan`` (ablation, ``--operators default-cotan``): the default operator's features
+  with the cotan diffusion;
 - ``none``: no operator: the same network with L = 0 (per-vertex MLPs and area pooling) on the
   operator-free feature only.
 
@@ -55,6 +57,8 @@ from torch_lbo.storage import SparseOperator
 
 MESHINGS = ("regular", "jittered", "random", "anisotropic")
 OPERATORS = ("none", "cotan", "robust", "eq14", "default")
+#: ablation, not run by default: the default operator's features with the cotan diffusion
+EXTRA = ("default-cotan",)
 CLASSES = ("sphere", "ellipsoid", "bumps3", "bumps5", "torus")
 
 
@@ -309,9 +313,14 @@ def build_operators(v: np.ndarray, f: np.ndarray, op_names) -> tuple[dict, dict]
             (feat_op, t1), (diff_op, t2) = timed("robust", lambda: RobustLaplacian(v, f)), (None, 0.0)
         elif name == "eq14":
             (feat_op, t1), (diff_op, t2) = timed("eq14", diffusion), (None, 0.0)
-        else:
+        elif name in ("default", "default-cotan"):
             (feat_op, t1) = timed("default", lambda: torch_lbo.LocalizedLBO(v, f, progress=False, workers=1))
-            (diff_op, t2) = timed("eq14", diffusion)
+            if name == "default":
+                (diff_op, t2) = timed("eq14", diffusion)
+            else:
+                (diff_op, t2) = timed("cotan", lambda: CotanLaplacian(v, f))
+        else:
+            raise ValueError(f"unknown operator {name!r}; choose from {', '.join(OPERATORS + EXTRA)}")
         diff_op = feat_op if diff_op is None else diff_op
         H = torch_lbo.mean_curvature(v, f, operator=feat_op).numpy()
         feats = np.stack([H, dist], 1)
@@ -459,7 +468,7 @@ def plot(results: dict, path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.9))
     ops = results["operators"]
     for ax, task, label in zip(axes, ("cls", "reg"), ("test accuracy", "test RMS error of H"), strict=True):
         w = 0.8 / len(ops)
@@ -473,8 +482,9 @@ def plot(results: dict, path: str) -> None:
         ax.set_title(f"{'classification' if task == 'cls' else 'mean-curvature regression'}, trained on regular")
         if task == "reg":
             ax.set_yscale("log")
-    axes[0].legend(fontsize=7, ncol=2)
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper center", ncol=len(ops), fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.92))
     fig.savefig(path, dpi=80)
     plt.close(fig)
 
