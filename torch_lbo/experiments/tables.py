@@ -37,6 +37,12 @@ METHODS: dict[str, Method] = {
         "eq. (14), exact geodesics, the table's preset, scale=1.0, eta=1e-4",
         lambda v, f, rows, preset: LocalizedLBO(v, f, preset=preset, scale=1.0, rows=rows, progress=False),
     ),
+    "default": Method(
+        "the library's default operator: local fit (GMLS) order 4, 28 surface neighbours, per-row "
+        "order choice (LocalizedLBO(V, F), docs/local-fit.md); no preset, the table meshes are open "
+        "graphs and the points interior",
+        lambda v, f, rows, preset: LocalizedLBO(v, f, rows=rows, progress=False),
+    ),
     "ours-dgpc": Method(
         "eq. (14) as 'ours' with compiled DGPC geodesics (geodesic='dgpc', docs/geodesics-dgpc.md)",
         lambda v, f, rows, preset: LocalizedLBO(
