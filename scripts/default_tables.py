@@ -17,9 +17,24 @@ import time
 import warnings
 from pathlib import Path
 
-from torch_lbo.experiments import paper_table_errors
+import numpy as np
+import scipy.sparse as sp
+
+from torch_lbo.experiments import (
+    SURFACES,
+    evaluation_rows,
+    graph_vertices,
+    max_curvature_error,
+    paper_mesh,
+    paper_table_errors,
+)
+from torch_lbo.local_fit import fit_operator
 
 METHODS = ("default", "ours", "cotan")
+#: "ours" at Table 2's mesh-1 points only (a subset of all points: a lower bound of "ours").
+OURS_MESH1 = "ours@mesh1"
+#: Diagnostic, not a table method: the default's order-4 fit on every row (no per-row order choice).
+FIXED = "order4-fixed"
 TABLE_SURFACES = {1: ("F1", "F2", "F3", "F4", "F5", "F6"), 2: ("F1", "F2", "F4")}
 
 
@@ -27,6 +42,16 @@ def _load(path: Path | None) -> dict:
     if path is None or not path.exists():
         return {}
     return json.loads(path.read_text())
+
+
+def fixed_order_error(table: int, level: int, surface: str) -> float:
+    """The table's metric for :func:`fit_operator` at order 4 with ``adaptive=False``."""
+    uv, faces = paper_mesh(table, level)
+    rows = evaluation_rows(table, uv)
+    vertices = graph_vertices(SURFACES[surface], uv)
+    indptr, indices, values, _ = fit_operator(vertices, faces, rows, order=4, adaptive=False)
+    lap = sp.csr_matrix((values, indices, indptr), shape=(len(rows), len(vertices)))
+    return max_curvature_error(np.asarray(lap @ vertices) / 2.0, SURFACES[surface], uv[rows])
 
 
 def run_cells(table: int, levels, surfaces, methods, cache: Path | None, verbose: bool = True) -> dict:
@@ -41,9 +66,17 @@ def run_cells(table: int, levels, surfaces, methods, cache: Path | None, verbose
                 if name in cells:
                     continue
                 t0 = time.perf_counter()
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")  # the per-row order fallback warns; counted elsewhere
-                    err = paper_table_errors(table, [k], [m], [s], progress=False)[(s, m)][k]
+                if m == FIXED:
+                    err = fixed_order_error(table, k, s)
+                elif m == OURS_MESH1:
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore")
+                        err = paper_table_errors(table, [k], ["ours"], [s], progress=False, points="mesh1")
+                        err = err[(s, "ours")][k]
+                else:
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore")  # the per-row order fallback warns
+                        err = paper_table_errors(table, [k], [m], [s], progress=False)[(s, m)][k]
                 cells[name] = [err, time.perf_counter() - t0]
                 if verbose:
                     print(f"table {table} level {k} {s} {m}: {err:.6g} ({cells[name][1]:.1f} s)", flush=True)
@@ -57,13 +90,16 @@ def format_cells(table: int, cells: dict, levels, surfaces) -> str:
     lines = [
         f"Table {table}: max | |Lx|/2 - |H| |; pass = default < min(ours, cotan)",
         "",
-        "| surface | level | default | ours (eq. 14) | cotan | default / min | pass |",
-        "|---|---|---|---|---|---|---|",
+        "| surface | level | default | ours (eq. 14) | cotan | default / min | pass | order 4 fixed (diagnostic) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     passed = total = 0
     for s in surfaces:
         for k in levels:
             got = [cells.get(f"{s}/{m}/{k}") for m in METHODS]
+            star = ""
+            if got[1] is None and f"{s}/{OURS_MESH1}/{k}" in cells:
+                got[1], star = cells[f"{s}/{OURS_MESH1}/{k}"], "*"
             if any(g is None for g in got):
                 lines.append(
                     f"| {s} | {k} | "
@@ -76,8 +112,14 @@ def format_cells(table: int, cells: dict, levels, surfaces) -> str:
             ok = d < best
             passed += ok
             total += 1
-            lines.append(f"| {s} | {k} | {d:.3g} | {o:.3g} | {c:.3g} | {d / best:.3f} | {'pass' if ok else 'FAIL'} |")
+            fixed = cells.get(f"{s}/{FIXED}/{k}")
+            fx = "-" if fixed is None else f"{fixed[0]:.3g}"
+            lines.append(
+                f"| {s} | {k} | {d:.3g} | {o:.3g}{star} | {c:.3g} | {d / best:.3g} | {'pass' if ok else 'FAIL'} | {fx} |"
+            )
     lines += ["", f"{passed} of {total} cells pass."]
+    if any(OURS_MESH1 in name for name in cells):
+        lines.append("* ours at the mesh-1 points only (fewer points: a lower bound of ours at all points).")
     return "\n".join(lines)
 
 
@@ -87,13 +129,29 @@ def main(argv=None) -> None:
     ap.add_argument("--levels", type=int, nargs="+", default=[1, 2, 3, 4, 5])
     ap.add_argument("--quick", action="store_true", help="levels 1-2 only")
     ap.add_argument("--surfaces", nargs="+", default=None, help="default: all of Table 1, F1 F2 F4 of Table 2")
-    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
+    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=[*METHODS, FIXED])
+    ap.add_argument("--diagnose", action="store_true", help=f"also {FIXED}: order 4 on every row")
+    ap.add_argument(
+        "--ours-mesh1-from",
+        type=int,
+        default=None,
+        metavar="LEVEL",
+        help="Table 2: from this level on, run 'ours' at the mesh-1 points only (cheap, a lower bound)",
+    )
     ap.add_argument("--cache", type=Path, default=None, help="JSON file of finished cells (read and appended)")
     args = ap.parse_args(argv)
     levels = [1, 2] if args.quick else args.levels
     for table in args.table:
         surfaces = args.surfaces or TABLE_SURFACES[table]
-        cells = run_cells(table, levels, surfaces, args.methods, args.cache)
+        methods = [*args.methods, FIXED] if args.diagnose else list(args.methods)
+        cut = args.ours_mesh1_from if table == 2 and args.ours_mesh1_from else None
+        if cut is None or "ours" not in methods:
+            cells = run_cells(table, levels, surfaces, methods, args.cache)
+        else:
+            low, high = [k for k in levels if k < cut], [k for k in levels if k >= cut]
+            cells = run_cells(table, low, surfaces, methods, args.cache)
+            swapped = [OURS_MESH1 if m == "ours" else m for m in methods]
+            cells = {**cells, **run_cells(table, high, surfaces, swapped, args.cache)}
         print()
         print(format_cells(table, cells, levels, surfaces))
         print()

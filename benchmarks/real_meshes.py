@@ -1,0 +1,299 @@
+"""The default operator on a real mesh and generated hostile meshes: wild values and retriangulation.
+
+1. Wild values: per mesh, the vertices whose |H| = |Lx|/2 exceeds 10x the 99th percentile of
+   cotan's |H| on the same mesh, for cotan, the default operator (local fit, GMLS order 4) and
+   eq. (14) (``correction=None, geodesic="euclidean"``), and the non-finite entries of each.
+2. Retriangulation: the bunny and a smooth ellipsoid, (a) subdivided 1-to-4 with a tangential
+   jitter of the new vertices and (b) decimated to half its faces (``fast_simplification``, if
+   installed). The signed H = (Lx/2) . n (n: the original vertex normal) at the ORIGINAL vertices
+   is compared: median |dH| / median |H| per method (the subdivided mesh keeps the original
+   vertices as its first vertices; the decimated mesh's Lx/2 is interpolated to them
+   barycentrically at the closest point).
+
+    PYTHONPATH=. OMP_NUM_THREADS=1 python benchmarks/real_meshes.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+from scipy.spatial import ConvexHull, cKDTree
+
+from torch_lbo import LocalizedLBO, load_mesh
+from torch_lbo.baselines import CotanLaplacian
+
+BUNNY = Path(__file__).resolve().parents[1] / "tests" / "data" / "bunny_small.ply"
+METHODS = ("cotan", "default", "eq14")
+
+
+def mean_curvature_vectors(method: str, v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(V, 3) Lx / 2 of the method on the mesh."""
+    if method == "cotan":
+        op = CotanLaplacian(v, f)
+    elif method == "default":
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the per-row order fallback warns; counted below
+            op = LocalizedLBO(v, f, progress=False)
+    elif method == "eq14":
+        op = LocalizedLBO(v, f, correction=None, geodesic="euclidean", progress=False)
+    else:
+        raise ValueError(method)
+    return op(torch.from_numpy(v)).numpy() / 2.0
+
+
+def default_levels(v: np.ndarray, f: np.ndarray) -> str:
+    """Rows of the default operator at order 4 / 2 / 0 (fallback)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        lev = LocalizedLBO(v, f, progress=False).correction_level.numpy()
+    return " / ".join(str(int((lev == k).sum())) for k in (4, 2, 0))
+
+
+# ---------------------------------------------------------------- meshes
+
+
+def _clean(v, f):
+    m = trimesh.Trimesh(v, f, process=True)
+    m.remove_unreferenced_vertices()
+    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+
+
+def _subdivided(mesh, edge):
+    v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=edge)
+    return _clean(v, f)
+
+
+def bunny():
+    m = load_mesh(BUNNY)
+    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+
+
+def scan_sphere(sub=4, holes=0.03, noise=0.004, seed=0):
+    """Icosphere with a fraction of its faces removed (holes) and Gaussian noise on the vertices."""
+    rng = np.random.default_rng(seed)
+    m = trimesh.creation.icosphere(subdivisions=sub)
+    f = np.asarray(m.faces)
+    f = f[rng.random(len(f)) >= holes]
+    v = np.asarray(m.vertices) + noise * rng.standard_normal(m.vertices.shape)
+    return _clean(v, f)
+
+
+def folded_sheet(h=0.025, gap=0.06, length=1.0, width=0.75):
+    """A hairpin: two flat sheets ``gap`` apart joined by a half cylinder of diameter ``gap``."""
+    r = gap / 2
+    total = 2 * length + np.pi * r
+    s = np.linspace(0.0, total, round(total / h) + 1)
+    y = np.linspace(0.0, width, round(width / h) + 1)
+    x = np.where(s < length, length - s, 0.0)
+    z = np.full_like(s, -r)
+    arc = (s >= length) & (s <= length + np.pi * r)
+    th = (s[arc] - length) / r
+    x[arc], z[arc] = -r * np.sin(th), -r * np.cos(th)
+    top = s > length + np.pi * r
+    x[top], z[top] = s[top] - length - np.pi * r, r
+    ns, ny = len(s), len(y)
+    v = np.column_stack([np.repeat(x, ny), np.tile(y, ns), np.repeat(z, ny)])
+    i, j = np.meshgrid(np.arange(ns - 1), np.arange(ny - 1), indexing="ij")
+    a = (i * ny + j).ravel()
+    f = np.concatenate([np.stack([a, a + ny, a + ny + 1], 1), np.stack([a, a + ny + 1, a + 1], 1)])
+    return v, f.astype(np.int64)
+
+
+def random_sphere(n=2000, seed=1):
+    """Convex hull of uniform random points on the unit sphere (slivers), faces outward."""
+    rng = np.random.default_rng(seed)
+    v = rng.standard_normal((n, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    f = ConvexHull(v).simplices.astype(np.int64)
+    nrm = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    flip = (nrm * v[f].mean(1)).sum(1) < 0
+    f[flip] = f[flip][:, ::-1]
+    return v, f
+
+
+def ellipsoid(sub=4):
+    m = trimesh.creation.icosphere(subdivisions=sub)
+    return np.asarray(m.vertices) * np.array([1.0, 0.8, 0.6]), np.asarray(m.faces, dtype=np.int64)
+
+
+def hostile_meshes(quick: bool) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    torus = trimesh.creation.torus(1.0, 0.3, major_sections=16, minor_sections=8)
+    out = {
+        "bunny_small.ply (real scan, decimated)": bunny(),
+        "scan-like: icosphere 4, 3% faces removed, noise 0.004": scan_sphere(),
+        "CAD: box, sharp edges (subdivided, edge 0.1)": _subdivided(trimesh.creation.box(extents=[1, 1, 1]), 0.1),
+        "CAD: capped cylinder (edge 0.1)": _subdivided(
+            trimesh.creation.cylinder(radius=0.5, height=1.0, sections=24), 0.1
+        ),
+        "thin plate 2 x 2 x 0.08 (edge 0.05)": _subdivided(
+            trimesh.creation.box(extents=[2, 2, 0.08]), 0.1 if quick else 0.05
+        ),
+        "folded sheet: gap 0.06, edge 0.025": folded_sheet(h=0.05 if quick else 0.025),
+        "coarse torus 16 x 8": (np.asarray(torus.vertices), np.asarray(torus.faces, dtype=np.int64)),
+        "random-point sphere 2000 (slivers)": random_sphere(),
+    }
+    return out
+
+
+# ---------------------------------------------------------------- tables
+
+
+def wild_table(quick: bool) -> str:
+    lines = [
+        "| mesh | V | cotan p99 / max abs H | wild: cotan / default / eq. (14) | "
+        "max abs H: default / eq. (14) | non-finite: default / eq. (14) | default levels 4 / 2 / 0 | seconds |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, (v, f) in hostile_meshes(quick).items():
+        t0 = time.perf_counter()
+        hn = {m: mean_curvature_vectors(m, v, f) for m in METHODS}
+        ab = {m: np.linalg.norm(hn[m], axis=1) for m in METHODS}
+        finite_c = ab["cotan"][np.isfinite(ab["cotan"])]
+        p99 = float(np.percentile(finite_c, 99))
+        wild = {m: int((~np.isfinite(ab[m]) | (ab[m] > 10 * p99)).sum()) for m in METHODS}
+        bad = {m: int((~np.isfinite(hn[m])).any(axis=1).sum()) for m in METHODS}
+        lines.append(
+            f"| {name} | {len(v)} | {p99:.3g} / {finite_c.max():.3g} | "
+            f"{wild['cotan']} / {wild['default']} / {wild['eq14']} | "
+            f"{np.nanmax(ab['default']):.3g} / {np.nanmax(ab['eq14']):.3g} | {bad['default']} / {bad['eq14']} | "
+            f"{default_levels(v, f)} | {time.perf_counter() - t0:.1f} |"
+        )
+        print(lines[-1], flush=True)
+    return "\n".join(lines)
+
+
+def subdivide_jitter(v, f, amount=0.2, seed=0, place="chord"):
+    """1-to-4 subdivision; new (midpoint) vertices moved tangentially by up to ``amount`` x their edge.
+
+    ``place``: where a new vertex starts before the jitter: "chord" (the edge midpoint, as
+    ``trimesh.remesh.subdivide``: the new mesh is the old polyhedron), "hermite" (the midpoint of
+    the cubic Hermite curve along the edge whose tangents are normal to the end vertex normals,
+    ``(a+b)/2 + (t_a - t_b)/8``, an estimate of the smooth surface) or a callable
+    projecting points onto a known surface (applied after the jitter).
+    """
+    rng = np.random.default_rng(seed)
+    n = len(v)
+    nv, nf = trimesh.remesh.subdivide(v, f)
+    nv = np.array(nv, dtype=np.float64)
+    if place == "hermite":
+        normals0 = np.asarray(trimesh.Trimesh(v, f, process=False).vertex_normals)
+        # subdivide appends one midpoint per unique edge: recover the edge of each from positions
+        edges = trimesh.Trimesh(v, f, process=False).edges_unique
+        mids = v[edges].mean(1)
+        _, which = cKDTree(mids).query(nv[n:])
+        a, b = edges[which, 0], edges[which, 1]
+        e, na, nb = v[b] - v[a], normals0[a], normals0[b]
+        # P(1/2) = (a+b)/2 + (t_a - t_b)/8 with t_x = e - (e . n_x) n_x
+        nv[n:] += ((e * nb).sum(1, keepdims=True) * nb - (e * na).sum(1, keepdims=True) * na) / 8
+    m = trimesh.Trimesh(nv, nf, process=False)
+    normals = np.asarray(m.vertex_normals)
+    edge = np.asarray(m.edges_unique_length).mean()
+    d = rng.uniform(-1, 1, (len(nv) - n, 3)) * amount * edge
+    nn = normals[n:]
+    d -= (d * nn).sum(1, keepdims=True) * nn
+    nv[n:] += d
+    if callable(place):
+        nv[n:] = place(nv[n:])
+    return nv, np.asarray(nf, dtype=np.int64)
+
+
+def onto_ellipsoid(p, axes=(1.0, 0.8, 0.6)):
+    """Radial projection onto the ellipsoid (x/a)^2 + (y/b)^2 + (z/c)^2 = 1."""
+    return p / np.sqrt(((p / np.asarray(axes)) ** 2).sum(1))[:, None]
+
+
+def decimate(v, f, reduction=0.5):
+    import fast_simplification
+
+    dv, df = fast_simplification.simplify(v.astype(np.float32), f.astype(np.int32), target_reduction=reduction)
+    return _clean(np.asarray(dv, dtype=np.float64), np.asarray(df, dtype=np.int64))
+
+
+def at_original(v0, vr, fr, hn_r, n_orig):
+    """(n_orig, 3) the retriangulated mesh's Lx/2 at the original vertices."""
+    if len(vr) >= n_orig and np.allclose(vr[:n_orig], v0[:n_orig], atol=0):
+        return hn_r[:n_orig]
+    # closest point among the faces around the 4 nearest retriangulated vertices (no rtree needed)
+    _, near = cKDTree(vr).query(v0, k=4)
+    incident = [[] for _ in range(len(vr))]
+    for t, face in enumerate(fr):
+        for i in face:
+            incident[i].append(t)
+    width = max(len(x) for x in incident)
+    table = np.array([x + [x[0]] * (width - len(x)) for x in incident], dtype=np.int64)
+    cand = table[near].reshape(len(v0), -1)  # (P, 4 * width)
+    pts = np.repeat(v0, cand.shape[1], axis=0)
+    tris = vr[fr[cand.ravel()]]
+    closest = trimesh.triangles.closest_point(tris, pts).reshape(len(v0), -1, 3)
+    best = np.argmin(((closest - v0[:, None]) ** 2).sum(-1), axis=1)
+    tri = cand[np.arange(len(v0)), best]
+    point = closest[np.arange(len(v0)), best]
+    bary = trimesh.triangles.points_to_barycentric(vr[fr[tri]], point)
+    return np.einsum("pk,pkd->pd", bary, hn_r[fr[tri]])
+
+
+def retriangulation_table(quick: bool) -> str:
+    try:
+        import fast_simplification  # noqa: F401
+
+        have_decimator = True
+    except ImportError:
+        have_decimator = False
+    lines = [
+        "| mesh | retriangulation | V before / after | median abs dH / median abs H: cotan | default | eq. (14) |",
+        "|---|---|---|---|---|---|",
+    ]
+    sub = 3 if quick else 4
+    surfaces = {
+        "bunny_small.ply": (bunny(), "hermite"),
+        f"ellipsoid 1 x 0.8 x 0.6 (icosphere {sub})": (ellipsoid(sub), onto_ellipsoid),
+    }
+    for name, ((v, f), smooth) in surfaces.items():
+        normals = np.asarray(trimesh.Trimesh(v, f, process=False).vertex_normals)
+        base = {m: (mean_curvature_vectors(m, v, f) * normals).sum(1) for m in METHODS}
+        smooth_label = "Hermite edge midpoints" if smooth == "hermite" else "new vertices on the ellipsoid"
+        variants = {
+            "1-to-4 (chord midpoints) + tangential jitter 0.2": subdivide_jitter(v, f),
+            f"1-to-4 ({smooth_label}) + tangential jitter 0.2": subdivide_jitter(v, f, place=smooth),
+        }
+        if have_decimator:
+            variants["decimated to 50% (fast_simplification)"] = decimate(v, f)
+        for label, (vr, fr) in variants.items():
+            cells = []
+            for m in METHODS:
+                hn = at_original(v, vr, fr, mean_curvature_vectors(m, vr, fr), len(v))
+                h = (hn * normals).sum(1)
+                cells.append(np.median(np.abs(h - base[m])) / np.median(np.abs(base[m])))
+            lines.append(f"| {name} | {label} | {len(v)} / {len(vr)} | " + " | ".join(f"{c:.3f}" for c in cells) + " |")
+            print(lines[-1], flush=True)
+    if not have_decimator:
+        lines.append("")
+        lines.append("(decimation skipped: `fast_simplification` not installed)")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="smaller thin plate, folded sheet and ellipsoid")
+    ap.add_argument("--skip-wild", action="store_true")
+    ap.add_argument("--skip-retriangulation", action="store_true")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    if not args.skip_wild:
+        print("Wild values: |H| above 10x cotan's 99th percentile of |H| on the same mesh\n")
+        table = wild_table(args.quick)
+        print("\n" + table + "\n")
+    if not args.skip_retriangulation:
+        print("Retriangulation: signed H at the original vertices, original vs retriangulated mesh\n")
+        table = retriangulation_table(args.quick)
+        print("\n" + table + "\n")
+
+
+if __name__ == "__main__":
+    main()
