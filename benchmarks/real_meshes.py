@@ -270,7 +270,7 @@ def retriangulation_table(quick: bool) -> str:
                 hn = at_original(v, vr, fr, mean_curvature_vectors(m, vr, fr), len(v))
                 h = (hn * normals).sum(1)
                 cells.append(np.median(np.abs(h - base[m])) / np.median(np.abs(base[m])))
-            lines.append(f"| {name} | {label} | {len(v)} / {len(vr)} | " + " | ".join(f"{c:.3f}" for c in cells) + " |")
+            lines.append(f"| {name} | {label} | {len(v)} / {len(vr)} | " + " | ".join(f"{c:.3g}" for c in cells) + " |")
             print(lines[-1], flush=True)
     if not have_decimator:
         lines.append("")

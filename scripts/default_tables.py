@@ -104,7 +104,7 @@ def format_cells(table: int, cells: dict, levels, surfaces) -> str:
                 lines.append(
                     f"| {s} | {k} | "
                     + " | ".join("-" if g is None else f"{g[0]:.3g}" for g in got)
-                    + " | - | not run |"
+                    + " | - | not run | - |"
                 )
                 continue
             d, o, c = (g[0] for g in got)
