@@ -13,7 +13,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from .geodesics import default_workers
-from .local_fit import fit_operator
+from .local_fit import SurfaceGraph, fit_operator
 from .progress import progress_bar
 
 __all__ = ["CHUNK_ROWS", "fit_rows"]
@@ -27,10 +27,11 @@ class _Mesh:
 
     vertices: np.ndarray | None = None
     faces: np.ndarray | None = None
+    graph: SurfaceGraph | None = None
 
 
 def _chunk(rows: np.ndarray, order: int):
-    return fit_operator(_Mesh.vertices, _Mesh.faces, rows, order=order, block=CHUNK_ROWS)
+    return fit_operator(_Mesh.vertices, _Mesh.faces, rows, order=order, block=CHUNK_ROWS, graph=_Mesh.graph)
 
 
 def fit_rows(
@@ -44,6 +45,7 @@ def fit_rows(
     parallel = workers > 1 and len(chunks) > 1 and "fork" in mp.get_all_start_methods()
     parts = []
     _Mesh.vertices, _Mesh.faces = vertices, faces
+    _Mesh.graph = SurfaceGraph(vertices, faces)  # the O(V) per-mesh arrays once, not per chunk
     try:
         with progress_bar(len(rows), "local fit", progress) as bar:
             if parallel:
@@ -56,7 +58,7 @@ def fit_rows(
                     parts.append(_chunk(chunk, order))
                     bar.update(len(chunk))
     finally:
-        _Mesh.vertices = _Mesh.faces = None
+        _Mesh.vertices = _Mesh.faces = _Mesh.graph = None
     if not parts:
         return np.zeros(1, np.int64), np.zeros(0, np.int32), np.zeros(0), np.zeros(0, np.int8)
     sizes = np.concatenate([np.diff(p[0]) for p in parts])

@@ -85,7 +85,13 @@ def vertex_components(n_vertices: int, faces: np.ndarray) -> np.ndarray:
 
 def boundary_vertices(faces: np.ndarray) -> np.ndarray:
     """Indices of the vertices on an edge that only one triangle uses, sorted, shape (B,)."""
+    faces = np.asarray(faces, dtype=np.int64)
+    if faces.size == 0:
+        return np.zeros(0, dtype=np.int64)
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     e.sort(axis=1)
-    uniq, counts = np.unique(e, axis=0, return_counts=True)
-    return np.unique(uniq[counts == 1])
+    # one int64 key per undirected edge: a 1-D sort, an order of magnitude faster than unique(axis=0)
+    n = int(faces.max()) + 1
+    uniq, counts = np.unique(e[:, 0] * n + e[:, 1], return_counts=True)
+    once = uniq[counts == 1]
+    return np.unique(np.concatenate([once // n, once % n]))

@@ -63,10 +63,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .geometry import boundary_vertices, vertex_normals
-from .neighbours import _check_mesh, _check_rows, surface_neighbours
+from .neighbours import SurfaceGraph, _check_mesh, _check_rows, surface_neighbours
 
-__all__ = ["default_neighbours", "fit_operator", "monomial_exponents", "surface_neighbours"]
+__all__ = ["SurfaceGraph", "default_neighbours", "fit_operator", "monomial_exponents", "surface_neighbours"]
 
 #: default stencil size per order (entries per row): about twice the number of monomials.
 _DEFAULT_K = {2: 14, 3: 20, 4: 28, 5: 40, 6: 48}
@@ -159,6 +158,7 @@ def fit_operator(
     consistency: float = 0.5,
     max_curvature: float = 8.0,
     block: int = 4096,
+    graph: SurfaceGraph | None = None,
 ):
     """Assemble the GMLS Laplace-Beltrami operator (rows of Delta = div grad) of a triangle mesh.
 
@@ -189,6 +189,8 @@ def fit_operator(
         Thresholds of the order choice (module docstring).
     block : int
         Rows per batch of small solves (peak memory about ``block * k * N * 60`` bytes).
+    graph : SurfaceGraph, optional
+        The mesh's normals, edge graph and boundary, precomputed once for many calls on row subsets.
 
     Returns
     -------
@@ -219,22 +221,22 @@ def fit_operator(
         raise ValueError(f"support must be > 1, got {support!r}")
     if block < 1:
         raise ValueError(f"block must be >= 1, got {block!r}")
-    nrm = vertex_normals(v, f)
+    if graph is None:
+        graph = SurfaceGraph(v, f)
+    nrm = graph.normals
     kb = int(np.ceil(boundary_factor * k))
-    on_bnd = np.zeros(v.shape[0], dtype=bool)
-    on_bnd[boundary_vertices(f)] = True
-    rb_mask = on_bnd[r]
+    rb_mask = graph.on_boundary[r]
     kb = max(kb, int(np.ceil(1.5 * nmon)))
     if kb != k and rb_mask.any():
         # one-sided stencils: boundary rows get boundary_factor times more neighbours
-        inner = surface_neighbours(v, f, r[~rb_mask], k, normals=nrm, min_normal_dot=min_normal_dot)
-        outer = surface_neighbours(v, f, r[rb_mask], kb, normals=nrm, min_normal_dot=min_normal_dot)
+        inner = surface_neighbours(v, f, r[~rb_mask], k, graph=graph, min_normal_dot=min_normal_dot)
+        outer = surface_neighbours(v, f, r[rb_mask], kb, graph=graph, min_normal_dot=min_normal_dot)
         perm = np.empty(r.size, dtype=np.int64)
         perm[np.concatenate([np.flatnonzero(~rb_mask), np.flatnonzero(rb_mask)])] = np.arange(r.size)
         st = sp.vstack([inner, outer], format="csr")[perm]
         st.sort_indices()
     else:
-        st = surface_neighbours(v, f, r, k, normals=nrm, min_normal_dot=min_normal_dot)
+        st = surface_neighbours(v, f, r, k, graph=graph, min_normal_dot=min_normal_dot)
     idx = {(int(a), int(b)): i for i, (a, b) in enumerate(expo)}
     cnt = np.diff(st.indptr)
     level = np.full(r.size, order, dtype=np.int8)

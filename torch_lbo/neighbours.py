@@ -11,9 +11,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .geometry import vertex_normals
+from .geometry import boundary_vertices, vertex_normals
 
-__all__ = ["surface_neighbours"]
+__all__ = ["SurfaceGraph", "surface_neighbours"]
 
 
 def _check_mesh(vertices, faces):
@@ -52,6 +52,29 @@ def _adjacency(n: int, faces: np.ndarray) -> sp.csr_matrix:
     return a
 
 
+class SurfaceGraph:
+    """The per-mesh arrays of the stencil search, computed once and shared by every block of rows.
+
+    ``normals`` (V, 3), ``adjacency`` (the edge graph with self loops, CSR), ``packed`` (V, 8)
+    float32 positions (centred) and normals for the candidate gather, ``on_boundary`` (V,) bool.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | None = None):
+        v, f = _check_mesh(vertices, faces)
+        n = v.shape[0]
+        self.n = n
+        self.normals = vertex_normals(v, f) if normals is None else np.asarray(normals, dtype=np.float64)
+        if self.normals.shape != v.shape:
+            raise ValueError(f"normals must have shape {v.shape}, got {self.normals.shape}")
+        self.adjacency = _adjacency(n, f)
+        # positions and normals packed in float32 for one gather per candidate (selection only)
+        self.packed = np.zeros((n, 8), dtype=np.float32)
+        self.packed[:, :3] = v - v.mean(0)
+        self.packed[:, 4:7] = self.normals
+        self.on_boundary = np.zeros(n, dtype=bool)
+        self.on_boundary[boundary_vertices(f)] = True
+
+
 def surface_neighbours(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -63,6 +86,7 @@ def surface_neighbours(
     candidate_factor: float = 1.5,
     max_rings: int = 64,
     block: int = 16384,
+    graph: SurfaceGraph | None = None,
 ) -> sp.csr_matrix:
     """Stencils through the surface: the k nearest vertices among those reached through mesh edges.
 
@@ -91,6 +115,8 @@ def surface_neighbours(
         Upper bound on the ring growth.
     block : int
         Rows processed at a time (memory bound).
+    graph : SurfaceGraph, optional
+        The per-mesh arrays, precomputed (``normals`` is then ignored); built here when None.
 
     Returns
     -------
@@ -108,15 +134,10 @@ def surface_neighbours(
         raise ValueError(f"candidate_factor must be >= 1, got {candidate_factor!r}")
     if block < 1 or max_rings < 1:
         raise ValueError("block and max_rings must be >= 1")
-    nrm = vertex_normals(v, f) if normals is None else np.asarray(normals, dtype=np.float64)
-    if nrm.shape != v.shape:
-        raise ValueError(f"normals must have shape {v.shape}, got {nrm.shape}")
-    adj = _adjacency(n, f)
+    if graph is None:
+        graph = SurfaceGraph(v, f, normals)
+    adj, packed = graph.adjacency, graph.packed
     target = int(np.ceil(candidate_factor * k))
-    # positions and normals packed in float32 for one gather per candidate (selection only)
-    packed = np.zeros((n, 8), dtype=np.float32)
-    packed[:, :3] = v - v.mean(0)
-    packed[:, 4:7] = nrm
     sel_cols = np.full((r.size, k), n, dtype=np.int64)
     for b0 in range(0, r.size, block):
         rb = r[b0 : b0 + block]
