@@ -63,6 +63,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from .fit_kernels import fit_weights
 from .neighbours import SurfaceGraph, _check_mesh, _check_rows, surface_neighbours
 
 __all__ = ["SurfaceGraph", "default_neighbours", "fit_operator", "monomial_exponents", "surface_neighbours"]
@@ -110,37 +111,6 @@ def _frames(x0, pts, wt, normal0):
     e1 = vec[:, :, 2]
     e2 = np.cross(nn, e1)
     return e1, e2, nn
-
-
-def _laplacian_functional(ch, idx, nm):
-    """Row vector a with Delta_S f(0) = a . c_f, from the height coefficients ch (R, nm)."""
-    hu, hv = ch[:, idx[(1, 0)]], ch[:, idx[(0, 1)]]
-    huu, huv, hvv = 2 * ch[:, idx[(2, 0)]], ch[:, idx[(1, 1)]], 2 * ch[:, idx[(0, 2)]]
-    g = 1 + hu * hu + hv * hv
-    g11 = 1 - hu * hu / g
-    g12 = -hu * hv / g
-    g22 = 1 - hv * hv / g
-    mean = (g11 * huu + 2 * g12 * huv + g22 * hvv) / g
-    a = np.zeros((ch.shape[0], nm))
-    a[:, idx[(1, 0)]] = -mean * hu
-    a[:, idx[(0, 1)]] = -mean * hv
-    a[:, idx[(2, 0)]] = 2 * g11
-    a[:, idx[(1, 1)]] = 2 * g12
-    a[:, idx[(0, 2)]] = 2 * g22
-    return a
-
-
-def _solve_order(mat, pwt, dg, z, nm, idx):
-    """Weights (R, k) in scaled units for the leading nm monomials.
-
-    ``mat`` is the Jacobi-scaled normal matrix D^-1 M D^-1 (R, N, N), ``pwt`` = (Phi P D^-1)^T (R, N, k).
-    """
-    ms = mat[:, :nm, :nm]
-    rhs_h = np.matmul(pwt[:, :nm, :], z[:, :, None])[..., 0]
-    ch = np.linalg.solve(ms, rhs_h[..., None])[..., 0] / dg[:, :nm]
-    a = _laplacian_functional(ch, idx, nm)
-    t = np.linalg.solve(ms, (a / dg[:, :nm])[..., None])[..., 0]
-    return np.matmul(t[:, None, :], pwt[:, :nm, :])[:, 0]
 
 
 def fit_operator(
@@ -237,7 +207,6 @@ def fit_operator(
         st.sort_indices()
     else:
         st = surface_neighbours(v, f, r, k, graph=graph, min_normal_dot=min_normal_dot)
-    idx = {(int(a), int(b)): i for i, (a, b) in enumerate(expo)}
     cnt = np.diff(st.indptr)
     level = np.full(r.size, order, dtype=np.int8)
     values = np.zeros(st.nnz)
@@ -265,14 +234,8 @@ def fit_operator(
         vv = np.matmul(pts, e2[:, :, None])[..., 0]
         zz = np.matmul(pts, nn[:, :, None])[..., 0]
         pmat = _monomials(uu, vv, expo)
-        pwt = pmat * wt[:, None, :]
-        mat = np.matmul(pwt, pmat.transpose(0, 2, 1))
-        dg = np.sqrt(np.maximum(np.einsum("rii->ri", mat), 1e-300))
-        mat = mat / dg[:, :, None] / dg[:, None, :]
-        mat += 1e-15 * np.eye(nmon)
-        pws = pwt / dg[:, :, None]
         with np.errstate(all="ignore"):
-            w_hi = _solve_order(mat, pws, dg, zz, nmon, idx)
+            w_hi = fit_weights(pmat, wt, zz, nmon)
             if order > 2:
                 # order 2 on the k2 nearest of the stencil (more local: thin and coarse features)
                 dmask = np.where(mask, dist, np.inf)
@@ -280,12 +243,7 @@ def fit_operator(
                 dk2 = np.where(np.isfinite(dk2), dk2, eps / support)
                 q = np.where(dk2 > 0, support * dk2 / eps, 1.0)  # eps2 / eps
                 wt2 = np.where(mask, (1 - np.minimum(dist / (eps * q)[:, None], 1.0)) ** 2, 0.0)
-                p6 = pmat[:, :6, :]
-                pwt2 = p6 * wt2[:, None, :]
-                mat2 = np.matmul(pwt2, p6.transpose(0, 2, 1))
-                dg2 = np.sqrt(np.maximum(np.einsum("rii->ri", mat2), 1e-300))
-                mat2 = mat2 / dg2[:, :, None] / dg2[:, None, :] + 1e-15 * np.eye(6)
-                w_lo = _solve_order(mat2, pwt2 / dg2[:, :, None], dg2, zz, 6, idx)
+                w_lo = fit_weights(pmat, wt2, zz, 6)
             else:
                 wt2, q, w_lo = wt, np.ones(b1 - b0), w_hi
             # positive fallback: phi_p scaled so that u^2 + v^2 maps to 4
