@@ -1,7 +1,7 @@
 """Stencils through the surface: the k nearest vertices among those reached through mesh edges.
 
 The neighbour stage of the local-fit operator (:mod:`torch_lbo.local_fit`): rings grown over the
-edge graph by sparse products, then the k nearest (3-D distance) of the reached vertices whose
+edge graph (a compiled breadth-first search per row, :mod:`torch_lbo.fit_kernels`), then the k nearest (3-D distance) of the reached vertices whose
 normals do not oppose the row's. Sheets close in space but far through the surface are never
 coupled, and the stencil follows the local point density.
 """
@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from .fit_kernels import stencil_columns
 from .geometry import boundary_vertices, vertex_normals
 
 __all__ = ["SurfaceGraph", "surface_neighbours"]
@@ -55,8 +56,8 @@ def _adjacency(n: int, faces: np.ndarray) -> sp.csr_matrix:
 class SurfaceGraph:
     """The per-mesh arrays of the stencil search, computed once and shared by every block of rows.
 
-    ``normals`` (V, 3), ``adjacency`` (the edge graph with self loops, CSR), ``packed`` (V, 8)
-    float32 positions (centred) and normals for the candidate gather, ``on_boundary`` (V,) bool.
+    ``normals`` (V, 3), ``adjacency`` (the edge graph with self loops, CSR), ``pos32`` and ``nrm32``
+    (V, 3) float32 positions (centred) and normals for the selection, ``on_boundary`` (V,) bool.
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | None = None):
@@ -67,10 +68,10 @@ class SurfaceGraph:
         if self.normals.shape != v.shape:
             raise ValueError(f"normals must have shape {v.shape}, got {self.normals.shape}")
         self.adjacency = _adjacency(n, f)
-        # positions and normals packed in float32 for one gather per candidate (selection only)
-        self.packed = np.zeros((n, 8), dtype=np.float32)
-        self.packed[:, :3] = v - v.mean(0)
-        self.packed[:, 4:7] = self.normals
+        # float32 positions (centred) and normals: the candidates' selection only
+        self.pos32 = np.ascontiguousarray(v - v.mean(0), dtype=np.float32)
+        self.nrm32 = np.ascontiguousarray(self.normals, dtype=np.float32)
+        self.stamp = np.full(n, -1, dtype=np.int64)  # the search's workspace (reset after each row)
         self.on_boundary = np.zeros(n, dtype=bool)
         self.on_boundary[boundary_vertices(f)] = True
 
@@ -90,8 +91,7 @@ def surface_neighbours(
 ) -> sp.csr_matrix:
     """Stencils through the surface: the k nearest vertices among those reached through mesh edges.
 
-    For each row, rings are grown over the edge graph (sparse products with the adjacency, active
-    rows only) until at least ``ceil(candidate_factor * k)`` vertices are reached, the component is
+    For each row, rings are grown over the edge graph (breadth-first, ring by ring) until at least ``ceil(candidate_factor * k)`` vertices are reached, the component is
     exhausted or ``max_rings`` rings were grown; among the reached vertices whose normal satisfies
     ``n_p . n_x > min_normal_dot`` the k nearest in 3-D distance are kept (ties by index). The row's
     own vertex is always kept. A plain 3-D kNN is never used, so sheets that are close in space
@@ -136,67 +136,17 @@ def surface_neighbours(
         raise ValueError("block and max_rings must be >= 1")
     if graph is None:
         graph = SurfaceGraph(v, f, normals)
-    adj, packed = graph.adjacency, graph.packed
     target = int(np.ceil(candidate_factor * k))
-    sel_cols = np.full((r.size, k), n, dtype=np.int64)
-    for b0 in range(0, r.size, block):
-        rb = r[b0 : b0 + block]
-        for pos_rows, reach in _grow_rings(adj, rb, target, max_rings):
-            sel_cols[b0 + pos_rows] = _nearest(reach, rb[pos_rows], packed, k, min_normal_dot, n)
-    sel_cols.sort(axis=1)
+    sel_cols = np.concatenate(
+        [
+            stencil_columns(graph, r[b0 : b0 + block], target, max_rings, k, min_normal_dot)
+            for b0 in range(0, r.size, block)
+        ]
+        or [np.zeros((0, k), dtype=np.int64)]
+    )
     keep = sel_cols < n
     indptr = np.concatenate([[0], np.cumsum(keep.sum(1))]).astype(np.int64)
     indices = sel_cols[keep]
     rows_rep = np.repeat(r, np.diff(indptr))
     data = np.linalg.norm(v[indices] - v[rows_rep], axis=1)
     return sp.csr_matrix((data, indices.astype(np.int32), indptr), shape=(r.size, n))
-
-
-def _nearest(reach, rows, packed, k, min_normal_dot, n):
-    """Columns (R, k) of the k nearest admissible candidates of each row; n marks an empty slot."""
-    cnt = np.diff(reach.indptr)
-    width = max(int(cnt.max()) if cnt.size else 1, 1)
-    rowpos = np.repeat(np.arange(rows.size), cnt)
-    pos = np.arange(reach.nnz) - np.repeat(reach.indptr[:-1], cnt)
-    dense_c = np.full((rows.size, width), n, dtype=np.int64)
-    dense_c[rowpos, pos] = reach.indices
-    pk = np.concatenate([packed, np.zeros((1, 8), dtype=np.float32)])[dense_c]  # (R, width, 8)
-    me = packed[rows]
-    diff = pk[..., :3] - me[:, None, :3]
-    d = np.einsum("rwi,rwi->rw", diff, diff)
-    ok = np.einsum("rwi,ri->rw", pk[..., 4:7], me[:, 4:7]) > min_normal_dot
-    d = np.where(ok & (dense_c < n), d, np.inf)
-    d[dense_c == rows[:, None]] = -1.0  # the row's own vertex, always kept
-    if width > k:
-        part = np.argpartition(d, k - 1, axis=1)[:, :k]
-        d = np.take_along_axis(d, part, axis=1)
-        dense_c = np.take_along_axis(dense_c, part, axis=1)
-    elif width < k:
-        d = np.pad(d, ((0, 0), (0, k - width)), constant_values=np.inf)
-        dense_c = np.pad(dense_c, ((0, 0), (0, k - width)), constant_values=n)
-    return np.where(np.isfinite(d), dense_c, n)
-
-
-def _grow_rings(adj: sp.csr_matrix, rows: np.ndarray, target: int, max_rings: int):
-    """Yield (positions in rows, CSR of reached vertices) for groups of rows, grown ring by ring
-    until each reaches ``target`` vertices, stops growing, or ``max_rings`` rings were grown."""
-    cur = adj[rows]
-    active = np.arange(rows.size)
-    prev = None
-    for ring in range(1, max_rings + 1):
-        cnt = np.diff(cur.indptr)
-        fin = cnt >= target
-        if prev is not None:
-            fin |= cnt == prev
-        if ring == max_rings:
-            fin[:] = True
-        if fin.any():
-            yield active[fin], cur[np.flatnonzero(fin)] if not fin.all() else cur
-        if fin.all():
-            return
-        keep = np.flatnonzero(~fin)
-        active = active[keep]
-        cur = cur[keep]
-        prev = cnt[keep]
-        cur = cur @ adj
-        cur.data[:] = 1.0
