@@ -12,7 +12,8 @@ and extrapolated), and our builds (every row, all cores). For the exact and Eucl
 whose cost is per row, two builds of ``--sample-rows`` and 3x as many random rows (``rows=``)
 give the fixed cost and the cost per row; a configuration whose estimate exceeds
 ``--max-seconds`` is reported as that estimate, marked "(estimated)", instead of being built.
-Heat builds are always run: their cost is per colour, not per row. Ratios are
+Heat builds are always run: their cost is per colour, not per row; so are the default operator's
+(``fit-default``, the local fit, and ``fit-order2``). Ratios are
 against robust-laplacian measured in the same run, and for the heat backend also against one
 potpourri3d solve per vertex.
 """
@@ -35,6 +36,9 @@ CONFIGS = {
     "heat-default": {"geodesic": "heat"},
     "euclidean-regular": {"geodesic": "euclidean", "preset": "regular"},
     "euclidean-default": {"geodesic": "euclidean"},
+    # the default operator (local fit, no kernel option given) and its order-2 variant
+    "fit-default": {},
+    "fit-order2": {"order": 2},
 }
 
 
@@ -99,7 +103,8 @@ def main() -> None:
         rng = np.random.default_rng(0)
         for name in args.configs:
             kw = CONFIGS[name]
-            if kw["geodesic"] != "heat" and 3 * args.sample_rows < n:
+            per_row_cost = kw.get("geodesic", "heat") != "heat"  # fit and heat builds are always run
+            if per_row_cost and 3 * args.sample_rows < n:
                 small, large = (
                     np.sort(rng.choice(n, k, replace=False)) for k in (args.sample_rows, 3 * args.sample_rows)
                 )

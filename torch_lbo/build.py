@@ -338,12 +338,11 @@ def _build_fit(
     indptr, cols, vals, level = fit_rows(v, f, row_idx, order, workers, progress)
     _warn_fallbacks(level, order, f"local fit (order {order})")
     row_of = np.repeat(np.arange(len(row_idx)), np.diff(indptr))
-    radius = np.zeros(len(row_idx))
-    np.maximum.at(radius, row_of, np.linalg.norm(v[cols] - v[row_idx[row_of]], axis=1))
+    # every stencil holds its own vertex: no row is empty, so reduceat is exact (and far faster than .at)
+    radius = np.maximum.reduceat(np.linalg.norm(v[cols] - v[row_idx[row_of]], axis=1), indptr[:-1])
     on_boundary = np.zeros(n, dtype=bool)
     on_boundary[boundary_vertices(f)] = True
-    reaches = np.zeros(len(row_idx), dtype=bool)
-    np.logical_or.at(reaches, row_of, on_boundary[cols])
+    reaches = np.logical_or.reduceat(on_boundary[cols], indptr[:-1])
     seconds = time.perf_counter() - start
     attributes = {
         "scale": None,

@@ -49,6 +49,8 @@ def fit_rows(
     try:
         with progress_bar(len(rows), "local fit", progress) as bar:
             if parallel:
+                # one row here first: the compiled kernels are loaded once, before the fork, not per worker
+                fit_operator(vertices, faces, rows[:1], order=order, graph=_Mesh.graph)
                 with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=mp.get_context("fork")) as pool:
                     for chunk, part in zip(chunks, pool.map(_chunk, chunks, [order] * len(chunks)), strict=True):
                         parts.append(part)

@@ -171,6 +171,9 @@ def check_mesh(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarray]:
         )
 
     key = np.sort(f, axis=1)
+    if v.shape[0] < 2**21:  # one int64 per triangle: a 1-D sort, an order of magnitude faster
+        n = np.int64(v.shape[0])
+        key = (key[:, 0] * n + key[:, 1]) * n + key[:, 2]
     _, first, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
     if (counts > 1).any():
         dup = first[counts > 1]
