@@ -197,3 +197,82 @@ def stencil_columns(graph, rows: np.ndarray, target: int, max_rings: int, k: int
         out,
     )
     return out
+
+
+@njit(cache=True)
+def _frames_design(pts, wt, normal0, expo, uu, vv, zz, pmat):  # pragma: no cover - compiled
+    rows, k, _ = pts.shape
+    nmon = expo.shape[0]
+    deg = 0
+    for i in range(nmon):
+        deg = max(deg, expo[i, 0], expo[i, 1])
+    cov = np.empty((3, 3))
+    up = np.empty((deg + 1, k))
+    vp = np.empty((deg + 1, k))
+    for r in range(rows):
+        # weighted-PCA frame: n the eigenvector of the smallest eigenvalue (oriented like normal0),
+        # e1 that of the largest, e2 = n x e1
+        sw = 0.0
+        c0 = c1 = c2 = 0.0
+        for p in range(k):
+            sw += wt[r, p]
+            c0 += wt[r, p] * pts[r, p, 0]
+            c1 += wt[r, p] * pts[r, p, 1]
+            c2 += wt[r, p] * pts[r, p, 2]
+        c0, c1, c2 = c0 / sw, c1 / sw, c2 / sw
+        cov[:, :] = 0.0
+        for p in range(k):
+            d0, d1, d2 = pts[r, p, 0] - c0, pts[r, p, 1] - c1, pts[r, p, 2] - c2
+            w = wt[r, p]
+            cov[0, 0] += w * d0 * d0
+            cov[0, 1] += w * d0 * d1
+            cov[0, 2] += w * d0 * d2
+            cov[1, 1] += w * d1 * d1
+            cov[1, 2] += w * d1 * d2
+            cov[2, 2] += w * d2 * d2
+        cov[1, 0], cov[2, 0], cov[2, 1] = cov[0, 1], cov[0, 2], cov[1, 2]
+        if not np.isfinite(cov).all():
+            uu[r, :] = np.nan
+            vv[r, :] = np.nan
+            zz[r, :] = np.nan
+            pmat[r, :, :] = np.nan
+            continue
+        _, vec = np.linalg.eigh(cov)
+        n0, n1, n2 = vec[0, 0], vec[1, 0], vec[2, 0]
+        if n0 * normal0[r, 0] + n1 * normal0[r, 1] + n2 * normal0[r, 2] < 0:
+            n0, n1, n2 = -n0, -n1, -n2
+        a0, a1, a2 = vec[0, 2], vec[1, 2], vec[2, 2]
+        b0, b1, b2 = n1 * a2 - n2 * a1, n2 * a0 - n0 * a2, n0 * a1 - n1 * a0
+        for p in range(k):
+            x, y, z = pts[r, p, 0], pts[r, p, 1], pts[r, p, 2]
+            uu[r, p] = x * a0 + y * a1 + z * a2
+            vv[r, p] = x * b0 + y * b1 + z * b2
+            zz[r, p] = x * n0 + y * n1 + z * n2
+            up[0, p] = 1.0
+            vp[0, p] = 1.0
+        for d in range(deg):
+            for p in range(k):
+                up[d + 1, p] = up[d, p] * uu[r, p]
+                vp[d + 1, p] = vp[d, p] * vv[r, p]
+        for i in range(nmon):
+            for p in range(k):
+                pmat[r, i, p] = up[expo[i, 0], p] * vp[expo[i, 1], p]
+
+
+def frames_design(pts: np.ndarray, wt: np.ndarray, normal0: np.ndarray, expo: np.ndarray):
+    """Local coordinates (u, v, z), each (R, k), and the transposed design matrix (R, N, k) of the
+    monomials ``expo`` in (u, v), from the weighted-PCA frames (module docstring of local_fit, step 3)."""
+    rows, k = wt.shape
+    uu, vv, zz = (np.empty((rows, k)) for _ in range(3))
+    pmat = np.empty((rows, expo.shape[0], k))
+    _frames_design(
+        np.ascontiguousarray(pts, dtype=np.float64),
+        np.ascontiguousarray(wt, dtype=np.float64),
+        np.ascontiguousarray(normal0, dtype=np.float64),
+        np.ascontiguousarray(expo, dtype=np.int64),
+        uu,
+        vv,
+        zz,
+        pmat,
+    )
+    return uu, vv, zz, pmat

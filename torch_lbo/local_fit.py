@@ -63,7 +63,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .fit_kernels import fit_weights
+from .fit_kernels import fit_weights, frames_design
 from .neighbours import SurfaceGraph, _check_mesh, _check_rows, surface_neighbours
 
 __all__ = ["SurfaceGraph", "default_neighbours", "fit_operator", "monomial_exponents", "surface_neighbours"]
@@ -82,35 +82,6 @@ def default_neighbours(order: int) -> int:
     if order not in _DEFAULT_K:
         raise ValueError(f"order must be an integer in 2..6, got {order!r}")
     return _DEFAULT_K[order]
-
-
-def _monomials(uu, vv, expo):
-    """Transposed design matrix (R, N, k): row i is u^a v^b for (a, b) = expo[i] (powers by products)."""
-    m = int(expo.max())
-    up = [np.ones_like(uu)]
-    vp = [np.ones_like(vv)]
-    for _ in range(m):
-        up.append(up[-1] * uu)
-        vp.append(vp[-1] * vv)
-    out = np.empty((uu.shape[0], expo.shape[0], uu.shape[1]))
-    for i, (ea, eb) in enumerate(expo):
-        np.multiply(up[ea], vp[eb], out=out[:, i, :])
-    return out
-
-
-def _frames(x0, pts, wt, normal0):
-    """Weighted-PCA frames: (e1, e2, n) each (R, 3), n oriented like ``normal0``."""
-    sw = wt.sum(1, keepdims=True)
-    c = (wt[..., None] * pts).sum(1) / sw
-    d = pts - c[:, None, :]
-    cov = np.matmul((wt[..., None] * d).transpose(0, 2, 1), d)
-    _, vec = np.linalg.eigh(cov)
-    nn = vec[:, :, 0]
-    sgn = np.where(np.einsum("ri,ri->r", nn, normal0) < 0, -1.0, 1.0)
-    nn = nn * sgn[:, None]
-    e1 = vec[:, :, 2]
-    e2 = np.cross(nn, e1)
-    return e1, e2, nn
 
 
 def fit_operator(
@@ -229,11 +200,7 @@ def fit_operator(
         x0 = v[rb]
         pts = (v[cols] - x0[:, None, :]) / eps[:, None, None]
         wt = np.where(mask, (1 - np.minimum(dist / eps[:, None], 1.0)) ** 2, 0.0)
-        e1, e2, nn = _frames(x0, pts, wt, nrm[rb])
-        uu = np.matmul(pts, e1[:, :, None])[..., 0]
-        vv = np.matmul(pts, e2[:, :, None])[..., 0]
-        zz = np.matmul(pts, nn[:, :, None])[..., 0]
-        pmat = _monomials(uu, vv, expo)
+        uu, vv, zz, pmat = frames_design(pts, wt, nrm[rb], expo)
         with np.errstate(all="ignore"):
             w_hi = fit_weights(pmat, wt, zz, nmon)
             if order > 2:
