@@ -24,14 +24,21 @@ def _fit_rows(pmat, wt, z, nm, out):  # pragma: no cover - compiled
     dg = np.empty(nm)
     y = np.empty(nm)
     a = np.empty(nm)
+    pw = np.empty((nm, k))
+    acc = np.empty(k)
     for r in range(rows):
-        # normal matrix M = P^T Phi P of the leading nm monomials, Jacobi-scaled, small ridge
+        # normal matrix M = P^T Phi P of the leading nm monomials, Jacobi-scaled, small ridge; every
+        # sum runs over p in order, with the independent entries innermost (no latency-bound chains)
+        for i in range(nm):
+            for p in range(k):
+                pw[i, p] = pmat[r, i, p] * wt[r, p]
         for i in range(nm):
             for j in range(i + 1):
-                s = 0.0
-                for p in range(k):
-                    s += pmat[r, i, p] * wt[r, p] * pmat[r, j, p]
-                m[i, j] = s
+                m[i, j] = 0.0
+            for p in range(k):
+                c = pw[i, p]
+                for j in range(i + 1):
+                    m[i, j] += c * pmat[r, j, p]
         for i in range(nm):
             dg[i] = np.sqrt(max(m[i, i], 1e-300))
         for i in range(nm):
@@ -60,10 +67,13 @@ def _fit_rows(pmat, wt, z, nm, out):  # pragma: no cover - compiled
             continue
         # height coefficients: (D^-1 M D^-1) y = D^-1 P^T Phi z, c_h = D^-1 y
         for i in range(nm):
-            s = 0.0
-            for p in range(k):
-                s += pmat[r, i, p] * wt[r, p] * z[r, p]
-            y[i] = s / dg[i]
+            y[i] = 0.0
+        for p in range(k):
+            zp = z[r, p]
+            for i in range(nm):
+                y[i] += pw[i, p] * zp
+        for i in range(nm):
+            y[i] = y[i] / dg[i]
         _chol_solve(m, y, nm)
         hu, hv = y[1] / dg[1], y[2] / dg[2]
         huu, huv, hvv = 2 * y[3] / dg[3], y[4] / dg[4], 2 * y[5] / dg[5]
@@ -86,11 +96,13 @@ def _fit_rows(pmat, wt, z, nm, out):  # pragma: no cover - compiled
         # weights w = Phi P D^-1 t
         for i in range(nm):
             a[i] = a[i] / dg[i]
+        acc[:] = 0.0
+        for i in range(nm):
+            c = a[i]
+            for p in range(k):
+                acc[p] += c * pmat[r, i, p]
         for p in range(k):
-            s = 0.0
-            for i in range(nm):
-                s += a[i] * pmat[r, i, p]
-            out[r, p] = s * wt[r, p]
+            out[r, p] = acc[p] * wt[r, p]
 
 
 @njit(cache=True)
