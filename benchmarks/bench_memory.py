@@ -43,13 +43,13 @@ geodesic, preset, dtype = sys.argv[2], sys.argv[3], getattr(torch, sys.argv[4])
 extra, workers = json.loads(sys.argv[5]), int(sys.argv[6])
 v, f = make_mesh(kind, int(size))
 small = trimesh.creation.icosphere(subdivisions=1)
-LocalizedLBO(small.vertices, small.faces, geodesic=geodesic, progress=False)  # imports, lazy module state
+kernel = {} if geodesic == "-" else {"geodesic": geodesic, "preset": preset}  # "-": the default operator
+LocalizedLBO(small.vertices, small.faces, progress=False, **kernel, **extra)  # imports, lazy state, kernels
 with open("/proc/self/clear_refs", "w") as fh:
     fh.write("5")  # reset VmHWM to the current RSS
 before = rss("VmRSS")
 # the guard is what the figures calibrate: do not let it refuse the measurement
-op = LocalizedLBO(v, f, geodesic=geodesic, preset=preset, dtype=dtype, workers=workers, progress=False,
-                  max_memory=float("inf"), **extra)
+op = LocalizedLBO(v, f, dtype=dtype, workers=workers, progress=False, max_memory=float("inf"), **kernel, **extra)
 peak = rss("VmHWM") - before
 def nbytes(b):
     if b.layout == torch.sparse_coo:  # numel() of a sparse tensor is its dense size
@@ -64,6 +64,8 @@ print(json.dumps({"vertices": len(v), "nnz": op.nnz, "peak": peak, "at_rest": at
 
 
 VARIANTS = {"plain": {}, "symmetric": {"symmetric": True}, "quartic": {"correction": "quartic"}}
+#: the default operator (local fit): no kernel option, so --geodesic / --preset do not apply
+FIT_VARIANTS = {"fit": {}, "fit-order2": {"order": 2}}
 
 
 def main() -> None:
@@ -74,7 +76,7 @@ def main() -> None:
     ap.add_argument("--geodesic", nargs="+", default=["euclidean"])
     ap.add_argument("--preset", nargs="+", default=["unstructured"])
     ap.add_argument("--dtype", nargs="+", default=["float64", "float32"])
-    ap.add_argument("--variant", nargs="+", default=["plain"], choices=list(VARIANTS))
+    ap.add_argument("--variant", nargs="+", default=["plain"], choices=list(VARIANTS) + list(FIT_VARIANTS))
     args = ap.parse_args()
     print(
         "| vertices | variant | geodesic | preset | dtype | nonzeros | at rest B/entry | peak B/entry "
@@ -83,30 +85,30 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     here = str(Path(__file__).resolve().parent)
     for size in args.sizes:
-        for geodesic in args.geodesic:
-            for preset in args.preset:
-                for dtype, variant in [(d, x) for x in args.variant for d in args.dtype]:
-                    cmd = [
-                        sys.executable,
-                        "-c",
-                        CHILD,
-                        f"{args.mesh}:{size}",
-                        geodesic,
-                        preset,
-                        dtype,
-                        json.dumps(VARIANTS[variant]),
-                        str(args.workers),
-                        here,
-                    ]
-                    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
-                    r = json.loads(out.strip().splitlines()[-1])
-                    nnz = r["nnz"]
-                    print(
-                        f"| {r['vertices']:,} | {variant} | {geodesic} | {preset} | {dtype} | {nnz:,} | "
-                        f"{r['at_rest'] / nnz:.1f} | {r['peak'] / nnz:.1f} | {r['peak'] / r['at_rest']:.2f} | "
-                        f"{r['peak'] / 2**30:.2f} | {r['worker_peak'] / 2**30:.2f} | {r['seconds']:.1f} |",
-                        flush=True,
-                    )
+        runs = [(g, p, x) for g in args.geodesic for p in args.preset for x in args.variant if x in VARIANTS]
+        runs += [("-", "-", x) for x in args.variant if x in FIT_VARIANTS]
+        for geodesic, preset, dtype, variant in [(g, p, d, x) for g, p, x in runs for d in args.dtype]:
+            cmd = [
+                sys.executable,
+                "-c",
+                CHILD,
+                f"{args.mesh}:{size}",
+                geodesic,
+                preset,
+                dtype,
+                json.dumps({**VARIANTS, **FIT_VARIANTS}[variant]),
+                str(args.workers),
+                here,
+            ]
+            out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+            r = json.loads(out.strip().splitlines()[-1])
+            nnz = r["nnz"]
+            print(
+                f"| {r['vertices']:,} | {variant} | {geodesic} | {preset} | {dtype} | {nnz:,} | "
+                f"{r['at_rest'] / nnz:.1f} | {r['peak'] / nnz:.1f} | {r['peak'] / r['at_rest']:.2f} | "
+                f"{r['peak'] / 2**30:.2f} | {r['worker_peak'] / 2**30:.2f} | {r['seconds']:.1f} |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":
