@@ -136,7 +136,9 @@ def fit_weights(pmat: np.ndarray, wt: np.ndarray, z: np.ndarray, nm: int) -> np.
 
 
 @njit(cache=True)
-def _stencils(indptr, indices, rows, target, max_rings, pos, nrm, k, min_normal_dot, stamp, out):  # pragma: no cover
+def _stencils(
+    indptr, indices, rows, target, max_rings, pos, nrm, k, min_normal_dot, stamp, v, out, dout
+):  # pragma: no cover
     n = pos.shape[0]
     queue = np.empty(n, dtype=np.int64)
     dist = np.empty(n, dtype=np.float32)
@@ -185,15 +187,23 @@ def _stencils(indptr, indices, rows, target, max_rings, pos, nrm, k, min_normal_
         for j in range(k):
             out[r, j] = queue[j] if j < tail and dist[j] < np.inf else n
         out[r].sort()
+        for j in range(k):  # float64 distances of the kept ones (inf in empty slots)
+            w = out[r, j]
+            if w < n:
+                dx, dy, dz = v[w, 0] - v[x, 0], v[w, 1] - v[x, 1], v[w, 2] - v[x, 2]
+                dout[r, j] = np.sqrt(dx * dx + dy * dy + dz * dz)
+            else:
+                dout[r, j] = np.inf
         for h in range(tail):
             stamp[queue[h]] = -1  # the workspace is all -1 again for the next row or call
 
 
-def stencil_columns(graph, rows: np.ndarray, target: int, max_rings: int, k: int, min_normal_dot: float) -> np.ndarray:
+def stencil_columns(graph, rows: np.ndarray, target: int, max_rings: int, k: int, min_normal_dot: float):
     """(R, k) int64 sorted columns of the k nearest admissible vertices reached by ring growth
-    (:func:`torch_lbo.neighbours.surface_neighbours`; ``graph`` its SurfaceGraph); the vertex count
-    n marks an empty slot."""
+    (:func:`torch_lbo.neighbours.surface_neighbours`; ``graph`` its SurfaceGraph), the vertex count
+    n marking an empty slot, and (R, k) float64 3-D distances (inf in empty slots)."""
     out = np.empty((rows.size, k), dtype=np.int64)
+    dout = np.empty((rows.size, k))
     adj = graph.adjacency
     _stencils(
         adj.indptr,
@@ -206,9 +216,11 @@ def stencil_columns(graph, rows: np.ndarray, target: int, max_rings: int, k: int
         int(k),
         np.float32(min_normal_dot),
         graph.stamp,
+        graph.vertices,
         out,
+        dout,
     )
-    return out
+    return out, dout
 
 
 @njit(cache=True)

@@ -64,7 +64,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .fit_kernels import fit_weights, frames_design
-from .neighbours import SurfaceGraph, _check_mesh, _check_rows, surface_neighbours
+from .neighbours import SurfaceGraph, _check_mesh, _check_rows, stencil_arrays, surface_neighbours
 
 __all__ = ["SurfaceGraph", "default_neighbours", "fit_operator", "monomial_exponents", "surface_neighbours"]
 
@@ -168,6 +168,7 @@ def fit_operator(
     kb = int(np.ceil(boundary_factor * k))
     rb_mask = graph.on_boundary[r]
     kb = max(kb, int(np.ceil(1.5 * nmon)))
+    n = v.shape[0]
     if kb != k and rb_mask.any():
         # one-sided stencils: boundary rows get boundary_factor times more neighbours
         inner = surface_neighbours(v, f, r[~rb_mask], k, graph=graph, min_normal_dot=min_normal_dot)
@@ -176,23 +177,27 @@ def fit_operator(
         perm[np.concatenate([np.flatnonzero(~rb_mask), np.flatnonzero(rb_mask)])] = np.arange(r.size)
         st = sp.vstack([inner, outer], format="csr")[perm]
         st.sort_indices()
+        cnt = np.diff(st.indptr)
+        rowpos = np.repeat(np.arange(r.size), cnt)
+        pos = np.arange(st.nnz) - np.repeat(st.indptr[:-1], cnt)
+        all_cols = np.full((r.size, max(int(cnt.max()), 1)), n, dtype=np.int64)
+        all_dist = np.full(all_cols.shape, np.inf)
+        all_cols[rowpos, pos] = st.indices
+        all_dist[rowpos, pos] = st.data
+        del st, rowpos, pos
     else:
-        st = surface_neighbours(v, f, r, k, graph=graph, min_normal_dot=min_normal_dot)
-    cnt = np.diff(st.indptr)
+        # dense (R, k): sorted columns, empty slots (n, inf) last
+        all_cols, all_dist = stencil_arrays(graph, r, k, min_normal_dot)
+    keep = all_cols < n
+    cnt = keep.sum(1)
     level = np.full(r.size, order, dtype=np.int8)
-    values = np.zeros(st.nnz)
+    values = []
     for b0 in range(0, r.size, block):
         b1 = min(b0 + block, r.size)
         rb = r[b0:b1]
-        e0, e1_ = st.indptr[b0], st.indptr[b1]
-        c = cnt[b0:b1]
-        rowpos = np.repeat(np.arange(b1 - b0), c)
-        pos = np.arange(e1_ - e0) - np.repeat(st.indptr[b0:b1] - e0, c)
-        kb = int(c.max())
-        cols = np.zeros((b1 - b0, kb), dtype=np.int64)
-        dist = np.full((b1 - b0, kb), np.inf)
-        cols[rowpos, pos] = st.indices[e0:e1_]
-        dist[rowpos, pos] = st.data[e0:e1_]
+        kb = max(int(cnt[b0:b1].max()), 1)
+        dist = all_dist[b0:b1, :kb]
+        cols = np.where(keep[b0:b1, :kb], all_cols[b0:b1, :kb], 0)
         mask = np.isfinite(dist)
         eps = support * np.max(np.where(mask, dist, 0.0), axis=1)
         lonely = eps <= 0
@@ -225,9 +230,12 @@ def fit_operator(
         w[~offd] = 0.0
         # the row's own vertex is always in its stencil: the diagonal makes the row sum exactly 0
         w[np.arange(b1 - b0), np.argmax(cols == rb[:, None], axis=1)] = -w.sum(1)
-        values[e0:e1_] = w[rowpos, pos]
+        values.append(w[keep[b0:b1, :kb]])
         level[b0:b1] = choice
-    return st.indptr.astype(np.int64), st.indices.astype(np.int32), values, level
+    indptr = np.zeros(r.size + 1, dtype=np.int64)
+    np.cumsum(cnt, out=indptr[1:])
+    indices = all_cols[keep].astype(np.int32)
+    return indptr, indices, np.concatenate(values) if values else np.zeros(0), level
 
 
 def _choose(w_hi, w_lo, pts, offd, q, order, adaptive, max_stability, consistency, max_curvature):

@@ -14,7 +14,7 @@ import scipy.sparse as sp
 from .fit_kernels import stencil_columns
 from .geometry import boundary_vertices, vertex_normals
 
-__all__ = ["SurfaceGraph", "surface_neighbours"]
+__all__ = ["SurfaceGraph", "stencil_arrays", "surface_neighbours"]
 
 
 def _check_mesh(vertices, faces):
@@ -64,6 +64,7 @@ class SurfaceGraph:
         v, f = _check_mesh(vertices, faces)
         n = v.shape[0]
         self.n = n
+        self.vertices = v
         self.normals = vertex_normals(v, f) if normals is None else np.asarray(normals, dtype=np.float64)
         if self.normals.shape != v.shape:
             raise ValueError(f"normals must have shape {v.shape}, got {self.normals.shape}")
@@ -136,17 +137,20 @@ def surface_neighbours(
         raise ValueError("block and max_rings must be >= 1")
     if graph is None:
         graph = SurfaceGraph(v, f, normals)
-    target = int(np.ceil(candidate_factor * k))
-    sel_cols = np.concatenate(
-        [
-            stencil_columns(graph, r[b0 : b0 + block], target, max_rings, k, min_normal_dot)
-            for b0 in range(0, r.size, block)
-        ]
-        or [np.zeros((0, k), dtype=np.int64)]
-    )
-    keep = sel_cols < n
+    cols, dist = stencil_arrays(graph, r, k, min_normal_dot, candidate_factor, max_rings, block)
+    keep = cols < n
     indptr = np.concatenate([[0], np.cumsum(keep.sum(1))]).astype(np.int64)
-    indices = sel_cols[keep]
-    rows_rep = np.repeat(r, np.diff(indptr))
-    data = np.linalg.norm(v[indices] - v[rows_rep], axis=1)
-    return sp.csr_matrix((data, indices.astype(np.int32), indptr), shape=(r.size, n))
+    return sp.csr_matrix((dist[keep], cols[keep].astype(np.int32), indptr), shape=(r.size, n))
+
+
+def stencil_arrays(graph, rows, k, min_normal_dot=0.0, candidate_factor=1.5, max_rings=64, block=16384):
+    """The stencils of :func:`surface_neighbours` as dense (R, k) arrays: sorted columns (the vertex
+    count n in empty slots, which come last) and 3-D distances (inf there)."""
+    target = int(np.ceil(candidate_factor * k))
+    parts = [
+        stencil_columns(graph, rows[b : b + block], target, max_rings, k, min_normal_dot)
+        for b in range(0, rows.size, block)
+    ]
+    if not parts:
+        return np.zeros((0, k), dtype=np.int64), np.zeros((0, k))
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
