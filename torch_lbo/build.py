@@ -335,21 +335,8 @@ def _build_fit(
     if isinstance(order, bool) or order not in (2, 3, 4, 5, 6):
         raise ValueError(f"`order` must be an integer in 2..6, got {order!r}")
     check_build_memory(len(row_idx) * float(default_neighbours(order)), max_memory, "fit")
-    indptr, cols, vals, level = fit_rows(v, f, row_idx, order, workers, progress)
+    indptr, cols, vals, level, radius, reaches = fit_rows(v, f, row_idx, order, workers, progress)
     _warn_fallbacks(level, order, f"local fit (order {order})")
-    on_boundary = np.zeros(n, dtype=bool)
-    on_boundary[boundary_vertices(f)] = True
-    radius = np.empty(len(row_idx))
-    reaches = np.empty(len(row_idx), dtype=bool)
-    # in blocks of rows (the per-entry temporaries would be ~90 bytes per entry at once); every
-    # stencil holds its own vertex: no row is empty, so reduceat is exact (and far faster than .at)
-    for a in range(0, len(row_idx), 1 << 16):
-        b = min(a + (1 << 16), len(row_idx))
-        e0, e1 = indptr[a], indptr[b]
-        c = cols[e0:e1]
-        row_of = np.repeat(row_idx[a:b], np.diff(indptr[a : b + 1]))
-        radius[a:b] = np.maximum.reduceat(np.linalg.norm(v[c] - v[row_of], axis=1), indptr[a:b] - e0)
-        reaches[a:b] = np.logical_or.reduceat(on_boundary[c], indptr[a:b] - e0)
     seconds = time.perf_counter() - start
     attributes = {
         "scale": None,

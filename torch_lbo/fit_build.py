@@ -31,13 +31,16 @@ class _Mesh:
 
 
 def _chunk(rows: np.ndarray, order: int):
-    return fit_operator(_Mesh.vertices, _Mesh.faces, rows, order=order, block=CHUNK_ROWS, graph=_Mesh.graph)
+    return fit_operator(
+        _Mesh.vertices, _Mesh.faces, rows, order=order, block=CHUNK_ROWS, graph=_Mesh.graph, stencil_info=True
+    )
 
 
 def fit_rows(
     vertices: np.ndarray, faces: np.ndarray, rows: np.ndarray, order: int, workers: int | None, progress: bool | None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(indptr, indices int32, values float64, level int8) of the given rows, in their order."""
+) -> tuple[np.ndarray, ...]:
+    """(indptr, indices int32, values float64, level int8, radius float64, reaches_boundary bool) of
+    the given rows, in their order."""
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
         raise ValueError(f"`workers` must be >= 1 or None, got {workers}")
@@ -62,11 +65,18 @@ def fit_rows(
     finally:
         _Mesh.vertices = _Mesh.faces = _Mesh.graph = None
     if not parts:
-        return np.zeros(1, np.int64), np.zeros(0, np.int32), np.zeros(0), np.zeros(0, np.int8)
+        return (
+            np.zeros(1, np.int64),
+            np.zeros(0, np.int32),
+            np.zeros(0),
+            np.zeros(0, np.int8),
+            np.zeros(0),
+            np.zeros(0, bool),
+        )
     sizes = np.concatenate([np.diff(p[0]) for p in parts])
     indptr = np.zeros(len(rows) + 1, dtype=np.int64)
     np.cumsum(sizes, out=indptr[1:])
     indices = np.concatenate([p[1] for p in parts])
     values = np.concatenate([p[2] for p in parts])
-    level = np.concatenate([p[3] for p in parts])
-    return indptr, indices, values, level
+    level, radius, reaches = (np.concatenate([p[i] for p in parts]) for i in (3, 4, 5))
+    return indptr, indices, values, level, radius, reaches

@@ -100,6 +100,7 @@ def fit_operator(
     max_curvature: float = 8.0,
     block: int = 4096,
     graph: SurfaceGraph | None = None,
+    stencil_info: bool = False,
 ):
     """Assemble the GMLS Laplace-Beltrami operator (rows of Delta = div grad) of a triangle mesh.
 
@@ -132,6 +133,9 @@ def fit_operator(
         Rows per batch of small solves (peak memory about ``block * k * N * 60`` bytes).
     graph : SurfaceGraph, optional
         The mesh's normals, edge graph and boundary, precomputed once for many calls on row subsets.
+    stencil_info : bool
+        Also return, per row, the stencil radius (largest 3-D distance) and whether the stencil
+        holds a boundary vertex.
 
     Returns
     -------
@@ -143,6 +147,8 @@ def fit_operator(
     level : (R,) int8
         Order actually used per row: ``order``, 2, 0 (positive fallback) or -1 (no neighbour:
         zero row).
+    radius : (R,) float64, reaches_boundary : (R,) bool
+        Only with ``stencil_info=True``.
     """
     v, f = _check_mesh(vertices, faces)
     r = _check_rows(rows, v.shape[0])
@@ -192,6 +198,8 @@ def fit_operator(
     cnt = keep.sum(1)
     level = np.full(r.size, order, dtype=np.int8)
     values = []
+    radius = np.zeros(r.size)
+    reaches = np.zeros(r.size, dtype=bool)
     for b0 in range(0, r.size, block):
         b1 = min(b0 + block, r.size)
         rb = r[b0:b1]
@@ -199,7 +207,9 @@ def fit_operator(
         dist = all_dist[b0:b1, :kb]
         cols = np.where(keep[b0:b1, :kb], all_cols[b0:b1, :kb], 0)
         mask = np.isfinite(dist)
-        eps = support * np.max(np.where(mask, dist, 0.0), axis=1)
+        radius[b0:b1] = np.max(np.where(mask, dist, 0.0), axis=1)
+        reaches[b0:b1] = (graph.on_boundary[cols] & mask).any(1)
+        eps = support * radius[b0:b1]
         lonely = eps <= 0
         eps = np.where(lonely, 1.0, eps)
         x0 = v[rb]
@@ -235,7 +245,8 @@ def fit_operator(
     indptr = np.zeros(r.size + 1, dtype=np.int64)
     np.cumsum(cnt, out=indptr[1:])
     indices = all_cols[keep].astype(np.int32)
-    return indptr, indices, np.concatenate(values) if values else np.zeros(0), level
+    out = indptr, indices, np.concatenate(values) if values else np.zeros(0), level
+    return (*out, radius, reaches) if stencil_info else out
 
 
 def _choose(w_hi, w_lo, pts, offd, q, order, adaptive, max_stability, consistency, max_curvature):
