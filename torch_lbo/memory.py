@@ -27,10 +27,12 @@ __all__ = [
 #: by ``benchmarks/bench_memory.py`` on a 40,962-vertex sphere (float64): eq. (14) 13.4 (streamed
 #: into its CSR, 12 at rest), symmetric 56-61 (W as COO plus the CSR of M^-1 W; applied to the
 #: estimate's bound of twice the rows' entries), quartic-corrected 19.2 (blocks of rows).
-BYTES_PER_ENTRY = {"plain": 16, "symmetric": 64, "corrected": 24, "fit": 48}
-# "fit" (the local-fit default): its stencils are fixed-size (28 entries per row), the final CSR is
-# 12 bytes per entry and the stencil CSR another 12, the block temporaries are bounded by the block
-# size; 48 is an upper estimate from those arrays, not yet a bench_memory measurement.
+BYTES_PER_ENTRY = {"plain": 16, "symmetric": 64, "corrected": 24, "fit": 56}
+# "fit" (the local-fit default, entries = rows x k): peak of the building process measured by
+# ``bench_memory.py --variant fit fit-order2`` (workers 2): 33.9 / 29.2 B/entry (order 4, float64 /
+# float32) and 40.3 / 44.3 (order 2, half the entries per row for the same O(V) arrays) on the
+# 163,842-vertex icosphere, 36.0 on the 1,000,000-vertex torus (0.94 GiB); 56 leaves 25% over the
+# largest. The forked workers' own temporaries are bounded by their 4096-row chunks (not counted).
 
 # Rows sampled for the estimate: enough for a few percent accuracy on the mean ball size.
 _SAMPLE_ROWS = 256
