@@ -335,15 +335,8 @@ def _build_fit(
     if isinstance(order, bool) or order not in (2, 3, 4, 5, 6):
         raise ValueError(f"`order` must be an integer in 2..6, got {order!r}")
     check_build_memory(len(row_idx) * float(default_neighbours(order)), max_memory, "fit")
-    indptr, cols, vals, level = fit_rows(v, f, row_idx, order, workers, progress)
+    indptr, cols, vals, level, radius, reaches = fit_rows(v, f, row_idx, order, workers, progress)
     _warn_fallbacks(level, order, f"local fit (order {order})")
-    row_of = np.repeat(np.arange(len(row_idx)), np.diff(indptr))
-    radius = np.zeros(len(row_idx))
-    np.maximum.at(radius, row_of, np.linalg.norm(v[cols] - v[row_idx[row_of]], axis=1))
-    on_boundary = np.zeros(n, dtype=bool)
-    on_boundary[boundary_vertices(f)] = True
-    reaches = np.zeros(len(row_idx), dtype=bool)
-    np.logical_or.at(reaches, row_of, on_boundary[cols])
     seconds = time.perf_counter() - start
     attributes = {
         "scale": None,

@@ -13,7 +13,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from .geodesics import default_workers
-from .local_fit import fit_operator
+from .local_fit import SurfaceGraph, fit_operator
 from .progress import progress_bar
 
 __all__ = ["CHUNK_ROWS", "fit_rows"]
@@ -27,16 +27,20 @@ class _Mesh:
 
     vertices: np.ndarray | None = None
     faces: np.ndarray | None = None
+    graph: SurfaceGraph | None = None
 
 
 def _chunk(rows: np.ndarray, order: int):
-    return fit_operator(_Mesh.vertices, _Mesh.faces, rows, order=order, block=CHUNK_ROWS)
+    return fit_operator(
+        _Mesh.vertices, _Mesh.faces, rows, order=order, block=CHUNK_ROWS, graph=_Mesh.graph, stencil_info=True
+    )
 
 
 def fit_rows(
     vertices: np.ndarray, faces: np.ndarray, rows: np.ndarray, order: int, workers: int | None, progress: bool | None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(indptr, indices int32, values float64, level int8) of the given rows, in their order."""
+) -> tuple[np.ndarray, ...]:
+    """(indptr, indices int32, values float64, level int8, radius float64, reaches_boundary bool) of
+    the given rows, in their order."""
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
         raise ValueError(f"`workers` must be >= 1 or None, got {workers}")
@@ -44,9 +48,12 @@ def fit_rows(
     parallel = workers > 1 and len(chunks) > 1 and "fork" in mp.get_all_start_methods()
     parts = []
     _Mesh.vertices, _Mesh.faces = vertices, faces
+    _Mesh.graph = SurfaceGraph(vertices, faces)  # the O(V) per-mesh arrays once, not per chunk
     try:
         with progress_bar(len(rows), "local fit", progress) as bar:
             if parallel:
+                # one row here first: the compiled kernels are loaded once, before the fork, not per worker
+                fit_operator(vertices, faces, rows[:1], order=order, graph=_Mesh.graph)
                 with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=mp.get_context("fork")) as pool:
                     for chunk, part in zip(chunks, pool.map(_chunk, chunks, [order] * len(chunks)), strict=True):
                         parts.append(part)
@@ -56,13 +63,20 @@ def fit_rows(
                     parts.append(_chunk(chunk, order))
                     bar.update(len(chunk))
     finally:
-        _Mesh.vertices = _Mesh.faces = None
+        _Mesh.vertices = _Mesh.faces = _Mesh.graph = None
     if not parts:
-        return np.zeros(1, np.int64), np.zeros(0, np.int32), np.zeros(0), np.zeros(0, np.int8)
+        return (
+            np.zeros(1, np.int64),
+            np.zeros(0, np.int32),
+            np.zeros(0),
+            np.zeros(0, np.int8),
+            np.zeros(0),
+            np.zeros(0, bool),
+        )
     sizes = np.concatenate([np.diff(p[0]) for p in parts])
     indptr = np.zeros(len(rows) + 1, dtype=np.int64)
     np.cumsum(sizes, out=indptr[1:])
     indices = np.concatenate([p[1] for p in parts])
     values = np.concatenate([p[2] for p in parts])
-    level = np.concatenate([p[3] for p in parts])
-    return indptr, indices, values, level
+    level, radius, reaches = (np.concatenate([p[i] for p in parts]) for i in (3, 4, 5))
+    return indptr, indices, values, level, radius, reaches

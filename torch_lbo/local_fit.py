@@ -63,10 +63,10 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .geometry import boundary_vertices, vertex_normals
-from .neighbours import _check_mesh, _check_rows, surface_neighbours
+from .fit_kernels import fit_weights, frames_design
+from .neighbours import SurfaceGraph, _check_mesh, _check_rows, stencil_arrays, surface_neighbours
 
-__all__ = ["default_neighbours", "fit_operator", "monomial_exponents", "surface_neighbours"]
+__all__ = ["SurfaceGraph", "default_neighbours", "fit_operator", "monomial_exponents", "surface_neighbours"]
 
 #: default stencil size per order (entries per row): about twice the number of monomials.
 _DEFAULT_K = {2: 14, 3: 20, 4: 28, 5: 40, 6: 48}
@@ -84,66 +84,6 @@ def default_neighbours(order: int) -> int:
     return _DEFAULT_K[order]
 
 
-def _monomials(uu, vv, expo):
-    """Transposed design matrix (R, N, k): row i is u^a v^b for (a, b) = expo[i] (powers by products)."""
-    m = int(expo.max())
-    up = [np.ones_like(uu)]
-    vp = [np.ones_like(vv)]
-    for _ in range(m):
-        up.append(up[-1] * uu)
-        vp.append(vp[-1] * vv)
-    out = np.empty((uu.shape[0], expo.shape[0], uu.shape[1]))
-    for i, (ea, eb) in enumerate(expo):
-        np.multiply(up[ea], vp[eb], out=out[:, i, :])
-    return out
-
-
-def _frames(x0, pts, wt, normal0):
-    """Weighted-PCA frames: (e1, e2, n) each (R, 3), n oriented like ``normal0``."""
-    sw = wt.sum(1, keepdims=True)
-    c = (wt[..., None] * pts).sum(1) / sw
-    d = pts - c[:, None, :]
-    cov = np.matmul((wt[..., None] * d).transpose(0, 2, 1), d)
-    _, vec = np.linalg.eigh(cov)
-    nn = vec[:, :, 0]
-    sgn = np.where(np.einsum("ri,ri->r", nn, normal0) < 0, -1.0, 1.0)
-    nn = nn * sgn[:, None]
-    e1 = vec[:, :, 2]
-    e2 = np.cross(nn, e1)
-    return e1, e2, nn
-
-
-def _laplacian_functional(ch, idx, nm):
-    """Row vector a with Delta_S f(0) = a . c_f, from the height coefficients ch (R, nm)."""
-    hu, hv = ch[:, idx[(1, 0)]], ch[:, idx[(0, 1)]]
-    huu, huv, hvv = 2 * ch[:, idx[(2, 0)]], ch[:, idx[(1, 1)]], 2 * ch[:, idx[(0, 2)]]
-    g = 1 + hu * hu + hv * hv
-    g11 = 1 - hu * hu / g
-    g12 = -hu * hv / g
-    g22 = 1 - hv * hv / g
-    mean = (g11 * huu + 2 * g12 * huv + g22 * hvv) / g
-    a = np.zeros((ch.shape[0], nm))
-    a[:, idx[(1, 0)]] = -mean * hu
-    a[:, idx[(0, 1)]] = -mean * hv
-    a[:, idx[(2, 0)]] = 2 * g11
-    a[:, idx[(1, 1)]] = 2 * g12
-    a[:, idx[(0, 2)]] = 2 * g22
-    return a
-
-
-def _solve_order(mat, pwt, dg, z, nm, idx):
-    """Weights (R, k) in scaled units for the leading nm monomials.
-
-    ``mat`` is the Jacobi-scaled normal matrix D^-1 M D^-1 (R, N, N), ``pwt`` = (Phi P D^-1)^T (R, N, k).
-    """
-    ms = mat[:, :nm, :nm]
-    rhs_h = np.matmul(pwt[:, :nm, :], z[:, :, None])[..., 0]
-    ch = np.linalg.solve(ms, rhs_h[..., None])[..., 0] / dg[:, :nm]
-    a = _laplacian_functional(ch, idx, nm)
-    t = np.linalg.solve(ms, (a / dg[:, :nm])[..., None])[..., 0]
-    return np.matmul(t[:, None, :], pwt[:, :nm, :])[:, 0]
-
-
 def fit_operator(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -159,6 +99,8 @@ def fit_operator(
     consistency: float = 0.5,
     max_curvature: float = 8.0,
     block: int = 4096,
+    graph: SurfaceGraph | None = None,
+    stencil_info: bool = False,
 ):
     """Assemble the GMLS Laplace-Beltrami operator (rows of Delta = div grad) of a triangle mesh.
 
@@ -189,6 +131,11 @@ def fit_operator(
         Thresholds of the order choice (module docstring).
     block : int
         Rows per batch of small solves (peak memory about ``block * k * N * 60`` bytes).
+    graph : SurfaceGraph, optional
+        The mesh's normals, edge graph and boundary, precomputed once for many calls on row subsets.
+    stencil_info : bool
+        Also return, per row, the stencil radius (largest 3-D distance) and whether the stencil
+        holds a boundary vertex.
 
     Returns
     -------
@@ -200,6 +147,8 @@ def fit_operator(
     level : (R,) int8
         Order actually used per row: ``order``, 2, 0 (positive fallback) or -1 (no neighbour:
         zero row).
+    radius : (R,) float64, reaches_boundary : (R,) bool
+        Only with ``stencil_info=True``.
     """
     v, f = _check_mesh(vertices, faces)
     r = _check_rows(rows, v.shape[0])
@@ -219,58 +168,56 @@ def fit_operator(
         raise ValueError(f"support must be > 1, got {support!r}")
     if block < 1:
         raise ValueError(f"block must be >= 1, got {block!r}")
-    nrm = vertex_normals(v, f)
+    if graph is None:
+        graph = SurfaceGraph(v, f)
+    nrm = graph.normals
     kb = int(np.ceil(boundary_factor * k))
-    on_bnd = np.zeros(v.shape[0], dtype=bool)
-    on_bnd[boundary_vertices(f)] = True
-    rb_mask = on_bnd[r]
+    rb_mask = graph.on_boundary[r]
     kb = max(kb, int(np.ceil(1.5 * nmon)))
+    n = v.shape[0]
     if kb != k and rb_mask.any():
         # one-sided stencils: boundary rows get boundary_factor times more neighbours
-        inner = surface_neighbours(v, f, r[~rb_mask], k, normals=nrm, min_normal_dot=min_normal_dot)
-        outer = surface_neighbours(v, f, r[rb_mask], kb, normals=nrm, min_normal_dot=min_normal_dot)
+        inner = surface_neighbours(v, f, r[~rb_mask], k, graph=graph, min_normal_dot=min_normal_dot)
+        outer = surface_neighbours(v, f, r[rb_mask], kb, graph=graph, min_normal_dot=min_normal_dot)
         perm = np.empty(r.size, dtype=np.int64)
         perm[np.concatenate([np.flatnonzero(~rb_mask), np.flatnonzero(rb_mask)])] = np.arange(r.size)
         st = sp.vstack([inner, outer], format="csr")[perm]
         st.sort_indices()
+        cnt = np.diff(st.indptr)
+        rowpos = np.repeat(np.arange(r.size), cnt)
+        pos = np.arange(st.nnz) - np.repeat(st.indptr[:-1], cnt)
+        all_cols = np.full((r.size, max(int(cnt.max()), 1)), n, dtype=np.int64)
+        all_dist = np.full(all_cols.shape, np.inf)
+        all_cols[rowpos, pos] = st.indices
+        all_dist[rowpos, pos] = st.data
+        del st, rowpos, pos
     else:
-        st = surface_neighbours(v, f, r, k, normals=nrm, min_normal_dot=min_normal_dot)
-    idx = {(int(a), int(b)): i for i, (a, b) in enumerate(expo)}
-    cnt = np.diff(st.indptr)
+        # dense (R, k): sorted columns, empty slots (n, inf) last
+        all_cols, all_dist = stencil_arrays(graph, r, k, min_normal_dot)
+    keep = all_cols < n
+    cnt = keep.sum(1)
     level = np.full(r.size, order, dtype=np.int8)
-    values = np.zeros(st.nnz)
+    values = []
+    radius = np.zeros(r.size)
+    reaches = np.zeros(r.size, dtype=bool)
     for b0 in range(0, r.size, block):
         b1 = min(b0 + block, r.size)
         rb = r[b0:b1]
-        e0, e1_ = st.indptr[b0], st.indptr[b1]
-        c = cnt[b0:b1]
-        rowpos = np.repeat(np.arange(b1 - b0), c)
-        pos = np.arange(e1_ - e0) - np.repeat(st.indptr[b0:b1] - e0, c)
-        kb = int(c.max())
-        cols = np.zeros((b1 - b0, kb), dtype=np.int64)
-        dist = np.full((b1 - b0, kb), np.inf)
-        cols[rowpos, pos] = st.indices[e0:e1_]
-        dist[rowpos, pos] = st.data[e0:e1_]
+        kb = max(int(cnt[b0:b1].max()), 1)
+        dist = all_dist[b0:b1, :kb]
+        cols = np.where(keep[b0:b1, :kb], all_cols[b0:b1, :kb], 0)
         mask = np.isfinite(dist)
-        eps = support * np.max(np.where(mask, dist, 0.0), axis=1)
+        radius[b0:b1] = np.max(np.where(mask, dist, 0.0), axis=1)
+        reaches[b0:b1] = (graph.on_boundary[cols] & mask).any(1)
+        eps = support * radius[b0:b1]
         lonely = eps <= 0
         eps = np.where(lonely, 1.0, eps)
         x0 = v[rb]
         pts = (v[cols] - x0[:, None, :]) / eps[:, None, None]
         wt = np.where(mask, (1 - np.minimum(dist / eps[:, None], 1.0)) ** 2, 0.0)
-        e1, e2, nn = _frames(x0, pts, wt, nrm[rb])
-        uu = np.matmul(pts, e1[:, :, None])[..., 0]
-        vv = np.matmul(pts, e2[:, :, None])[..., 0]
-        zz = np.matmul(pts, nn[:, :, None])[..., 0]
-        pmat = _monomials(uu, vv, expo)
-        pwt = pmat * wt[:, None, :]
-        mat = np.matmul(pwt, pmat.transpose(0, 2, 1))
-        dg = np.sqrt(np.maximum(np.einsum("rii->ri", mat), 1e-300))
-        mat = mat / dg[:, :, None] / dg[:, None, :]
-        mat += 1e-15 * np.eye(nmon)
-        pws = pwt / dg[:, :, None]
+        uu, vv, zz, pmat = frames_design(pts, wt, nrm[rb], expo)
         with np.errstate(all="ignore"):
-            w_hi = _solve_order(mat, pws, dg, zz, nmon, idx)
+            w_hi = fit_weights(pmat, wt, zz, nmon)
             if order > 2:
                 # order 2 on the k2 nearest of the stencil (more local: thin and coarse features)
                 dmask = np.where(mask, dist, np.inf)
@@ -278,12 +225,7 @@ def fit_operator(
                 dk2 = np.where(np.isfinite(dk2), dk2, eps / support)
                 q = np.where(dk2 > 0, support * dk2 / eps, 1.0)  # eps2 / eps
                 wt2 = np.where(mask, (1 - np.minimum(dist / (eps * q)[:, None], 1.0)) ** 2, 0.0)
-                p6 = pmat[:, :6, :]
-                pwt2 = p6 * wt2[:, None, :]
-                mat2 = np.matmul(pwt2, p6.transpose(0, 2, 1))
-                dg2 = np.sqrt(np.maximum(np.einsum("rii->ri", mat2), 1e-300))
-                mat2 = mat2 / dg2[:, :, None] / dg2[:, None, :] + 1e-15 * np.eye(6)
-                w_lo = _solve_order(mat2, pwt2 / dg2[:, :, None], dg2, zz, 6, idx)
+                w_lo = fit_weights(pmat, wt2, zz, 6)
             else:
                 wt2, q, w_lo = wt, np.ones(b1 - b0), w_hi
             # positive fallback: phi_p scaled so that u^2 + v^2 maps to 4
@@ -298,9 +240,13 @@ def fit_operator(
         w[~offd] = 0.0
         # the row's own vertex is always in its stencil: the diagonal makes the row sum exactly 0
         w[np.arange(b1 - b0), np.argmax(cols == rb[:, None], axis=1)] = -w.sum(1)
-        values[e0:e1_] = w[rowpos, pos]
+        values.append(w[keep[b0:b1, :kb]])
         level[b0:b1] = choice
-    return st.indptr.astype(np.int64), st.indices.astype(np.int32), values, level
+    indptr = np.zeros(r.size + 1, dtype=np.int64)
+    np.cumsum(cnt, out=indptr[1:])
+    indices = all_cols[keep].astype(np.int32)
+    out = indptr, indices, np.concatenate(values) if values else np.zeros(0), level
+    return (*out, radius, reaches) if stencil_info else out
 
 
 def _choose(w_hi, w_lo, pts, offd, q, order, adaptive, max_stability, consistency, max_curvature):

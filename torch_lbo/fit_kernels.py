@@ -1,0 +1,302 @@
+"""Compiled per-row kernels of the local-fit operator (:mod:`torch_lbo.local_fit`), serial numba.
+
+One weighted least-squares fit per row: normal matrix, Jacobi scaling, Cholesky factorisation
+once, then the two solves of the row (the height coefficients, then the Laplacian functional's
+weights), where the batched ``np.linalg.solve`` spent most of its time in per-matrix call
+overhead and factorised the same matrix twice. Serial ``@njit`` only (no ``parallel=True``): the
+kernels run inside the forked workers of :mod:`torch_lbo.fit_build`, where numba's threading
+layer must not have been started in the parent. Each row's arithmetic depends on that row's
+inputs only, so results do not depend on how rows are grouped.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["fit_weights"]
+
+
+@njit(cache=True)
+def _fit_rows(pmat, wt, z, nm, out):  # pragma: no cover - compiled
+    rows, _, k = pmat.shape
+    m = np.empty((nm, nm))
+    dg = np.empty(nm)
+    y = np.empty(nm)
+    a = np.empty(nm)
+    pw = np.empty((nm, k))
+    acc = np.empty(k)
+    for r in range(rows):
+        # normal matrix M = P^T Phi P of the leading nm monomials, Jacobi-scaled, small ridge; every
+        # sum runs over p in order, with the independent entries innermost (no latency-bound chains)
+        for i in range(nm):
+            for p in range(k):
+                pw[i, p] = pmat[r, i, p] * wt[r, p]
+        for i in range(nm):
+            for j in range(i + 1):
+                m[i, j] = 0.0
+            for p in range(k):
+                c = pw[i, p]
+                for j in range(i + 1):
+                    m[i, j] += c * pmat[r, j, p]
+        for i in range(nm):
+            dg[i] = np.sqrt(max(m[i, i], 1e-300))
+        for i in range(nm):
+            for j in range(i + 1):
+                m[i, j] = m[i, j] / dg[i] / dg[j]
+            m[i, i] += 1e-15
+        # Cholesky M = L L^T in the lower triangle; a non-positive pivot marks the row non-finite
+        ok = True
+        for j in range(nm):
+            s = m[j, j]
+            for q in range(j):
+                s -= m[j, q] * m[j, q]
+            if not s > 0.0:
+                ok = False
+                break
+            ljj = np.sqrt(s)
+            m[j, j] = ljj
+            for i in range(j + 1, nm):
+                s = m[i, j]
+                for q in range(j):
+                    s -= m[i, q] * m[j, q]
+                m[i, j] = s / ljj
+        if not ok:
+            for p in range(k):
+                out[r, p] = np.nan
+            continue
+        # height coefficients: (D^-1 M D^-1) y = D^-1 P^T Phi z, c_h = D^-1 y
+        for i in range(nm):
+            y[i] = 0.0
+        for p in range(k):
+            zp = z[r, p]
+            for i in range(nm):
+                y[i] += pw[i, p] * zp
+        for i in range(nm):
+            y[i] = y[i] / dg[i]
+        _chol_solve(m, y, nm)
+        hu, hv = y[1] / dg[1], y[2] / dg[2]
+        huu, huv, hvv = 2 * y[3] / dg[3], y[4] / dg[4], 2 * y[5] / dg[5]
+        # the Laplacian functional a of the fitted derivatives (module docstring of local_fit, step 5)
+        g = 1 + hu * hu + hv * hv
+        g11 = 1 - hu * hu / g
+        g12 = -hu * hv / g
+        g22 = 1 - hv * hv / g
+        mean = (g11 * huu + 2 * g12 * huv + g22 * hvv) / g
+        for i in range(nm):
+            a[i] = 0.0
+        a[1] = -mean * hu
+        a[2] = -mean * hv
+        a[3] = 2 * g11
+        a[4] = 2 * g12
+        a[5] = 2 * g22
+        for i in range(nm):
+            a[i] = a[i] / dg[i]
+        _chol_solve(m, a, nm)
+        # weights w = Phi P D^-1 t
+        for i in range(nm):
+            a[i] = a[i] / dg[i]
+        acc[:] = 0.0
+        for i in range(nm):
+            c = a[i]
+            for p in range(k):
+                acc[p] += c * pmat[r, i, p]
+        for p in range(k):
+            out[r, p] = acc[p] * wt[r, p]
+
+
+@njit(cache=True)
+def _chol_solve(low, b, n):  # pragma: no cover - compiled
+    """Solve L L^T x = b in place (L in the lower triangle of ``low``)."""
+    for i in range(n):
+        s = b[i]
+        for q in range(i):
+            s -= low[i, q] * b[q]
+        b[i] = s / low[i, i]
+    for i in range(n - 1, -1, -1):
+        s = b[i]
+        for q in range(i + 1, n):
+            s -= low[q, i] * b[q]
+        b[i] = s / low[i, i]
+
+
+def fit_weights(pmat: np.ndarray, wt: np.ndarray, z: np.ndarray, nm: int) -> np.ndarray:
+    """Weights (R, k), in units of eps, of the Laplacian of the order fitted on the leading ``nm``
+    monomials of ``pmat`` (R, N, k) (degree-ordered, N >= 6) with weights ``wt`` and heights ``z``
+    (R, k); NaN rows where the normal matrix is not numerically positive definite."""
+    out = np.empty(wt.shape)
+    _fit_rows(
+        np.ascontiguousarray(pmat, dtype=np.float64),
+        np.ascontiguousarray(wt, dtype=np.float64),
+        np.ascontiguousarray(z, dtype=np.float64),
+        int(nm),
+        out,
+    )
+    return out
+
+
+@njit(cache=True)
+def _stencils(
+    indptr, indices, rows, target, max_rings, pos, nrm, k, min_normal_dot, stamp, v, out, dout
+):  # pragma: no cover
+    n = pos.shape[0]
+    queue = np.empty(n, dtype=np.int64)
+    dist = np.empty(n, dtype=np.float32)
+    for r in range(rows.shape[0]):
+        x = rows[r]
+        # rings over the edge graph (the adjacency holds self loops: ring 1 is x and its neighbours)
+        queue[0] = x
+        stamp[x] = r
+        start, tail, prev = 0, 1, -1
+        for ring in range(1, max_rings + 1):
+            end = tail
+            for h in range(start, end):
+                u = queue[h]
+                for e in range(indptr[u], indptr[u + 1]):
+                    w = indices[e]
+                    if stamp[w] != r:
+                        stamp[w] = r
+                        queue[tail] = w
+                        tail += 1
+            start = end
+            if tail >= target or tail == prev or ring == max_rings:
+                break
+            prev = tail
+        # the k nearest admissible candidates, float32 squared distance, ties by index
+        px, py, pz = pos[x, 0], pos[x, 1], pos[x, 2]
+        nx, ny, nz = nrm[x, 0], nrm[x, 1], nrm[x, 2]
+        for h in range(tail):
+            w = queue[h]
+            dx, dy, dz = pos[w, 0] - px, pos[w, 1] - py, pos[w, 2] - pz
+            if w == x:
+                dist[h] = -1.0
+            elif nrm[w, 0] * nx + nrm[w, 1] * ny + nrm[w, 2] * nz > min_normal_dot:
+                dist[h] = dx * dx + dy * dy + dz * dz
+            else:
+                dist[h] = np.inf
+        # insertion sort of the candidates by (distance, index)
+        for h in range(1, tail):
+            dw, w = dist[h], queue[h]
+            g = h - 1
+            while g >= 0 and (dist[g] > dw or (dist[g] == dw and queue[g] > w)):
+                dist[g + 1] = dist[g]
+                queue[g + 1] = queue[g]
+                g -= 1
+            dist[g + 1] = dw
+            queue[g + 1] = w
+        for j in range(k):
+            out[r, j] = queue[j] if j < tail and dist[j] < np.inf else n
+        out[r].sort()
+        for j in range(k):  # float64 distances of the kept ones (inf in empty slots)
+            w = out[r, j]
+            if w < n:
+                dx, dy, dz = v[w, 0] - v[x, 0], v[w, 1] - v[x, 1], v[w, 2] - v[x, 2]
+                dout[r, j] = np.sqrt(dx * dx + dy * dy + dz * dz)
+            else:
+                dout[r, j] = np.inf
+        for h in range(tail):
+            stamp[queue[h]] = -1  # the workspace is all -1 again for the next row or call
+
+
+def stencil_columns(graph, rows: np.ndarray, target: int, max_rings: int, k: int, min_normal_dot: float):
+    """(R, k) int64 sorted columns of the k nearest admissible vertices reached by ring growth
+    (:func:`torch_lbo.neighbours.surface_neighbours`; ``graph`` its SurfaceGraph), the vertex count
+    n marking an empty slot, and (R, k) float64 3-D distances (inf in empty slots)."""
+    out = np.empty((rows.size, k), dtype=np.int64)
+    dout = np.empty((rows.size, k))
+    adj = graph.adjacency
+    _stencils(
+        adj.indptr,
+        adj.indices,
+        np.ascontiguousarray(rows, dtype=np.int64),
+        int(target),
+        int(max_rings),
+        graph.pos32,
+        graph.nrm32,
+        int(k),
+        np.float32(min_normal_dot),
+        graph.stamp,
+        graph.vertices,
+        out,
+        dout,
+    )
+    return out, dout
+
+
+@njit(cache=True)
+def _frames_design(pts, wt, normal0, expo, uu, vv, zz, pmat):  # pragma: no cover - compiled
+    rows, k, _ = pts.shape
+    nmon = expo.shape[0]
+    deg = 0
+    for i in range(nmon):
+        deg = max(deg, expo[i, 0], expo[i, 1])
+    cov = np.empty((3, 3))
+    up = np.empty((deg + 1, k))
+    vp = np.empty((deg + 1, k))
+    for r in range(rows):
+        # weighted-PCA frame: n the eigenvector of the smallest eigenvalue (oriented like normal0),
+        # e1 that of the largest, e2 = n x e1
+        sw = 0.0
+        c0 = c1 = c2 = 0.0
+        for p in range(k):
+            sw += wt[r, p]
+            c0 += wt[r, p] * pts[r, p, 0]
+            c1 += wt[r, p] * pts[r, p, 1]
+            c2 += wt[r, p] * pts[r, p, 2]
+        c0, c1, c2 = c0 / sw, c1 / sw, c2 / sw
+        cov[:, :] = 0.0
+        for p in range(k):
+            d0, d1, d2 = pts[r, p, 0] - c0, pts[r, p, 1] - c1, pts[r, p, 2] - c2
+            w = wt[r, p]
+            cov[0, 0] += w * d0 * d0
+            cov[0, 1] += w * d0 * d1
+            cov[0, 2] += w * d0 * d2
+            cov[1, 1] += w * d1 * d1
+            cov[1, 2] += w * d1 * d2
+            cov[2, 2] += w * d2 * d2
+        cov[1, 0], cov[2, 0], cov[2, 1] = cov[0, 1], cov[0, 2], cov[1, 2]
+        if not np.isfinite(cov).all():
+            uu[r, :] = np.nan
+            vv[r, :] = np.nan
+            zz[r, :] = np.nan
+            pmat[r, :, :] = np.nan
+            continue
+        _, vec = np.linalg.eigh(cov)
+        n0, n1, n2 = vec[0, 0], vec[1, 0], vec[2, 0]
+        if n0 * normal0[r, 0] + n1 * normal0[r, 1] + n2 * normal0[r, 2] < 0:
+            n0, n1, n2 = -n0, -n1, -n2
+        a0, a1, a2 = vec[0, 2], vec[1, 2], vec[2, 2]
+        b0, b1, b2 = n1 * a2 - n2 * a1, n2 * a0 - n0 * a2, n0 * a1 - n1 * a0
+        for p in range(k):
+            x, y, z = pts[r, p, 0], pts[r, p, 1], pts[r, p, 2]
+            uu[r, p] = x * a0 + y * a1 + z * a2
+            vv[r, p] = x * b0 + y * b1 + z * b2
+            zz[r, p] = x * n0 + y * n1 + z * n2
+            up[0, p] = 1.0
+            vp[0, p] = 1.0
+        for d in range(deg):
+            for p in range(k):
+                up[d + 1, p] = up[d, p] * uu[r, p]
+                vp[d + 1, p] = vp[d, p] * vv[r, p]
+        for i in range(nmon):
+            for p in range(k):
+                pmat[r, i, p] = up[expo[i, 0], p] * vp[expo[i, 1], p]
+
+
+def frames_design(pts: np.ndarray, wt: np.ndarray, normal0: np.ndarray, expo: np.ndarray):
+    """Local coordinates (u, v, z), each (R, k), and the transposed design matrix (R, N, k) of the
+    monomials ``expo`` in (u, v), from the weighted-PCA frames (module docstring of local_fit, step 3)."""
+    rows, k = wt.shape
+    uu, vv, zz = (np.empty((rows, k)) for _ in range(3))
+    pmat = np.empty((rows, expo.shape[0], k))
+    _frames_design(
+        np.ascontiguousarray(pts, dtype=np.float64),
+        np.ascontiguousarray(wt, dtype=np.float64),
+        np.ascontiguousarray(normal0, dtype=np.float64),
+        np.ascontiguousarray(expo, dtype=np.int64),
+        uu,
+        vv,
+        zz,
+        pmat,
+    )
+    return uu, vv, zz, pmat
