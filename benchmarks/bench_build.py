@@ -76,6 +76,7 @@ def main() -> None:
     ap.add_argument("--sample-rows", type=int, default=1000)
     ap.add_argument("--max-seconds", type=float, default=900.0)
     ap.add_argument("--no-per-vertex-heat", action="store_true", help="skip timing one heat solve per vertex")
+    ap.add_argument("--no-compadre", action="store_true", help="skip pycompadre (needs the `baselines` extra)")
     args = ap.parse_args()
     import igl
     import potpourri3d as pp3d
@@ -90,6 +91,13 @@ def main() -> None:
         base, _ = timed(robust_laplacian.mesh_laplacian, v, f)
         out.append(("robust-laplacian mesh_laplacian", base, "-"))
         out.append(("igl.cotmatrix", timed(igl.cotmatrix, v, f)[0], "-"))
+        if not args.no_compadre:
+            # the accuracy anchor of the default operator (optional: the `baselines` extra)
+            from bench_local_fit import compadre
+
+            anchor = compadre(v, f)
+            if anchor is not None:
+                out.append(("pycompadre GMLS order 4 (apply to xyz included)", anchor[1], f"~{anchor[2] * n:,.0f}"))
         per_vertex = float("nan")
         if not args.no_per_vertex_heat:
             solver = pp3d.MeshHeatMethodDistanceSolver(v, f)
