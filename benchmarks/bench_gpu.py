@@ -25,27 +25,20 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from torch_lbo import LocalizedLBO
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_build import torus  # noqa: E402  (the benchmarks' one torus lattice)
+
 # peak memory bandwidth in GB/s of cards we may be lent, by name fragment
 _BANDWIDTH = {"H200": 4800.0, "H100 SXM": 3350.0, "H100 PCIe": 2000.0, "H100": 3350.0, "A100": 2039.0, "L4": 300.0}
-
-
-def torus(n: int, major: float = 1.0, minor: float = 0.4) -> tuple[np.ndarray, np.ndarray]:
-    """An n x n torus lattice with every quad split along one diagonal."""
-    u, w = np.meshgrid(np.arange(n) * 2 * np.pi / n, np.arange(n) * 2 * np.pi / n, indexing="ij")
-    ring = major + minor * np.cos(w)
-    v = np.stack([ring * np.cos(u), ring * np.sin(u), minor * np.sin(w)], -1).reshape(-1, 3)
-    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-    a, b = i * n + j, ((i + 1) % n) * n + j
-    c, d = ((i + 1) % n) * n + (j + 1) % n, i * n + (j + 1) % n
-    f = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
-    return v, f
 
 
 def kernels(op: LocalizedLBO, device: torch.device, dtype: torch.dtype) -> dict:
