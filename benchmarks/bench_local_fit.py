@@ -16,36 +16,10 @@ import time
 import numpy as np
 import scipy.sparse as sp
 import trimesh
-from scipy.spatial import ConvexHull
 
-from torch_lbo.geometry import boundary_vertices, mean_edge_lengths, vertex_normals
+from torch_lbo.experiments import jittered_icosphere, random_sphere
+from torch_lbo.geometry import boundary_vertices, vertex_normals
 from torch_lbo.local_fit import fit_operator
-
-
-def jittered_icosphere(sub, amp=0.35, seed=0):
-    """Icosphere with tangential jitter up to ``amp`` local edge lengths, reprojected."""
-    m = trimesh.creation.icosphere(subdivisions=sub)
-    v = np.asarray(m.vertices).copy()
-    f = np.asarray(m.faces)
-    d = mean_edge_lengths(v, f)
-    rng = np.random.default_rng(seed)
-    t = rng.standard_normal(v.shape)
-    t -= (t * v).sum(1, keepdims=True) * v
-    t /= np.linalg.norm(t, axis=1, keepdims=True)
-    v = v + t * (amp * d * rng.uniform(0, 1, len(v)))[:, None]
-    return v / np.linalg.norm(v, axis=1, keepdims=True), f
-
-
-def random_sphere(n, seed=0):
-    """Convex hull of n uniform random points on the unit sphere, faces oriented outward."""
-    rng = np.random.default_rng(seed)
-    v = rng.standard_normal((n, 3))
-    v /= np.linalg.norm(v, axis=1, keepdims=True)
-    f = ConvexHull(v).simplices.astype(np.int64)
-    nrm = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    flip = (nrm * v[f].mean(1)).sum(1) < 0
-    f[flip] = f[flip][:, ::-1]
-    return v, f
 
 
 def spherical_cap(sub, max_polar_deg=65.0, seed=0):

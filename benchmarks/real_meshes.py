@@ -23,10 +23,11 @@ from pathlib import Path
 import numpy as np
 import torch
 import trimesh
-from scipy.spatial import ConvexHull, cKDTree
+from scipy.spatial import cKDTree
 
 from torch_lbo import LocalizedLBO, load_mesh
 from torch_lbo.baselines import CotanLaplacian
+from torch_lbo.experiments import random_sphere
 
 BUNNY = Path(__file__).resolve().parents[1] / "tests" / "data" / "bunny_small.ply"
 METHODS = ("cotan", "default", "eq14")
@@ -105,18 +106,6 @@ def folded_sheet(h=0.025, gap=0.06, length=1.0, width=0.75):
     return v, f.astype(np.int64)
 
 
-def random_sphere(n=2000, seed=1):
-    """Convex hull of uniform random points on the unit sphere (slivers), faces outward."""
-    rng = np.random.default_rng(seed)
-    v = rng.standard_normal((n, 3))
-    v /= np.linalg.norm(v, axis=1, keepdims=True)
-    f = ConvexHull(v).simplices.astype(np.int64)
-    nrm = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    flip = (nrm * v[f].mean(1)).sum(1) < 0
-    f[flip] = f[flip][:, ::-1]
-    return v, f
-
-
 def ellipsoid(sub=4):
     m = trimesh.creation.icosphere(subdivisions=sub)
     return np.asarray(m.vertices) * np.array([1.0, 0.8, 0.6]), np.asarray(m.faces, dtype=np.int64)
@@ -136,7 +125,7 @@ def hostile_meshes(quick: bool) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         ),
         "folded sheet: gap 0.06, edge 0.025": folded_sheet(h=0.05 if quick else 0.025),
         "coarse torus 16 x 8": (np.asarray(torus.vertices), np.asarray(torus.faces, dtype=np.int64)),
-        "random-point sphere 2000 (slivers)": random_sphere(),
+        "random-point sphere 2000 (slivers)": random_sphere(2000, seed=1),
     }
     return out
 

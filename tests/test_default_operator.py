@@ -8,26 +8,15 @@ import torch
 import trimesh
 
 from torch_lbo import LocalizedLBO, diffusion_operator, mean_curvature
-from torch_lbo.experiments import regular_grid
+from torch_lbo.experiments import jittered_icosphere, regular_grid
 from torch_lbo.nn import LaplacianDiffusion
 from torch_lbo.regularizers import dirichlet_energy, laplacian_energy
 
 
-def jittered_sphere(subdivisions, seed=0, amount=0.35):
-    m = trimesh.creation.icosphere(subdivisions=subdivisions)
-    v = np.asarray(m.vertices).copy()
-    h = np.asarray(m.edges_unique_length).mean()
-    rng = np.random.default_rng(seed)
-    d = rng.normal(size=v.shape)
-    d -= (d * v).sum(1, keepdims=True) * v  # tangential, up to `amount` edge lengths
-    v = v + d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0, amount, (len(v), 1)) * h
-    return v / np.linalg.norm(v, axis=1, keepdims=True), np.asarray(m.faces)
-
-
-def test_default_is_the_local_fit_and_converges_on_a_jittered_sphere():
+def test_default_is_the_local_fit_and_converges_on_a_jittered_icosphere():
     errors = []
     for sub in (3, 4):
-        v, f = jittered_sphere(sub)
+        v, f = jittered_icosphere(sub)
         op = LocalizedLBO(v, f)
         assert op.correction == "gmls" and op.t is None
         assert op.nnz / len(v) <= 48 and np.diff(op.crow_indices.numpy()).max() <= 2 * op.nnz / len(v)
@@ -35,7 +24,7 @@ def test_default_is_the_local_fit_and_converges_on_a_jittered_sphere():
     assert errors[1] < 5e-4, errors
     assert errors[0] / errors[1] > 8, errors  # fourth order: ~16x per 4x vertices
     # eq. (14) on the same mesh is far less accurate
-    v, f = jittered_sphere(3)
+    v, f = jittered_icosphere(3)
     eq14 = np.abs(mean_curvature(v, f, correction=None, geodesic="euclidean").numpy() - 1).max()
     assert eq14 > 5 * errors[0]
 

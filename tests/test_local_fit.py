@@ -6,7 +6,8 @@ import scipy.sparse as sp
 import trimesh
 from scipy.spatial import Delaunay
 
-from torch_lbo.geometry import boundary_vertices, mean_edge_lengths
+from torch_lbo.experiments import jittered_icosphere
+from torch_lbo.geometry import boundary_vertices
 from torch_lbo.local_fit import fit_operator, monomial_exponents, surface_neighbours
 
 
@@ -27,19 +28,6 @@ def _plane(n=18, seed=0):
     xy[inner] += rng.uniform(-0.3, 0.3, (inner.sum(), 2)) / (n - 1)
     faces = Delaunay(xy).simplices.astype(np.int64)
     return np.column_stack([xy, np.zeros(len(xy))]), faces
-
-
-def _jittered_sphere(sub, amp=0.35, seed=0):
-    m = trimesh.creation.icosphere(subdivisions=sub)
-    v = np.asarray(m.vertices).copy()
-    f = np.asarray(m.faces)
-    d = mean_edge_lengths(v, f)
-    rng = np.random.default_rng(seed)
-    t = rng.standard_normal(v.shape)
-    t -= (t * v).sum(1, keepdims=True) * v
-    t /= np.linalg.norm(t, axis=1, keepdims=True)
-    v = v + t * (amp * d * rng.uniform(0, 1, len(v)))[:, None]
-    return v / np.linalg.norm(v, axis=1, keepdims=True), f
 
 
 def _mean_curvature(lap, v):
@@ -75,7 +63,7 @@ def test_plane_not_exact_beyond_order():
 
 
 def test_row_sums_zero_and_sorted_rows():
-    v, f = _jittered_sphere(3)
+    v, f = jittered_icosphere(3)
     lap, _, (indptr, indices, values) = _matrix(v, f)
     assert indptr.dtype == np.int64
     assert indices.dtype == np.int32
@@ -94,7 +82,7 @@ def test_row_sums_zero_and_sorted_rows():
 def test_sphere_mean_curvature_fourth_order():
     # order 4 reaches ~2e-4 at 2,562 jittered vertices; an order-2 fit, a fit without the metric
     # (Christoffel) term or a wrong frame is off by 1e-3 or more
-    v, f = _jittered_sphere(4)
+    v, f = jittered_icosphere(4)
     lap, level, _ = _matrix(v, f)
     assert (level == 4).all()
     err = np.abs(_mean_curvature(lap, v) - 1.0)
@@ -105,7 +93,7 @@ def test_sphere_mean_curvature_fourth_order():
 
 
 def test_sphere_radius_scaling_and_rows_subset():
-    v, f = _jittered_sphere(3)
+    v, f = jittered_icosphere(3)
     rows = np.array([5, 0, 17, 300])
     lap, _, _ = _matrix(3.0 * v, f, rows=rows)
     full, _, _ = _matrix(3.0 * v, f)
@@ -174,7 +162,7 @@ def test_hostile_meshes_finite(name):
 
 
 def test_deterministic():
-    v, f = _jittered_sphere(3, seed=4)
+    v, f = jittered_icosphere(3, seed=4)
     a = fit_operator(v, f)
     b = fit_operator(v, f)
     for x, y in zip(a, b, strict=True):
@@ -182,7 +170,7 @@ def test_deterministic():
 
 
 def test_surface_neighbours_basic():
-    v, f = _jittered_sphere(2)
+    v, f = jittered_icosphere(2)
     st = surface_neighbours(v, f, np.array([0, 3]), 12)
     assert st.shape == (2, len(v))
     assert (np.diff(st.indptr) == 12).all()

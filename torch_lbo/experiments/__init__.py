@@ -10,7 +10,15 @@
 from __future__ import annotations
 
 from .fitting import TimeLawFit, fit_power_law, fit_time_law, paper_t_grid
-from .meshes import graph_vertices, grid_points, midpoint_subdivision, regular_grid, unstructured_grid
+from .meshes import (
+    graph_vertices,
+    grid_points,
+    jittered_icosphere,
+    midpoint_subdivision,
+    random_sphere,
+    regular_grid,
+    unstructured_grid,
+)
 from .paper import (
     PAPER_TABLE1,
     PAPER_TABLE2,
@@ -44,12 +52,14 @@ __all__ = [
     "format_table",
     "graph_vertices",
     "grid_points",
+    "jittered_icosphere",
     "max_curvature_error",
     "method_operator",
     "midpoint_subdivision",
     "paper_mesh",
     "paper_t_grid",
     "paper_table_errors",
+    "random_sphere",
     "regular_grid",
     "table1_points",
     "unstructured_grid",

@@ -4,11 +4,20 @@ from __future__ import annotations
 
 import numpy as np
 import trimesh
-from scipy.spatial import Delaunay, cKDTree
+from scipy.spatial import ConvexHull, Delaunay, cKDTree
 
+from ..geometry import mean_edge_lengths
 from .surfaces import Surface
 
-__all__ = ["graph_vertices", "grid_points", "midpoint_subdivision", "regular_grid", "unstructured_grid"]
+__all__ = [
+    "graph_vertices",
+    "grid_points",
+    "jittered_icosphere",
+    "midpoint_subdivision",
+    "random_sphere",
+    "regular_grid",
+    "unstructured_grid",
+]
 
 
 def regular_grid(n: int, lo: float = -3.0, hi: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
@@ -97,3 +106,32 @@ def grid_points(uv: np.ndarray, points: np.ndarray, tol: float = 1e-9) -> np.nda
         bad = points[np.argmax(dist)]
         raise ValueError(f"point {bad.tolist()} is not a vertex of the mesh (nearest at {dist.max():.3g})")
     return idx.astype(np.int64)
+
+
+def jittered_icosphere(sub: int, amp: float = 0.35, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Unit icosphere with tangential jitter up to ``amp`` local mean edge lengths, reprojected.
+
+    Returns (V, 3) float64 vertices on the unit sphere and (F, 3) int64 outward faces.
+    """
+    m = trimesh.creation.icosphere(subdivisions=sub)
+    v = np.asarray(m.vertices).copy()
+    f = np.asarray(m.faces)
+    d = mean_edge_lengths(v, f)
+    rng = np.random.default_rng(seed)
+    t = rng.standard_normal(v.shape)
+    t -= (t * v).sum(1, keepdims=True) * v
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    v = v + t * (amp * d * rng.uniform(0, 1, len(v)))[:, None]
+    return v / np.linalg.norm(v, axis=1, keepdims=True), f
+
+
+def random_sphere(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Convex hull of n uniform random points on the unit sphere (slivers, no structure), faces outward."""
+    rng = np.random.default_rng(seed)
+    v = rng.standard_normal((n, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    f = ConvexHull(v).simplices.astype(np.int64)
+    nrm = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    flip = (nrm * v[f].mean(1)).sum(1) < 0
+    f[flip] = f[flip][:, ::-1]
+    return v, f
