@@ -36,23 +36,62 @@ def _mean_curvature(lap, v):
     return -np.sign((lx * v).sum(1)) * np.linalg.norm(lx, axis=1) / 2
 
 
+def _laplacian_of_monomial(x, y, a, b):
+    exact = np.zeros_like(x)
+    if a >= 2:
+        exact += a * (a - 1) * x ** (a - 2) * y**b
+    if b >= 2:
+        exact += b * (b - 1) * x**a * y ** (b - 2)
+    return exact
+
+
 @pytest.mark.parametrize("order", [2, 3, 4])
 def test_plane_exact_on_monomials_interior_and_boundary(order):
     v, f = _plane()
     lap, level, _ = _matrix(v, f, order=order)
-    assert (level == order).all()
     bnd = boundary_vertices(f)
     assert bnd.size > 0
+    on_b = np.zeros(len(v), dtype=bool)
+    on_b[bnd] = True
+    # one-sided boundary stencils get the next even order (the interior's symmetric cancellation is lost)
+    assert (level[~on_b] == order).all()
+    assert (level[on_b] == min(order + 2 - order % 2, 6)).all()
     x, y = v[:, 0] - 0.4, v[:, 1] - 0.55
+    size = abs(lap) @ np.ones(len(v))  # round-off scale of a row applied to values of size 1
     for a, b in monomial_exponents(order):
-        fun = x**a * y**b
-        exact = np.zeros_like(x)
-        if a >= 2:
-            exact += a * (a - 1) * x ** (a - 2) * y**b
-        if b >= 2:
-            exact += b * (b - 1) * x**a * y ** (b - 2)
-        err = np.abs(lap @ fun - exact)
-        assert err.max() <= 1e-9, (a, b, err.max(), err[bnd].max())
+        err = np.abs(lap @ (x**a * y**b) - _laplacian_of_monomial(x, y, a, b))
+        assert (err / size).max() <= 1e-11, (a, b, err.max(), err[bnd].max())
+    # the boundary rows of order 4 are exact up to degree 6, the interior ones are not
+    if order == 4:
+        for a, b in monomial_exponents(6)[15:]:
+            err = np.abs(lap @ (x**a * y**b) - _laplacian_of_monomial(x, y, a, b))
+            assert (err / size)[bnd].max() <= 1e-11, (a, b, err[bnd].max())
+        assert np.abs(lap @ x**6 - 30 * x**4)[~on_b].max() > 1e-6
+
+
+def test_boundary_rows_converge_like_the_interior_on_a_cap():
+    # cap of the unit sphere (polar angle < 65 deg): with order 4 on the one-sided boundary rows
+    # the boundary error is ~4x the interior's and grows with refinement (h^3 against h^4)
+    from torch_lbo.geometry import boundary_vertices as bv
+
+    v, f = jittered_icosphere(5)
+    inside = v[:, 2] > np.cos(np.radians(65.0))
+    f = f[inside[f].all(1)]
+    used = np.unique(f)
+    remap = np.full(len(v), -1)
+    remap[used] = np.arange(used.size)
+    v, f = v[used], remap[f]
+    on_b = np.zeros(len(v), dtype=bool)
+    on_b[bv(f)] = True
+    lap, level, (indptr, _, _) = _matrix(v, f)
+    err = np.abs(_mean_curvature(lap, v) - 1.0)
+    assert err[on_b].max() <= 1.0 * err[~on_b].max(), (err[on_b].max(), err[~on_b].max())
+    assert err.max() < 2e-5
+    counts = np.diff(indptr)
+    assert counts.max() <= 2 * counts.mean()
+    four, _, _ = _matrix(v, f, boundary_order=4)
+    err4 = np.abs(_mean_curvature(four, v) - 1.0)
+    assert err4[on_b].max() > 2 * err4[~on_b].max()
 
 
 def test_plane_not_exact_beyond_order():
@@ -203,3 +242,72 @@ def test_bad_inputs_raise():
         fit_operator(bad, f)
     with pytest.raises(ValueError, match="k must"):
         surface_neighbours(v, f, None, 1)
+
+
+def test_order_choice_keeps_order4_where_h_vanishes_on_a_curved_surface():
+    # the paper's F4 at Table 1 level 3: |H| ~ 0.0035 at (0.4, +-0.4) on a curved surface; a
+    # consistency test relative to |H| rejected order 4 there (error 0.018 with order 2)
+    from torch_lbo.experiments import SURFACES, evaluation_rows, graph_vertices, paper_mesh
+
+    surf = SURFACES["F4"]
+    uv, f = paper_mesh(1, 3)
+    rows = evaluation_rows(1, uv)
+    v = graph_vertices(surf, uv)
+    lap, level, _ = _matrix(v, f, rows=rows)
+    assert (level == 4).all()
+    err = np.abs(np.linalg.norm(lap @ v, axis=1) / 2 - surf.abs_mean_curvature(uv[rows, 0], uv[rows, 1]))
+    assert err.max() < 0.003, err.max()
+
+
+def _graph_subdivided(times=2, seed=0):
+    """A random Delaunay graph patch refined 1-to-4 ``times`` times, every vertex on the surface."""
+    xy = np.random.default_rng(seed).uniform(0, 1, (150, 2))
+    v = np.column_stack([xy, np.zeros(len(xy))])
+    f = Delaunay(xy).simplices
+    for _ in range(times):
+        v, f = trimesh.remesh.subdivide(v, f)
+    v[:, 2] = 0.3 * np.sin(2 * v[:, 0]) * np.cos(v[:, 1])
+    return np.asarray(v), np.asarray(f)
+
+
+def test_unstable_stencils_are_retried_on_more_neighbours():
+    # refined 1-to-4 meshes put some one-sided stencils on a few lines: their fit is unstable
+    v, f = _graph_subdivided()
+    _, lev0, _ = _matrix(v, f, retry_neighbours=0)
+    lap, lev, (indptr, _, _) = _matrix(v, f)
+    asked = np.where(np.isin(np.arange(len(v)), boundary_vertices(f)), 6, 4)
+    assert (lev0 < asked).sum() > (lev < asked).sum()
+    retried = np.diff(indptr) > 48
+    assert retried.any()
+    assert np.diff(indptr).max() <= 2 * 28
+    assert np.abs(lap @ np.ones(len(v))).max() < 1e-9 * np.abs(lap).max()
+
+
+def test_unresolved_rows_use_order2_on_the_whole_stencil():
+    # chord midpoints make the refined mesh the old polyhedron: order 4 resolves its kinks and
+    # its H at the old vertices moves by ~40%; the resolution test hands those rows to order 2
+    def onto(p):
+        return p / np.sqrt(((p / np.array([1.0, 0.8, 0.6])) ** 2).sum(1))[:, None]
+
+    base = trimesh.creation.icosphere(3)
+    v0 = onto(np.asarray(base.vertices))
+    f0 = np.asarray(base.faces)
+    vc, fc = trimesh.remesh.subdivide(v0, f0)
+    vs = np.asarray(vc).copy()
+    vs[len(v0) :] = onto(vs[len(v0) :])
+    _, lev_s, _ = _matrix(vs, fc)
+    assert (lev_s == 4).all()  # on the smooth surface every row keeps order 4
+    n0 = np.asarray(trimesh.Trimesh(v0, f0, process=False).vertex_normals)
+
+    def h(lap, v):
+        return ((lap @ v)[: len(v0)] * n0).sum(1) / 2
+
+    spreads = {}
+    for resolved in (0.0, 0.5):
+        lap0, _, _ = _matrix(v0, f0, resolved=resolved)
+        lapc, lev_c, _ = _matrix(np.asarray(vc), fc, resolved=resolved)
+        h0 = h(lap0, v0)
+        spreads[resolved] = np.median(np.abs(h(lapc, np.asarray(vc)) - h0)) / np.median(np.abs(h0))
+        if resolved:
+            assert (lev_c == 2).mean() > 0.9
+    assert spreads[0.0] > 0.25 and spreads[0.5] < 0.1, spreads

@@ -117,9 +117,9 @@ def resolve_operator(correction: str | None, kernel_options: dict[str, Any]) -> 
     return correction
 
 
-def _warn_fallbacks(level: np.ndarray, asked: int, name: str) -> None:
-    """One warning (and one log line) when many rows fell back from what was asked."""
-    lower = int((level != asked).sum())
+def _warn_fallbacks(level: np.ndarray, fell: np.ndarray, name: str) -> None:
+    """One warning (and one log line) when many rows (``fell``, bool per row) fell back from what was asked."""
+    lower = int(fell.sum())
     if len(level) and lower > _FALLBACK_WARN * len(level):
         values, counts = np.unique(level, return_counts=True)
         detail = ", ".join(f"{c} at level {v}" for v, c in zip(values.tolist(), counts.tolist(), strict=True))
@@ -267,7 +267,7 @@ def build_operator(
         if variant == "corrected":
             vals, level = corrected_assemble(balls, params, mass, v, vertex_normals(v, f), correction)
             log_levels(level, correction)
-            _warn_fallbacks(level, 0, f"moment correction ({correction})")
+            _warn_fallbacks(level, level != 0, f"moment correction ({correction})")
         else:
             # in place: the distances become the values, no second 8 bytes per entry
             vals = assemble(balls, params, mass, overwrite=True)
@@ -336,7 +336,7 @@ def _build_fit(
         raise ValueError(f"`order` must be an integer in 2..6, got {order!r}")
     check_build_memory(len(row_idx) * float(default_neighbours(order)), max_memory, "fit")
     indptr, cols, vals, level, radius, reaches = fit_rows(v, f, row_idx, order, workers, progress)
-    _warn_fallbacks(level, order, f"local fit (order {order})")
+    _warn_fallbacks(level, level < order, f"local fit (order {order})")
     seconds = time.perf_counter() - start
     attributes = {
         "scale": None,

@@ -18,7 +18,7 @@ __all__ = ["fit_weights"]
 
 
 @njit(cache=True)
-def _fit_rows(pmat, wt, z, nm, out):  # pragma: no cover - compiled
+def _fit_rows(pmat, wt, z, nm, out, info):  # pragma: no cover - compiled
     rows, _, k = pmat.shape
     m = np.empty((nm, nm))
     dg = np.empty(nm)
@@ -64,6 +64,7 @@ def _fit_rows(pmat, wt, z, nm, out):  # pragma: no cover - compiled
         if not ok:
             for p in range(k):
                 out[r, p] = np.nan
+            info[r, :] = np.nan
             continue
         # height coefficients: (D^-1 M D^-1) y = D^-1 P^T Phi z, c_h = D^-1 y
         for i in range(nm):
@@ -77,6 +78,19 @@ def _fit_rows(pmat, wt, z, nm, out):  # pragma: no cover - compiled
         _chol_solve(m, y, nm)
         hu, hv = y[1] / dg[1], y[2] / dg[2]
         huu, huv, hvv = 2 * y[3] / dg[3], y[4] / dg[4], 2 * y[5] / dg[5]
+        # the height fit's weighted RMS residual: what the order-nm chart does not resolve
+        res2 = 0.0
+        sw = 0.0
+        for p in range(k):
+            s = z[r, p]
+            for i in range(nm):
+                s -= y[i] / dg[i] * pmat[r, i, p]
+            res2 += wt[r, p] * s * s
+            sw += wt[r, p]
+        info[r, 0] = huu
+        info[r, 1] = huv
+        info[r, 2] = hvv
+        info[r, 3] = np.sqrt(res2 / sw) if sw > 0 else 0.0
         # the Laplacian functional a of the fitted derivatives (module docstring of local_fit, step 5)
         g = 1 + hu * hu + hv * hv
         g11 = 1 - hu * hu / g
@@ -120,19 +134,23 @@ def _chol_solve(low, b, n):  # pragma: no cover - compiled
         b[i] = s / low[i, i]
 
 
-def fit_weights(pmat: np.ndarray, wt: np.ndarray, z: np.ndarray, nm: int) -> np.ndarray:
+def fit_weights(pmat: np.ndarray, wt: np.ndarray, z: np.ndarray, nm: int) -> tuple[np.ndarray, np.ndarray]:
     """Weights (R, k), in units of eps, of the Laplacian of the order fitted on the leading ``nm``
     monomials of ``pmat`` (R, N, k) (degree-ordered, N >= 6) with weights ``wt`` and heights ``z``
-    (R, k); NaN rows where the normal matrix is not numerically positive definite."""
+    (R, k); NaN rows where the normal matrix is not numerically positive definite. Also (R, 4):
+    the fitted height's Hessian (h_uu, h_uv, h_vv) at 0 and the weighted RMS residual of the
+    height fit, sqrt(sum_p wt_p (z_p - h(u_p, v_p))^2 / sum_p wt_p), all in units of eps."""
     out = np.empty(wt.shape)
+    info = np.empty((wt.shape[0], 4))
     _fit_rows(
         np.ascontiguousarray(pmat, dtype=np.float64),
         np.ascontiguousarray(wt, dtype=np.float64),
         np.ascontiguousarray(z, dtype=np.float64),
         int(nm),
         out,
+        info,
     )
-    return out
+    return out, info
 
 
 @njit(cache=True)

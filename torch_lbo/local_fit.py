@@ -40,15 +40,32 @@ Formula, for one row (vertex) x with stencil :math:`p_1..p_k` (x included):
    The operator reproduces :math:`\Delta_S` exactly on the polynomials of degree m of the fitted
    chart (on a plane: on all :math:`u^a v^b`, :math:`a + b \le m`, interior and boundary rows).
 
+Boundary rows (vertices on a boundary edge): their stencils are one-sided, which loses the
+symmetric cancellation that makes an interior fit of even order m converge like :math:`h^m`
+(one-sided: :math:`h^{m-1}`, measured on a spherical cap), so they use the next even order
+(``boundary_order``, 6 for m = 4, on :func:`default_neighbours` of it: 48), measured on the cap:
+boundary error at or below the interior's at every level.
+
 Robustness (a-posteriori choice of order per row, recorded in ``level``): high order amplifies what
 a coarse, sharp or thin mesh does not resolve, so each row's order-m weights are accepted only if
 
 * they are finite and their stability constant :math:`S = \varepsilon^2 \sum_{p \ne x} |w_p|` is at
-  most ``max_stability`` (ill-conditioned / degenerate stencils give huge cancelling weights), and
+  most ``max_stability`` (ill-conditioned / degenerate stencils give huge cancelling weights); a
+  row failing this is first refitted once on ``retry_neighbours`` (1.25 k) neighbours, which
+  repairs stencils that lie on a few lines (1-to-4 refined meshes);
 * the order-m and order-2 (below) mean-curvature vectors of the row (the weights applied to the
-  coordinates) agree: :math:`|L_m x - L_2 x| \le` ``consistency`` :math:`(|L_2 x| + 10^{-3}/\varepsilon)`.
-  On a resolved surface their difference is the order-2 truncation error, far below this; on a
-  crease, a corner or a feature of the stencil's size the fits disagree and order m is not trusted.
+  coordinates) agree: :math:`|L_m x - L_2 x| \le` ``consistency``
+  :math:`(\max(|L_2 x|, |II_2|) + 10^{-3}/\varepsilon)`, with :math:`|II_2|` the Frobenius norm of
+  the order-2 chart's Hessian (the curvature norm: a saddle with H = 0 is still curved). On a
+  resolved surface their difference is the order-2 truncation error, far below this; on a crease,
+  a corner or a feature of the stencil's size the fits disagree and order m is not trusted;
+* order m resolves the surface: the weighted RMS residual of its height fit is at most
+  ``resolved`` times that of an order-2 height fit on the same stencil. On a smooth, resolved
+  surface order m fits 30-1000x better (measured: residual ratio <= 0.012 on an ellipsoid, 1e-3
+  on jittered and random-point spheres); where the stencil sees a kink (chord midpoints, a
+  polyhedron), noise or detail it does not resolve, it does not (ratio 0.5-0.9), and the order-2
+  weights on the whole stencil are used instead (level 2): they amplify what is not resolved far
+  less (median change of H under a chord-midpoint retriangulation of an ellipsoid: 0.36 -> 0.03).
 
 Otherwise the order-2 weights (same frame and coordinates; fit on the 14 nearest vertices of the
 stencil with their own support radius :math:`\varepsilon_2`) are used if finite,
@@ -61,7 +78,6 @@ positive fallback :math:`w_p = c\,\phi_p` with c such that the row maps :math:`u
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
 
 from .fit_kernels import fit_weights, frames_design
 from .neighbours import SurfaceGraph, _check_mesh, _check_rows, stencil_arrays, surface_neighbours
@@ -91,20 +107,23 @@ def fit_operator(
     *,
     order: int = 4,
     neighbours: int | None = None,
+    boundary_order: int | None = None,
+    retry_neighbours: int | None = None,
     support: float = 1.1,
-    boundary_factor: float = 1.0,
     min_normal_dot: float = 0.0,
     adaptive: bool = True,
     max_stability: float = 1e4,
     consistency: float = 0.5,
     max_curvature: float = 8.0,
+    resolved: float = 0.5,
     block: int = 4096,
     graph: SurfaceGraph | None = None,
     stencil_info: bool = False,
 ):
     """Assemble the GMLS Laplace-Beltrami operator (rows of Delta = div grad) of a triangle mesh.
 
-    See the module docstring for the formula and the per-row choice of order.
+    See the module docstring for the formula, the per-row choice of order, the boundary rows and
+    the retry of ill-conditioned stencils.
 
     Parameters
     ----------
@@ -117,18 +136,27 @@ def fit_operator(
     neighbours : int or None
         Stencil size k (the row's vertex included); default :func:`default_neighbours` (28 for
         order 4, 14 for order 2). Must be at least 1.5 times the number of monomials.
+    boundary_order : int or None
+        Order of the rows of boundary vertices (one-sided stencils, which lose the symmetric
+        cancellation of the interior: order m converges there like h^(m-1)), on
+        :func:`default_neighbours` of it; default the next even order above m, at most 6
+        (4 -> 6, 3 -> 4, 2 -> 4; ``order`` when ``neighbours`` is given). Odd orders on one-sided
+        stencils were measured worse (order 5 on a cap's boundary: 6x the error of order 4).
+        Must be >= ``order``.
+    retry_neighbours : int or None
+        Rows whose order-m weights are not finite or not stable (nearly collinear or clustered
+        stencils) are refitted once on this many neighbours before falling back; default
+        ``ceil(1.25 k)`` (boundary rows: 1.25 times theirs), never more than ``2 k``; 0 disables it.
     support : float
         Weight support radius in units of the farthest stencil distance (> 1).
-    boundary_factor : float
-        Rows of boundary vertices (one-sided stencils) use ``ceil(boundary_factor * k)`` neighbours
-        (in [0.5, 2]; default 1: measured, larger one-sided stencils are less accurate on a cap).
     min_normal_dot : float
         Stencil vertices whose normal has a dot product <= this with the row's are discarded.
     adaptive : bool
         Apply the a-posteriori order choice (module docstring); False keeps order m in every row
         whose weights are finite (the fallback then only replaces non-finite rows).
-    max_stability, consistency, max_curvature : float
-        Thresholds of the order choice (module docstring).
+    max_stability, consistency, max_curvature, resolved : float
+        Thresholds of the order choice (module docstring); ``resolved=0`` disables the
+        resolution test.
     block : int
         Rows per batch of small solves (peak memory about ``block * k * N * 60`` bytes).
     graph : SurfaceGraph, optional
@@ -145,59 +173,111 @@ def fit_operator(
     values : (nnz,) float64
         The operator's entries; each row sums to zero.
     level : (R,) int8
-        Order actually used per row: ``order``, 2, 0 (positive fallback) or -1 (no neighbour:
-        zero row).
+        Order actually used per row: ``order`` (``boundary_order`` on boundary rows), 2, 0
+        (positive fallback) or -1 (no neighbour: zero row).
     radius : (R,) float64, reaches_boundary : (R,) bool
         Only with ``stencil_info=True``.
     """
     v, f = _check_mesh(vertices, faces)
     r = _check_rows(rows, v.shape[0])
-    if isinstance(order, bool) or int(order) != order or order not in _DEFAULT_K or order < 2:
-        raise ValueError(f"order must be an integer in 2..6, got {order!r}")
-    order = int(order)
-    expo = monomial_exponents(order)
-    nmon = expo.shape[0]
-    k = default_neighbours(order) if neighbours is None else neighbours
-    if isinstance(k, bool) or int(k) != k or k < int(np.ceil(1.5 * nmon)):
-        raise ValueError(f"neighbours must be an integer >= {int(np.ceil(1.5 * nmon))} for order {order}, got {k!r}")
-    k = int(k)
-    k2 = default_neighbours(2)
-    if not 0.5 <= boundary_factor <= 2:
-        raise ValueError(f"boundary_factor must be in [0.5, 2], got {boundary_factor!r}")
+    order = _check_order(order, "order")
+    k = _check_neighbours(default_neighbours(order) if neighbours is None else neighbours, order, "neighbours")
+    if boundary_order is None:
+        boundary_order = order if neighbours is not None else min(order + 2 - order % 2, 6)
+    boundary_order = _check_order(boundary_order, "boundary_order")
+    if boundary_order < order:
+        raise ValueError(f"boundary_order must be >= order ({order}), got {boundary_order!r}")
+    kb = k if boundary_order == order else default_neighbours(boundary_order)
+    k_retry = int(np.ceil(1.25 * k)) if retry_neighbours is None else retry_neighbours
+    if k_retry != 0:
+        k_retry = _check_neighbours(k_retry, order, "retry_neighbours")
     if not support > 1:
         raise ValueError(f"support must be > 1, got {support!r}")
+    if not 0 <= resolved <= 1:
+        raise ValueError(f"resolved must be in [0, 1], got {resolved!r}")
     if block < 1:
         raise ValueError(f"block must be >= 1, got {block!r}")
     if graph is None:
         graph = SurfaceGraph(v, f)
-    nrm = graph.normals
-    kb = int(np.ceil(boundary_factor * k))
-    rb_mask = graph.on_boundary[r]
-    kb = max(kb, int(np.ceil(1.5 * nmon)))
+    opts = (support, min_normal_dot, adaptive, max_stability, consistency, max_curvature, resolved, block)
+    # groups of rows with one (order, k) each: interior rows, then boundary rows (one-sided)
+    on_b = graph.on_boundary[r]
+    groups = [(np.flatnonzero(~on_b), order, k), (np.flatnonzero(on_b), boundary_order, kb)]
+    if boundary_order == order:
+        groups = [(np.arange(r.size), order, k)]
+    parts = []
+    for pos, m, kg in groups:
+        if pos.size == 0:
+            continue
+        part = _fit_group(v, graph, r[pos], m, kg, opts)
+        retry = np.flatnonzero(part["unstable"])
+        kr = min(max(k_retry, int(np.ceil(1.25 * kg))), 2 * k) if k_retry else 0  # at most 2x the interior's
+        if retry.size and kr:
+            # ill-conditioned stencil (e.g. on a few lines): refit once on more neighbours
+            again = _fit_group(v, graph, r[pos[retry]], m, kr, opts)
+            took = again["level"] == m
+            parts.append({key: val[took] for key, val in again.items()} | {"pos": pos[retry[took]]})
+            keep = np.ones(pos.size, dtype=bool)
+            keep[retry[took]] = False
+            part = {key: val[keep] for key, val in part.items()} | {"pos": pos[keep]}
+        else:
+            part["pos"] = pos
+        parts.append(part)
+    out = _merge(parts, r.size, v.shape[0])
+    return out if stencil_info else out[:4]
+
+
+def _check_order(order, name):
+    if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order not in _DEFAULT_K:
+        raise ValueError(f"{name} must be an integer in 2..6, got {order!r}")
+    return int(order)
+
+
+def _check_neighbours(k, order, name):
+    need = int(np.ceil(1.5 * monomial_exponents(order).shape[0]))
+    if isinstance(k, bool) or int(k) != k or k < need:
+        raise ValueError(f"{name} must be an integer >= {need} for order {order}, got {k!r}")
+    return int(k)
+
+
+def _merge(parts, nrows, n):
+    """CSR (indptr, indices int32, values, level, radius, reaches) of the row groups ``parts``
+    (each with its row positions ``pos`` and dense (rows, k) ``cols`` / ``vals``), in row order."""
+    width = max([p["cols"].shape[1] for p in parts], default=1)
+    cols = np.full((nrows, width), n, dtype=np.int64)
+    vals = np.zeros((nrows, width))
+    level = np.full(nrows, -1, dtype=np.int8)
+    radius = np.zeros(nrows)
+    reaches = np.zeros(nrows, dtype=bool)
+    for p in parts:
+        kg = p["cols"].shape[1]
+        cols[p["pos"], :kg] = p["cols"]
+        vals[p["pos"], :kg] = p["vals"]
+        level[p["pos"]] = p["level"]
+        radius[p["pos"]] = p["radius"]
+        reaches[p["pos"]] = p["reaches"]
+    keep = cols < n  # empty slots come last in every row, columns sorted before them
+    indptr = np.zeros(nrows + 1, dtype=np.int64)
+    np.cumsum(keep.sum(1), out=indptr[1:])
+    return indptr, cols[keep].astype(np.int32), vals[keep], level, radius, reaches
+
+
+def _fit_group(v, graph, r, order, k, opts):
+    """Dense (R, k) columns (n in empty slots) and values, level, radius, reaches and the
+    ``unstable`` mask (order-m weights not finite or not stable) of the rows r at one (order, k)."""
+    support, min_normal_dot, adaptive, max_stability, consistency, max_curvature, resolved, block = opts
     n = v.shape[0]
-    if kb != k and rb_mask.any():
-        # one-sided stencils: boundary rows get boundary_factor times more neighbours
-        inner = surface_neighbours(v, f, r[~rb_mask], k, graph=graph, min_normal_dot=min_normal_dot)
-        outer = surface_neighbours(v, f, r[rb_mask], kb, graph=graph, min_normal_dot=min_normal_dot)
-        perm = np.empty(r.size, dtype=np.int64)
-        perm[np.concatenate([np.flatnonzero(~rb_mask), np.flatnonzero(rb_mask)])] = np.arange(r.size)
-        st = sp.vstack([inner, outer], format="csr")[perm]
-        st.sort_indices()
-        cnt = np.diff(st.indptr)
-        rowpos = np.repeat(np.arange(r.size), cnt)
-        pos = np.arange(st.nnz) - np.repeat(st.indptr[:-1], cnt)
-        all_cols = np.full((r.size, max(int(cnt.max()), 1)), n, dtype=np.int64)
-        all_dist = np.full(all_cols.shape, np.inf)
-        all_cols[rowpos, pos] = st.indices
-        all_dist[rowpos, pos] = st.data
-        del st, rowpos, pos
-    else:
-        # dense (R, k): sorted columns, empty slots (n, inf) last
-        all_cols, all_dist = stencil_arrays(graph, r, k, min_normal_dot)
+    expo = monomial_exponents(order)
+    nmon = expo.shape[0]
+    k2 = default_neighbours(2)
+    nrm = graph.normals
+    # dense (R, k): sorted columns, empty slots (n, inf) last
+    all_cols, all_dist = stencil_arrays(graph, r, k, min_normal_dot)
     keep = all_cols < n
     cnt = keep.sum(1)
     level = np.full(r.size, order, dtype=np.int8)
-    values = []
+    unstable = np.zeros(r.size, dtype=bool)
+    values = np.zeros(all_cols.shape)
     radius = np.zeros(r.size)
     reaches = np.zeros(r.size, dtype=bool)
     for b0 in range(0, r.size, block):
@@ -217,40 +297,57 @@ def fit_operator(
         wt = np.where(mask, (1 - np.minimum(dist / eps[:, None], 1.0)) ** 2, 0.0)
         uu, vv, zz, pmat = frames_design(pts, wt, nrm[rb], expo)
         with np.errstate(all="ignore"):
-            w_hi = fit_weights(pmat, wt, zz, nmon)
-            if order > 2:
-                # order 2 on the k2 nearest of the stencil (more local: thin and coarse features)
-                dmask = np.where(mask, dist, np.inf)
-                dk2 = np.partition(dmask, min(k2, kb) - 1, axis=1)[:, min(k2, kb) - 1]
-                dk2 = np.where(np.isfinite(dk2), dk2, eps / support)
-                q = np.where(dk2 > 0, support * dk2 / eps, 1.0)  # eps2 / eps
-                wt2 = np.where(mask, (1 - np.minimum(dist / (eps * q)[:, None], 1.0)) ** 2, 0.0)
-                w_lo = fit_weights(pmat, wt2, zz, 6)
-            else:
-                wt2, q, w_lo = wt, np.ones(b1 - b0), w_hi
+            w_hi, info_hi = fit_weights(pmat, wt, zz, nmon)
+            # order 2 on the k2 nearest of the stencil (more local: thin and coarse features)
+            dmask = np.where(mask, dist, np.inf)
+            dk2 = np.partition(dmask, min(k2, kb) - 1, axis=1)[:, min(k2, kb) - 1]
+            dk2 = np.where(np.isfinite(dk2), dk2, eps / support)
+            q = np.where(dk2 > 0, support * dk2 / eps, 1.0)  # eps2 / eps
+            wt2 = np.where(mask, (1 - np.minimum(dist / (eps * q)[:, None], 1.0)) ** 2, 0.0)
+            w_lo, info_lo = fit_weights(pmat, wt2, zz, 6)
             # positive fallback: phi_p scaled so that u^2 + v^2 maps to 4
             rr = uu * uu + vv * vv
             den = np.einsum("rk,rk->r", wt2, rr)
             w_pos = wt2 * (4 / np.where(den > 0, den, 1.0))[:, None]
         offd = (cols != rb[:, None]) & mask
-        choice = _choose(w_hi, w_lo, pts, offd, q, order, adaptive, max_stability, consistency, max_curvature)
+        curv_lo = np.linalg.norm(info_lo[:, :3] * np.array([1.0, np.sqrt(2.0), 1.0]), axis=1)
+        choice, stable = _choose(
+            w_hi, w_lo, curv_lo, pts, offd, q, order, adaptive, max_stability, consistency, max_curvature
+        )
+        if order > 2 and adaptive and resolved > 0:
+            # order m fits the height no better than order 2 on the same stencil: the stencil sees
+            # a kink, noise or detail it does not resolve, and order 2 on the whole stencil is steadier
+            with np.errstate(all="ignore"):
+                w_mid, info_mid = fit_weights(pmat, wt, zz, 6)
+            s_mid = np.abs(np.where(offd, w_mid, 0.0)).sum(1)
+            unres = (choice == order) & (info_hi[:, 3] > resolved * info_mid[:, 3])
+            unres &= np.isfinite(w_mid).all(1) & (s_mid <= max_stability)
+            w_hi = np.where(unres[:, None], w_mid, w_hi)
+            choice[unres] = 2
         choice[lonely | (den <= 0)] = -1
         w = np.where((choice == order)[:, None], w_hi, np.where((choice == 2)[:, None], w_lo, w_pos))
+        if order > 2 and adaptive and resolved > 0:
+            w = np.where(unres[:, None], w_mid, w)
         w = np.where(offd & (choice >= 0)[:, None], w, 0.0) / (eps * eps)[:, None]
         w[~offd] = 0.0
         # the row's own vertex is always in its stencil: the diagonal makes the row sum exactly 0
         w[np.arange(b1 - b0), np.argmax(cols == rb[:, None], axis=1)] = -w.sum(1)
-        values.append(w[keep[b0:b1, :kb]])
+        values[b0:b1, :kb] = w
         level[b0:b1] = choice
-    indptr = np.zeros(r.size + 1, dtype=np.int64)
-    np.cumsum(cnt, out=indptr[1:])
-    indices = all_cols[keep].astype(np.int32)
-    out = indptr, indices, np.concatenate(values) if values else np.zeros(0), level
-    return (*out, radius, reaches) if stencil_info else out
+        unstable[b0:b1] = ~stable & ~lonely & (choice < order)
+    return {
+        "cols": all_cols,
+        "vals": values,
+        "level": level,
+        "radius": radius,
+        "reaches": reaches,
+        "unstable": unstable,
+    }
 
 
-def _choose(w_hi, w_lo, pts, offd, q, order, adaptive, max_stability, consistency, max_curvature):
-    """Per-row level: order, 2 or 0 (module docstring). Weights in units of eps; q = eps2 / eps."""
+def _choose(w_hi, w_lo, curv_lo, pts, offd, q, order, adaptive, max_stability, consistency, max_curvature):
+    """Per-row level (order, 2 or 0, module docstring) and whether the order-m weights were finite
+    and stable. Weights in units of eps; q = eps2 / eps; curv_lo = |II| (Frobenius) of the order-2 chart."""
     fin_hi = np.isfinite(w_hi).all(1)
     fin_lo = np.isfinite(w_lo).all(1)
     w_hi = np.where(offd, np.nan_to_num(w_hi, nan=0.0, posinf=0.0, neginf=0.0), 0.0)
@@ -261,12 +358,16 @@ def _choose(w_hi, w_lo, pts, offd, q, order, adaptive, max_stability, consistenc
     lx_lo = np.matmul(w_lo[:, None, :], pts)[:, 0]
     n_lo = np.linalg.norm(lx_lo, axis=1)
     ok_lo = fin_lo & (s_lo <= max_stability) & (n_lo * q <= max_curvature)
+    stable = fin_hi & (s_hi <= max_stability)
     if not adaptive:
         ok_hi = fin_hi
         ok_lo = fin_lo
     else:
-        ok_hi = fin_hi & (s_hi <= max_stability)
+        ok_hi = stable.copy()
         if order > 2:
-            ok_hi &= np.linalg.norm(lx_hi - lx_lo, axis=1) <= consistency * (n_lo + 1e-3)
+            # relative to the curvature norm, not |H|: H ~ 0 on a curved surface (a saddle) must not
+            # reject a good order-m row (both in units of 1/eps)
+            scale = np.maximum(n_lo, np.nan_to_num(curv_lo))
+            ok_hi &= np.linalg.norm(lx_hi - lx_lo, axis=1) <= consistency * (scale + 1e-3)
         ok_hi &= ok_lo | (order > 2)
-    return np.where(ok_hi, order, np.where(ok_lo, 2, 0)).astype(np.int8)
+    return np.where(ok_hi, order, np.where(ok_lo, 2, 0)).astype(np.int8), stable
