@@ -146,7 +146,7 @@ def hostile_table():
 
     print(
         "\n| hostile mesh | V | cotan p99 / max abs H | cotan wild | order 4 fixed: max, wild |"
-        " adaptive: p99, max, wild | levels 4 / 2 / 0 | non-finite |"
+        " adaptive: p99, max, wild | levels 4+ / 2 / 0 | non-finite |"
     )
     print("|---|---|---|---|---|---|---|---|")
     for name, (v, f) in hostile_meshes().items():
@@ -160,7 +160,7 @@ def hostile_table():
             h = np.linalg.norm(lap @ v, axis=1) / 2
             if adaptive:
                 cells.append(f"{np.percentile(h, 99):.3g}, {h.max():.3g}, {int((h > thr).sum())}")
-                cells.append(" / ".join(str(int((level == q).sum())) for q in (4, 2, 0)))
+                cells.append(" / ".join(str(int(c)) for c in ((level >= 4).sum(), (level == 2).sum(), (level == 0).sum())))
                 cells.append(str(int((~np.isfinite(values)).sum())))
             else:
                 cells.append(f"{h.max():.3g}, {int((h > thr).sum())}")

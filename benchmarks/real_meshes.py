@@ -49,11 +49,11 @@ def mean_curvature_vectors(method: str, v: np.ndarray, f: np.ndarray) -> np.ndar
 
 
 def default_levels(v: np.ndarray, f: np.ndarray) -> str:
-    """Rows of the default operator at order 4 / 2 / 0 (fallback)."""
+    """Rows of the default operator at order 4 or more (6 on boundary rows) / 2 / 0 (fallback)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         lev = LocalizedLBO(v, f, progress=False).correction_level.numpy()
-    return " / ".join(str(int((lev == k).sum())) for k in (4, 2, 0))
+    return " / ".join(str(int(c)) for c in ((lev >= 4).sum(), (lev == 2).sum(), (lev == 0).sum()))
 
 
 # ---------------------------------------------------------------- meshes
@@ -136,7 +136,7 @@ def hostile_meshes(quick: bool) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 def wild_table(quick: bool) -> str:
     lines = [
         "| mesh | V | cotan p99 / max abs H | wild: cotan / default / eq. (14) | "
-        "max abs H: default / eq. (14) | non-finite: default / eq. (14) | default levels 4 / 2 / 0 | seconds |",
+        "max abs H: default / eq. (14) | non-finite: default / eq. (14) | default levels 4+ / 2 / 0 | seconds |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for name, (v, f) in hostile_meshes(quick).items():

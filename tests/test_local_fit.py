@@ -311,3 +311,13 @@ def test_unresolved_rows_use_order2_on_the_whole_stencil():
         if resolved:
             assert (lev_c == 2).mean() > 0.9
     assert spreads[0.0] > 0.25 and spreads[0.5] < 0.1, spreads
+
+
+def test_the_resolution_test_leaves_stencils_wider_than_the_curvature_radius_alone():
+    # icosphere 1 (42 vertices): a 28-point stencil covers most of the sphere; order 2 there is
+    # worse than order 4 (|H - 1| 0.47 against 0.24)
+    m = trimesh.creation.icosphere(1)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    lap, level, _ = _matrix(v, f)
+    assert (level == 4).all()
+    assert np.abs(_mean_curvature(lap, v) - 1.0).max() < 0.3

@@ -66,6 +66,7 @@ a coarse, sharp or thin mesh does not resolve, so each row's order-m weights are
   polyhedron), noise or detail it does not resolve, it does not (ratio 0.5-0.9), and the order-2
   weights on the whole stencil are used instead (level 2): they amplify what is not resolved far
   less (median change of H under a chord-midpoint retriangulation of an ellipsoid: 0.36 -> 0.03).
+  Not where the stencil is wider than the curvature radius (:math:`\varepsilon |II_2| > 2`).
 
 Otherwise the order-2 weights (same frame and coordinates; fit on the 14 nearest vertices of the
 stencil with their own support radius :math:`\varepsilon_2`) are used if finite,
@@ -83,6 +84,9 @@ from .fit_kernels import fit_weights, frames_design
 from .neighbours import SurfaceGraph, _check_mesh, _check_rows, stencil_arrays, surface_neighbours
 
 __all__ = ["SurfaceGraph", "default_neighbours", "fit_operator", "monomial_exponents", "surface_neighbours"]
+
+#: the resolution test applies to stencils with eps |II| at most this (eps below ~the curvature radius)
+_MAX_UNRESOLVED_CURVATURE = 2.0
 
 #: default stencil size per order (entries per row): about twice the number of monomials.
 _DEFAULT_K = {2: 14, 3: 20, 4: 28, 5: 40, 6: 48}
@@ -321,6 +325,10 @@ def _fit_group(v, graph, r, order, k, opts):
                 w_mid, info_mid = fit_weights(pmat, wt, zz, 6)
             s_mid = np.abs(np.where(offd, w_mid, 0.0)).sum(1)
             unres = (choice == order) & (info_hi[:, 3] > resolved * info_mid[:, 3])
+            # ... unless the stencil is wider than the curvature radius (a very coarse mesh), where
+            # order 2 is no steadier (icosphere 1: |H - 1| 0.47 instead of 0.24)
+            curv_mid = np.linalg.norm(info_mid[:, :3] * np.array([1.0, np.sqrt(2.0), 1.0]), axis=1)
+            unres &= curv_mid <= _MAX_UNRESOLVED_CURVATURE
             unres &= np.isfinite(w_mid).all(1) & (s_mid <= max_stability)
             w_hi = np.where(unres[:, None], w_mid, w_hi)
             choice[unres] = 2
