@@ -1,6 +1,9 @@
 """Compiled kernels of :mod:`torch_lbo.geodesics.dgpc` (the propagation of one ball, the blocks).
 
-See the docstring of :mod:`torch_lbo.geodesics.dgpc` for the algorithm.
+See the docstring of :mod:`torch_lbo.geodesics.dgpc` for the algorithm. The mesh comes in as
+per-vertex *wedges* (:func:`torch_lbo.geodesics.dgpc._wedges`): for each incident triangle
+(a, b, c) of vertex a, in CSR order, the two other corners and the triangle already unfolded
+in both frames the propagation needs, so that a pop streams through contiguous arrays.
 """
 
 from __future__ import annotations
@@ -19,246 +22,225 @@ _FINAL = 3  # popped
 # A finalised vertex is reopened when its distance drops below this fraction of its value.
 _REOPEN = 1.0 - 1e-6
 
-# --------------------------------------------------------------------------------------------
-# compiled kernels
-# --------------------------------------------------------------------------------------------
+# Columns of the wedge geometry (W, 8) float64: for the wedge of vertex a in triangle (a, b, c)
+# |ab|, |ac|, then for side 0 (k = b, j = c; frame a = (0, 0), c = (|ac|, 0)) 1 / (2 |ac|),
+# b = (kx, ky); for side 1 (k = c, j = b; frame a = (0, 0), b = (|ab|, 0)) 1 / (2 |ab|), c =
+# (kx, ky). ky = 0 marks a degenerate triangle (no trilateration).
+G_AB, G_AC, G_I0, G_KX0, G_KY0, G_I1, G_KX1, G_KY1 = range(8)
 
 
 @njit(cache=True, inline="always")
-def _sift_up(heap, pos, key, p):
-    v = heap[p]
-    kv = key[v]
+def _sift_up(hk, hv, pos, p, key, v):
+    """Put vertex v with this key at heap slot p or above."""
     while p > 0:
         parent = (p - 1) >> 1
-        u = heap[parent]
-        if key[u] <= kv:
+        kp = hk[parent]
+        if kp <= key:
             break
-        heap[p] = u
+        u = hv[parent]
+        hk[p] = kp
+        hv[p] = u
         pos[u] = p
         p = parent
-    heap[p] = v
+    hk[p] = key
+    hv[p] = v
     pos[v] = p
 
 
 @njit(cache=True, inline="always")
-def _sift_down(heap, pos, key, p, n):
-    v = heap[p]
-    kv = key[v]
+def _sift_down(hk, hv, pos, n, key, v):
+    """Put vertex v with this key at the root slot or below (heap of n entries)."""
+    p = 0
     while True:
         c = 2 * p + 1
         if c >= n:
             break
-        if c + 1 < n and key[heap[c + 1]] < key[heap[c]]:
+        kc = hk[c]
+        if c + 1 < n and hk[c + 1] < kc:
             c += 1
-        u = heap[c]
-        if key[u] >= kv:
+            kc = hk[c]
+        if kc >= key:
             break
-        heap[p] = u
+        u = hv[c]
+        hk[p] = kc
+        hv[p] = u
         pos[u] = p
         p = c
-    heap[p] = v
+    hk[p] = key
+    hv[p] = v
     pos[v] = p
 
 
 @njit(cache=True, inline="always")
-def _edge_length(vert, a, b):
-    dx = vert[b, 0] - vert[a, 0]
-    dy = vert[b, 1] - vert[a, 1]
-    dz = vert[b, 2] - vert[a, 2]
-    return math.sqrt(dx * dx + dy * dy + dz * dz)
-
-
-@njit(cache=True, inline="always")
-def _trilaterate(ln, lik, ljk, twice_area, ui, uj):
+def _trilaterate(ln, inv2ln, kx, ky, ui, uj):
     """Distance at k from the virtual source of edge (i, j), in the plane of triangle (i, j, k).
 
-    The triangle is given by its edge lengths |ij| = ln, |ik|, |jk| and twice its area.
-    Returns inf when the triangle is degenerate, when no point is at distance ui from i and uj
-    from j, or when the segment from the virtual source to k does not cross the edge ij.
+    Frame: i at (0, 0), j at (ln, 0), k at (kx, ky) with ky > 0 (ky = 0: degenerate, inf).
+    Returns (distance, sx, sy): inf when no point is at distance ui from i and uj from j, or when
+    the segment from that virtual source s = (sx, sy) (sy < 0) to k misses the edge ij.
     """
-    if not (ln > 0.0 and twice_area > 0.0):
-        return np.inf
-    # k unfolded: i at (0, 0), j at (ln, 0), k at (kx, ky) with ky > 0
-    kx = (lik * lik + ln * ln - ljk * ljk) / (2.0 * ln)
-    ky = twice_area / ln
-    sx = (ui * ui - uj * uj + ln * ln) / (2.0 * ln)
+    if not ky > 0.0:
+        return np.inf, 0.0, 0.0
+    sx = (ui * ui - uj * uj) * inv2ln + 0.5 * ln
     sy2 = ui * ui - sx * sx
     if sy2 < 0.0:
-        return np.inf
+        return np.inf, 0.0, 0.0
     sy = -math.sqrt(sy2)
-    # the segment from s to k meets the line y = 0 at s + t (k - s)
-    t = -sy / (ky - sy)
-    x = sx + t * (kx - sx)
-    if x < 0.0 or x > ln:
-        return np.inf
+    # the segment from s to k meets y = 0 at x, with x (ky - sy) = sx ky - sy kx
+    cross = sx * ky - sy * kx
+    if cross < 0.0 or cross > ln * (ky - sy):
+        return np.inf, 0.0, 0.0
     dx = kx - sx
     dy = ky - sy
-    return math.sqrt(dx * dx + dy * dy)
+    return math.sqrt(dx * dx + dy * dy), sx, sy
 
 
 @njit(cache=True, inline="always")
-def _trilaterate_at(ln, lik, ljk, twice_area, ui, uj):
-    """As :func:`_trilaterate`, also returning the virtual source (qx, qy) and k (kx, ky) in the
-    triangle's frame (i at the origin, j at (ln, 0), k above)."""
-    if not (ln > 0.0 and twice_area > 0.0):
-        return np.inf, 0.0, 0.0, 0.0, 1.0
-    kx = (lik * lik + ln * ln - ljk * ljk) / (2.0 * ln)
-    ky = twice_area / ln
-    sx = (ui * ui - uj * uj + ln * ln) / (2.0 * ln)
-    sy2 = ui * ui - sx * sx
-    if sy2 < 0.0:
-        return np.inf, 0.0, 0.0, kx, ky
-    sy = -math.sqrt(sy2)
-    t = -sy / (ky - sy)
-    x = sx + t * (kx - sx)
-    if x < 0.0 or x > ln:
-        return np.inf, 0.0, 0.0, kx, ky
-    dx = kx - sx
-    dy = ky - sy
-    return math.sqrt(dx * dx + dy * dy), sx, sy, kx, ky
-
-
-@njit(cache=True, inline="always")
-def _normal(vert, a, b, c, twice_area):
-    """Unit normal of the triangle (a, b, c) of this doubled area (> 0)."""
-    ux, uy, uz = vert[b, 0] - vert[a, 0], vert[b, 1] - vert[a, 1], vert[b, 2] - vert[a, 2]
-    vx, vy, vz = vert[c, 0] - vert[a, 0], vert[c, 1] - vert[a, 1], vert[c, 2] - vert[a, 2]
-    return (uy * vz - uz * vy) / twice_area, (uz * vx - ux * vz) / twice_area, (ux * vy - uy * vx) / twice_area
-
-
-@njit(cache=True)
-def _relax(k, cand, cs, co, sx, sy, sz, dist, state, pos, heap, touched, psrc, poff, spos, nt, n):
+def _relax(k, cand, cs, co, sx, sy, sz, src, dist, state, pos, hk, hv, touched, psrc, poff, spos, nt, n):
     """Lower k's tentative distance to ``cand`` (via pseudo-source ``cs`` at offset ``co``).
 
     Returns the new (touched count, heap size).
     """
     s = state[k]
-    if s == _FROZEN:
-        return nt, n
     if s == _FINAL:
         # label correcting: a finalised vertex that gets a clearly shorter distance (through a
         # triangle whose other corner was finalised after it) is reopened
-        if cand < dist[k] * _REOPEN:
-            dist[k] = cand
-            psrc[k] = cs
-            poff[k] = co
-            spos[k, 0], spos[k, 1], spos[k, 2] = sx, sy, sz
-            state[k] = _OPEN
-            heap[n] = k
-            n += 1
-            _sift_up(heap, pos, dist, n - 1)
-        return nt, n
-    if cand < dist[k]:
-        dist[k] = cand
-        psrc[k] = cs
-        poff[k] = co
-        spos[k, 0], spos[k, 1], spos[k, 2] = sx, sy, sz
+        if not cand < dist[k] * _REOPEN:
+            return nt, n
+        state[k] = _OPEN
+        n += 1
+        _sift_up(hk, hv, pos, n - 1, cand, k)
+    elif cand < dist[k]:
         if s == _UNSEEN:
             state[k] = _OPEN
             touched[nt] = k
             nt += 1
-            heap[n] = k
             n += 1
-            _sift_up(heap, pos, dist, n - 1)
+            _sift_up(hk, hv, pos, n - 1, cand, k)
         else:
-            _sift_up(heap, pos, dist, pos[k])
+            _sift_up(hk, hv, pos, pos[k], cand, k)
+    else:
+        return nt, n
+    dist[k] = cand
+    psrc[k] = cs
+    if cs != src:  # (the root family never reads its offset or virtual source)
+        poff[k] = co
+        spos[k, 0], spos[k, 1], spos[k, 2] = sx, sy, sz
     return nt, n
 
 
+@njit(cache=True, inline="always")
+def _unit_normal(vert, a, b, c):
+    """Unit normal of the triangle (a, b, c) (nonzero area)."""
+    ux, uy, uz = vert[b, 0] - vert[a, 0], vert[b, 1] - vert[a, 1], vert[b, 2] - vert[a, 2]
+    vx, vy, vz = vert[c, 0] - vert[a, 0], vert[c, 1] - vert[a, 1], vert[c, 2] - vert[a, 2]
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    s = math.sqrt(nx * nx + ny * ny + nz * nz)
+    return nx / s, ny / s, nz / s
+
+
 @njit(cache=True)
-def _one_ball(mesh, src, radius, reach, dist, state, pos, heap, touched, psrc, poff, spos, out_idx, out_d):
-    """Propagate from ``src`` up to ``radius``; write the sorted ball when it fits.
+def _family_step(vert, spos, a, k, j_any, poa, ua, cand):
+    """Candidate U_c + |S k| of a pseudo-source family member a for k (S moved into the plane
+    of the triangle (a, k, j_any)), only outwards (> U_a). Returns (cand, taken, sx, sy, sz)."""
+    dx = spos[a, 0] - vert[k, 0]
+    dy = spos[a, 1] - vert[k, 1]
+    dz = spos[a, 2] - vert[k, 2]
+    t = poa + math.sqrt(dx * dx + dy * dy + dz * dz)
+    if not (ua < t < cand):
+        return cand, False, 0.0, 0.0, 0.0
+    # k's virtual source: in the triangle's plane, at distance t - poa from k towards a's (so
+    # that the chord never spans more than one triangle)
+    nx, ny, nz = _unit_normal(vert, a, k, j_any)
+    w = dx * nx + dy * ny + dz * nz
+    dx -= w * nx
+    dy -= w * ny
+    dz -= w * nz
+    ln = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if not ln > 0.0:
+        return cand, False, 0.0, 0.0, 0.0
+    g = (t - poa) / ln
+    return t, True, vert[k, 0] + g * dx, vert[k, 1] + g * dy, vert[k, 2] + g * dz
+
+
+# parallel=True although nothing in here runs in parallel (no prange, no array expressions: no
+# threading-layer call, so the forked, serial path stays safe): Numba's parfor passes make this
+# function 4-5x faster (measured 0.47 vs 1.8-2.0 ms per row on the ellipsoid, same run, called
+# from a plain Python loop); _balls_block used to get that speed only by accident, and
+# _balls_block_serial not at all.
+@njit(cache=True, parallel=True)
+def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc, poff, spos, out_idx, out_d):
+    """Propagate from ``src`` up to ``reach``; write the sorted ball (d <= radius) when it fits.
 
     The scratch arrays (V,) come in clean (dist inf, state _UNSEEN) and are left clean.
     Returns the ball's size (written into ``out_idx``/``out_d`` only if <= their length).
     """
-    faces, face_len, face_2a, vf_ptr, vf_face, vert, corner = mesh
+    w_ptr, w_bc, w_geo, vert, corner = mesh
     nt = 0
     n = 0
     dist[src] = 0.0
     psrc[src] = src
-    poff[src] = 0.0
     state[src] = _FINAL
     touched[nt] = src
     nt += 1
-    for e in range(vf_ptr[src], vf_ptr[src + 1]):
-        f = vf_face[e]
-        ca = 0 if faces[f, 0] == src else (1 if faces[f, 1] == src else 2)
+    for e in range(w_ptr[src], w_ptr[src + 1]):
         for side in range(2):
-            c = (ca + 1 + side) % 3
-            v = faces[f, c]
-            if state[v] != _UNSEEN:
+            v = w_bc[e, side]
+            if state[v] != _UNSEEN or v == src:
                 continue
-            # |src v| is the length of the edge opposite the third corner
-            dist[v] = face_len[f, (ca + 2 - side) % 3]
+            # the exact edge length |src v|
+            dist[v] = w_geo[e, G_AB if side == 0 else G_AC]
             psrc[v] = src
-            poff[v] = 0.0
             state[v] = _FROZEN
             touched[nt] = v
             nt += 1
-            heap[n] = v
             n += 1
-            _sift_up(heap, pos, dist, n - 1)
+            _sift_up(hk, hv, pos, n - 1, dist[v], v)
     while n > 0:
-        a = heap[0]
-        ua = dist[a]
+        ua = hk[0]
         if ua > reach:
             break
+        a = hv[0]
         n -= 1
         if n > 0:
-            heap[0] = heap[n]
-            pos[heap[0]] = 0
-            _sift_down(heap, pos, dist, 0, n)
+            _sift_down(hk, hv, pos, n, hk[n], hv[n])
         state[a] = _FINAL
         psa = psrc[a]
-        poa = poff[a]
-        for e in range(vf_ptr[a], vf_ptr[a + 1]):
-            f = vf_face[e]
-            # the triangle as (a, b, c) in its own orientation, a at corner ca
-            ca = 0 if faces[f, 0] == a else (1 if faces[f, 1] == a else 2)
-            cb = (ca + 1) % 3
-            cc = (ca + 2) % 3
-            b, c = faces[f, cb], faces[f, cc]
-            l_bc, l_ca, l_ab = face_len[f, ca], face_len[f, cb], face_len[f, cc]
+        poa = poff[a] if psa != src else 0.0
+        is_corner = corner[a]
+        for e in range(w_ptr[a], w_ptr[a + 1]):
+            b = w_bc[e, 0]
+            c = w_bc[e, 1]
             for side in range(2):
                 if side == 0:
-                    k, j, l_ak, l_aj = b, c, l_ab, l_ca
+                    k, j = b, c
+                    l_ak = w_geo[e, G_AB]
+                    l_aj = w_geo[e, G_AC]
+                    inv2, kx, ky = w_geo[e, G_I0], w_geo[e, G_KX0], w_geo[e, G_KY0]
                 else:
-                    k, j, l_ak, l_aj = c, b, l_ca, l_ab
-                if k == a or state[k] == _FROZEN:
+                    k, j = c, b
+                    l_ak = w_geo[e, G_AC]
+                    l_aj = w_geo[e, G_AB]
+                    inv2, kx, ky = w_geo[e, G_I1], w_geo[e, G_KX1], w_geo[e, G_KY1]
+                sk = state[k]
+                if sk == _FROZEN or k == a:
                     continue
                 cand = ua + l_ak
-                if corner[a]:
-                    # Dijkstra through a saddle or reflex boundary corner: a becomes the
-                    # pseudo-source of k (its own family of distances U_a + |a x|)
+                if is_corner:
+                    # Dijkstra through a reflex boundary corner: a becomes the pseudo-source
+                    # of k (its own family of distances U_a + |a x|)
                     cs, co, sx, sy, sz = a, ua, vert[a, 0], vert[a, 1], vert[a, 2]
                 else:
                     cs, co, sx, sy, sz = src, 0.0, 0.0, 0.0, 0.0
-                if psa != src:
-                    # the virtual source of a's family, in space (exact on flat pieces)
-                    dx = spos[a, 0] - vert[k, 0]
-                    dy = spos[a, 1] - vert[k, 1]
-                    dz = spos[a, 2] - vert[k, 2]
-                    t = poa + math.sqrt(dx * dx + dy * dy + dz * dz)
-                    # (only outwards, t > U_a: no update cycles between a and k)
-                    if ua < t < cand and face_2a[f] > 0.0:
-                        # k's virtual source: in the triangle's plane, at distance t - poa from
-                        # k towards a's (so that the chord never spans more than one triangle)
-                        nx, ny, nz = _normal(vert, a, b, c, face_2a[f])
-                        w = dx * nx + dy * ny + dz * nz
-                        dx -= w * nx
-                        dy -= w * ny
-                        dz -= w * nz
-                        ln = math.sqrt(dx * dx + dy * dy + dz * dz)
-                        if ln > 0.0:
-                            g = (t - poa) / ln
-                            cand, cs, co = t, psa, poa
-                            sx, sy, sz = vert[k, 0] + g * dx, vert[k, 1] + g * dy, vert[k, 2] + g * dz
+                if psa != src and ky > 0.0:
+                    cand, taken, qx, qy, qz = _family_step(vert, spos, a, k, j, poa, ua, cand)
+                    if taken:
+                        cs, co, sx, sy, sz = psa, poa, qx, qy, qz
                 if j != a and j != k and state[j] == _FINAL:
                     if psa != src and psrc[j] == psa and poff[j] == poa:
                         # a and j in one pseudo-source's family: trilaterate its virtual
                         # source from the distances to it, in the triangle's plane
-                        d, qx, qy, kx, ky = _trilaterate_at(l_aj, l_ak, l_bc, face_2a[f], ua - poa, dist[j] - poa)
+                        d, qx, qy = _trilaterate(l_aj, inv2, kx, ky, ua - poa, dist[j] - poa)
                         if poa + d < cand:
                             cand, cs, co = poa + d, psa, poa
                             # back to space: a + qx e1 + qy e2 (e1 along aj, e2 towards k)
@@ -273,10 +255,12 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, heap, touched, psrc, p
                             sz = vert[a, 2] + qx * e1z + qy * e2z
                     else:
                         # the root's family (or mixed): trilaterate from the plain distances
-                        t = _trilaterate(l_aj, l_ak, l_bc, face_2a[f], ua, dist[j])
-                        if t < cand:
-                            cand, cs, co, sx, sy, sz = t, src, 0.0, 0.0, 0.0, 0.0
-                nt, n = _relax(k, cand, cs, co, sx, sy, sz, dist, state, pos, heap, touched, psrc, poff, spos, nt, n)
+                        d, qx, qy = _trilaterate(l_aj, inv2, kx, ky, ua, dist[j])
+                        if d < cand:
+                            cand, cs, co, sx, sy, sz = d, src, 0.0, 0.0, 0.0, 0.0
+                nt, n = _relax(
+                    k, cand, cs, co, sx, sy, sz, src, dist, state, pos, hk, hv, touched, psrc, poff, spos, nt, n
+                )
     # the ball: every finalised vertex (all at distance <= radius)
     m = 0
     cap = out_idx.shape[0]
@@ -304,7 +288,7 @@ def _balls_block(mesh, sources, radii, margin, cap, scratch, out_idx, out_d, siz
     Worker w takes rows w, w + workers, ...: each row is computed by one thread from clean
     scratch, so the result does not depend on the number of workers.
     """
-    dist, state, pos, heap, touched, psrc, poff, spos = scratch
+    dist, state, pos, hk, hv, touched, psrc, poff, spos = scratch
     nw = dist.shape[0]
     nr = sources.shape[0]
     for w in prange(nw):
@@ -318,7 +302,8 @@ def _balls_block(mesh, sources, radii, margin, cap, scratch, out_idx, out_d, siz
                 dist[w],
                 state[w],
                 pos[w],
-                heap[w],
+                hk[w],
+                hv[w],
                 touched[w],
                 psrc[w],
                 poff[w],
@@ -334,11 +319,8 @@ def _balls_block_serial(mesh, sources, radii, margin, cap, scratch, out_idx, out
 
     Numba's OpenMP layer aborts a forked child that touches it once the parent has started its
     threads; this version never does. Same row code, so bitwise the same results.
-
-    Worker w takes rows w, w + workers, ...: each row is computed by one thread from clean
-    scratch, so the result does not depend on the number of workers.
     """
-    dist, state, pos, heap, touched, psrc, poff, spos = scratch
+    dist, state, pos, hk, hv, touched, psrc, poff, spos = scratch
     nw = dist.shape[0]
     nr = sources.shape[0]
     for w in range(nw):
@@ -352,7 +334,8 @@ def _balls_block_serial(mesh, sources, radii, margin, cap, scratch, out_idx, out
                 dist[w],
                 state[w],
                 pos[w],
-                heap[w],
+                hk[w],
+                hv[w],
                 touched[w],
                 psrc[w],
                 poff[w],

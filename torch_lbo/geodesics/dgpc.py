@@ -57,6 +57,7 @@ few seconds, later processes load the cache (see docs/geodesics-dgpc.md for the 
 from __future__ import annotations
 
 import numbers
+import warnings
 
 import numba
 import numpy as np
@@ -123,16 +124,33 @@ def _check_inputs(vertices, faces, sources, radii):
     return vertices, faces, sources, radii
 
 
-def _vertex_faces(faces: np.ndarray, nv: int) -> tuple[np.ndarray, np.ndarray]:
-    """vertex -> incident faces as CSR: (vf_ptr (V+1,) int64, vf_face (3F,) int64).
+def _wedges(faces: np.ndarray, face_len: np.ndarray, face_2a: np.ndarray, nv: int):
+    """Per-vertex wedges as CSR: (w_ptr (V+1,) int64, w_bc (3F, 2) int32, w_geo (3F, 8) float64).
 
-    A face with a repeated vertex is listed once per occurrence; the kernel copes.
+    Wedge e of vertex a is one incident triangle (a, b, c) in its own orientation: w_bc[e] =
+    (b, c) and w_geo[e] its geometry in the two frames of the propagation (columns ``G_*`` of
+    :mod:`._dgpc_kernels`), so that a pop reads contiguous memory and recomputes nothing. A
+    face with a repeated vertex is listed once per occurrence; the kernel copes.
     """
     flat = faces.ravel()
-    vf_face = (np.argsort(flat, kind="stable") // 3).astype(np.int64)
-    vf_ptr = np.zeros(nv + 1, dtype=np.int64)
-    np.cumsum(np.bincount(flat, minlength=nv), out=vf_ptr[1:])
-    return vf_ptr, vf_face
+    order = np.argsort(flat, kind="stable")
+    f, ca = order // 3, order % 3
+    cb, cc = (ca + 1) % 3, (ca + 2) % 3
+    w_bc = np.ascontiguousarray(np.stack([faces[f, cb], faces[f, cc]], axis=1), dtype=np.int32)
+    l_bc, l_ca, l_ab = face_len[f, ca], face_len[f, cb], face_len[f, cc]
+    two_a = face_2a[f]
+    geo = np.zeros((len(order), 8), dtype=np.float64)
+    geo[:, 0], geo[:, 1] = l_ab, l_ca
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for side, (ln, lk) in enumerate(((l_ca, l_ab), (l_ab, l_ca))):
+            # frame: a at (0, 0), j at (ln, 0), k at (kx, ky > 0); ky = 0 when degenerate
+            ok = (ln > 0) & (two_a > 0)
+            geo[:, 2 + 3 * side] = np.where(ok, 0.5 / ln, 0.0)
+            geo[:, 3 + 3 * side] = np.where(ok, (lk * lk + ln * ln - l_bc * l_bc) / (2.0 * ln), 0.0)
+            geo[:, 4 + 3 * side] = np.where(ok, two_a / ln, 0.0)
+    w_ptr = np.zeros(nv + 1, dtype=np.int64)
+    np.cumsum(np.bincount(flat, minlength=nv), out=w_ptr[1:])
+    return w_ptr, w_bc, geo
 
 
 def _face_geometry(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -226,19 +244,21 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=
 
     previous = 1 if fork_safe else numba.get_num_threads()  # (not fork safe)
     workers = 1 if fork_safe else (previous if threads is None else threads)
-    vf_ptr, vf_face = _vertex_faces(faces, nv)
     face_len, face_2a = _face_geometry(vertices, faces)
-    mesh = (faces, face_len, face_2a, vf_ptr, vf_face, vertices, _corners(faces, face_len, nv))
+    w_ptr, w_bc, w_geo = _wedges(faces, face_len, face_2a, nv)
+    mesh = (w_ptr, w_bc, w_geo, vertices, _corners(faces, face_len, nv))
     margin = _MARGIN_EDGES * float(face_len.mean()) if len(faces) else 0.0
     cap = max(1, _capacity_guess(vertices, faces, float(radii.max())))
-    # per-worker scratch, clean between rows: distance, state, heap position, heap, touched list
+    # per-worker scratch, clean between rows: distance, state, heap position, heap keys, heap
+    # vertices, touched list, pseudo-source, its offset, the virtual source position
     scratch = (
         np.full((workers, nv), np.inf),
         np.zeros((workers, nv), dtype=np.int8),
-        np.zeros((workers, nv), dtype=np.int64),
-        np.zeros((workers, nv), dtype=np.int64),
-        np.zeros((workers, nv), dtype=np.int64),
-        np.zeros((workers, nv), dtype=np.int64),
+        np.zeros((workers, nv), dtype=np.int32),
+        np.zeros((workers, nv), dtype=np.float64),
+        np.zeros((workers, nv), dtype=np.int32),
+        np.zeros((workers, nv), dtype=np.int32),
+        np.zeros((workers, nv), dtype=np.int32),
         np.zeros((workers, nv), dtype=np.float64),
         np.zeros((workers, nv, 3), dtype=np.float64),
     )
@@ -247,38 +267,50 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=
     sizes_all = np.zeros(ns, dtype=np.int64)
     parts_idx, parts_d = [], []
     start = 0
-    try:
-        if block is _balls_block and threads is not None:
-            numba.set_num_threads(threads)
-        while start < ns:
-            stop = min(ns, start + max(4 * workers, _SLAB_ENTRIES // cap))
-            nb = stop - start
-            out_idx = np.empty(nb * cap, dtype=np.int32)
-            out_d = np.empty(nb * cap, dtype=np.float64)
-            sizes = np.zeros(nb, dtype=np.int64)
-            block(mesh, sources[start:stop], radii[start:stop], margin, cap, scratch, out_idx, out_d, sizes)
-            # balls that did not fit: rerun them alone at their now known size
-            over = np.flatnonzero(sizes > cap)
-            big = int(sizes[over].max()) if len(over) else 0
-            o_idx = np.empty(len(over) * big, dtype=np.int32)
-            o_d = np.empty(len(over) * big, dtype=np.float64)
-            if len(over):
-                o_sizes = np.zeros(len(over), dtype=np.int64)
-                block(
-                    mesh, sources[start:stop][over], radii[start:stop][over], margin, big, scratch, o_idx, o_d, o_sizes
-                )
-                cap = max(cap, big)  # later blocks: room for balls this large
-            idx_blk = np.empty(int(sizes.sum()), dtype=np.int32)
-            d_blk = np.empty(len(idx_blk), dtype=np.float64)
-            _compact(sizes, out_idx.shape[0] // nb, out_idx, out_d, over, big, o_idx, o_d, idx_blk, d_blk)
-            del out_idx, out_d, o_idx, o_d
-            sizes_all[start:stop] = sizes
-            parts_idx.append(idx_blk)
-            parts_d.append(d_blk)
-            start = stop
-    finally:
-        if block is _balls_block and threads is not None:
-            numba.set_num_threads(previous)
+    with warnings.catch_warnings():
+        try:
+            # _one_ball is compiled with parallel=True for speed but has no parallel loop: silence
+            # Numba's warning about that on the first (compiling) call
+            warnings.simplefilter("ignore", numba.NumbaPerformanceWarning)
+            if block is _balls_block and threads is not None:
+                numba.set_num_threads(threads)
+            while start < ns:
+                stop = min(ns, start + max(4 * workers, _SLAB_ENTRIES // cap))
+                nb = stop - start
+                out_idx = np.empty(nb * cap, dtype=np.int32)
+                out_d = np.empty(nb * cap, dtype=np.float64)
+                sizes = np.zeros(nb, dtype=np.int64)
+                block(mesh, sources[start:stop], radii[start:stop], margin, cap, scratch, out_idx, out_d, sizes)
+                # balls that did not fit: rerun them alone at their now known size
+                over = np.flatnonzero(sizes > cap)
+                big = int(sizes[over].max()) if len(over) else 0
+                o_idx = np.empty(len(over) * big, dtype=np.int32)
+                o_d = np.empty(len(over) * big, dtype=np.float64)
+                if len(over):
+                    o_sizes = np.zeros(len(over), dtype=np.int64)
+                    block(
+                        mesh,
+                        sources[start:stop][over],
+                        radii[start:stop][over],
+                        margin,
+                        big,
+                        scratch,
+                        o_idx,
+                        o_d,
+                        o_sizes,
+                    )
+                    cap = max(cap, big)  # later blocks: room for balls this large
+                idx_blk = np.empty(int(sizes.sum()), dtype=np.int32)
+                d_blk = np.empty(len(idx_blk), dtype=np.float64)
+                _compact(sizes, out_idx.shape[0] // nb, out_idx, out_d, over, big, o_idx, o_d, idx_blk, d_blk)
+                del out_idx, out_d, o_idx, o_d
+                sizes_all[start:stop] = sizes
+                parts_idx.append(idx_blk)
+                parts_d.append(d_blk)
+                start = stop
+        finally:
+            if block is _balls_block and threads is not None:
+                numba.set_num_threads(previous)
     np.cumsum(sizes_all, out=indptr[1:])
     indices = np.concatenate(parts_idx) if len(parts_idx) > 1 else parts_idx[0]
     distances = np.concatenate(parts_d) if len(parts_d) > 1 else parts_d[0]
