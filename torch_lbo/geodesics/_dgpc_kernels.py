@@ -172,10 +172,13 @@ def _family_step(vert, spos, a, k, j_any, poa, ua, cand):
 def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc, poff, spos, out_idx, out_d):
     """Propagate from ``src`` up to ``reach``; write the sorted ball (d <= radius) when it fits.
 
+    The mesh is in the kernel's own vertex order (``src`` too); the ball is written with the
+    caller's numbers ``label[v]`` (``internal`` is the inverse map), sorted by them.
+
     The scratch arrays (V,) come in clean (dist inf, state _UNSEEN) and are left clean.
     Returns the ball's size (written into ``out_idx``/``out_d`` only if <= their length).
     """
-    w_ptr, w_bc, w_geo, vert, corner = mesh
+    w_ptr, w_bc, w_geo, vert, corner, label, internal = mesh
     nt = 0
     n = 0
     dist[src] = 0.0
@@ -268,12 +271,13 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc,
         v = touched[t]
         if state[v] == _FINAL and dist[v] <= radius:
             if m < cap:
-                out_idx[m] = v
+                out_idx[m] = label[v]
             m += 1
     if m <= cap:
+        # sorted by the caller's vertex numbers
         out_idx[:m].sort()
         for q in range(m):
-            out_d[q] = dist[out_idx[q]]
+            out_d[q] = dist[internal[out_idx[q]]]
     for t in range(nt):
         v = touched[t]
         dist[v] = np.inf

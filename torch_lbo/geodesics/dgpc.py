@@ -187,6 +187,25 @@ def _corners(faces: np.ndarray, face_len: np.ndarray, nv: int) -> np.ndarray:
     return boundary & (total > np.pi * (1 + 1e-9) + 1e-9)
 
 
+def _locality_order(vertices: np.ndarray) -> np.ndarray:
+    """(V,) int32 permutation (kernel order -> caller's vertex): along a Morton (Z-order) curve.
+
+    The kernel's data of nearby vertices then lie nearby in memory: on the random-point sphere
+    (whose hull numbers its vertices in random order) rows ran 1.4x slower than on the
+    icosphere for fewer heap pops before this (cache misses on the wedge arrays).
+    """
+    nv = len(vertices)
+    if nv == 0:
+        return np.zeros(0, dtype=np.int32)
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    q = ((vertices - lo) / np.maximum(hi - lo, 1e-300) * 1023.0).astype(np.int64)
+    code = np.zeros(nv, dtype=np.int64)
+    for bit in range(10):
+        for axis in range(3):
+            code |= ((q[:, axis] >> bit) & 1) << (3 * bit + axis)
+    return np.argsort(code, kind="stable").astype(np.int32)
+
+
 def _capacity_guess(vertices, faces, radius: float) -> int:
     """Expected vertices in a ball of this radius (flat-disc estimate), with margin."""
     area = float(face_areas(vertices, faces).sum()) if len(faces) else 0.0
@@ -244,9 +263,15 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=
 
     previous = 1 if fork_safe else numba.get_num_threads()  # (not fork safe)
     workers = 1 if fork_safe else (previous if threads is None else threads)
+    # the kernel works in its own vertex order (nearby vertices nearby in memory)
+    label = _locality_order(vertices)
+    internal = np.empty(nv, dtype=np.int32)
+    internal[label] = np.arange(nv, dtype=np.int32)
+    vertices, faces = np.ascontiguousarray(vertices[label]), internal[faces].astype(np.int64)
+    sources = internal[sources].astype(np.int64)
     face_len, face_2a = _face_geometry(vertices, faces)
     w_ptr, w_bc, w_geo = _wedges(faces, face_len, face_2a, nv)
-    mesh = (w_ptr, w_bc, w_geo, vertices, _corners(faces, face_len, nv))
+    mesh = (w_ptr, w_bc, w_geo, vertices, _corners(faces, face_len, nv), label, internal)
     margin = _MARGIN_EDGES * float(face_len.mean()) if len(faces) else 0.0
     cap = max(1, _capacity_guess(vertices, faces, float(radii.max())))
     # per-worker scratch, clean between rows: distance, state, heap position, heap keys, heap
