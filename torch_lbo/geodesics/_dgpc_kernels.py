@@ -350,6 +350,33 @@ def _balls_block_serial(mesh, sources, radii, margin, cap, scratch, out_idx, out
 
 
 @njit(cache=True)
+def _fill_wedges(faces, face_len, face_2a, order, w_bc, geo):
+    """Wedge e = corner ``order[e]`` (face * 3 + corner) into ``w_bc``, ``geo`` (see ``G_*``)."""
+    for e in range(order.shape[0]):
+        f = order[e] // 3
+        ca = order[e] % 3
+        cb = (ca + 1) % 3
+        cc = (ca + 2) % 3
+        w_bc[e, 0] = faces[f, cb]
+        w_bc[e, 1] = faces[f, cc]
+        l_bc, l_ca, l_ab = face_len[f, ca], face_len[f, cb], face_len[f, cc]
+        geo[e, G_AB] = l_ab
+        geo[e, G_AC] = l_ca
+        for side in range(2):
+            ln, lk = (l_ca, l_ab) if side == 0 else (l_ab, l_ca)
+            col = 2 + 3 * side
+            # frame: a at (0, 0), j at (ln, 0), k at (kx, ky > 0); ky = 0 when degenerate
+            if ln > 0.0 and face_2a[f] > 0.0:
+                geo[e, col] = 0.5 / ln
+                geo[e, col + 1] = (lk * lk + ln * ln - l_bc * l_bc) / (2.0 * ln)
+                geo[e, col + 2] = face_2a[f] / ln
+            else:
+                geo[e, col] = 0.0
+                geo[e, col + 1] = 0.0
+                geo[e, col + 2] = 0.0
+
+
+@njit(cache=True)
 def _compact(sizes, cap, out_idx, out_d, over, big, o_idx, o_d, idx, dst):
     """Rows of the slab (and, for the rows ``over`` that did not fit, of the rerun slab) end to end."""
     q = 0

@@ -63,8 +63,7 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
-from ..geometry import face_areas
-from ._dgpc_kernels import _balls_block, _balls_block_serial, _compact
+from ._dgpc_kernels import _balls_block, _balls_block_serial, _compact, _fill_wedges
 
 __all__ = ["geodesic_distance_matrix", "truncated_balls"]
 
@@ -134,20 +133,9 @@ def _wedges(faces: np.ndarray, face_len: np.ndarray, face_2a: np.ndarray, nv: in
     """
     flat = faces.ravel()
     order = np.argsort(flat, kind="stable")
-    f, ca = order // 3, order % 3
-    cb, cc = (ca + 1) % 3, (ca + 2) % 3
-    w_bc = np.ascontiguousarray(np.stack([faces[f, cb], faces[f, cc]], axis=1), dtype=np.int32)
-    l_bc, l_ca, l_ab = face_len[f, ca], face_len[f, cb], face_len[f, cc]
-    two_a = face_2a[f]
-    geo = np.zeros((len(order), 8), dtype=np.float64)
-    geo[:, 0], geo[:, 1] = l_ab, l_ca
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for side, (ln, lk) in enumerate(((l_ca, l_ab), (l_ab, l_ca))):
-            # frame: a at (0, 0), j at (ln, 0), k at (kx, ky > 0); ky = 0 when degenerate
-            ok = (ln > 0) & (two_a > 0)
-            geo[:, 2 + 3 * side] = np.where(ok, 0.5 / ln, 0.0)
-            geo[:, 3 + 3 * side] = np.where(ok, (lk * lk + ln * ln - l_bc * l_bc) / (2.0 * ln), 0.0)
-            geo[:, 4 + 3 * side] = np.where(ok, two_a / ln, 0.0)
+    w_bc = np.empty((len(order), 2), dtype=np.int32)
+    geo = np.empty((len(order), 8), dtype=np.float64)
+    _fill_wedges(faces, face_len, face_2a, order, w_bc, geo)
     w_ptr = np.zeros(nv + 1, dtype=np.int64)
     np.cumsum(np.bincount(flat, minlength=nv), out=w_ptr[1:])
     return w_ptr, w_bc, geo
@@ -206,9 +194,9 @@ def _locality_order(vertices: np.ndarray) -> np.ndarray:
     return np.argsort(code, kind="stable").astype(np.int32)
 
 
-def _capacity_guess(vertices, faces, radius: float) -> int:
+def _capacity_guess(vertices, face_2a, radius: float) -> int:
     """Expected vertices in a ball of this radius (flat-disc estimate), with margin."""
-    area = float(face_areas(vertices, faces).sum()) if len(faces) else 0.0
+    area = 0.5 * float(face_2a.sum())
     per_vertex = area / max(len(vertices), 1)
     est = np.pi * radius**2 / per_vertex if per_vertex > 0 else len(vertices)
     return int(min(len(vertices), 1.5 * est + 32))
@@ -273,7 +261,7 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=
     w_ptr, w_bc, w_geo = _wedges(faces, face_len, face_2a, nv)
     mesh = (w_ptr, w_bc, w_geo, vertices, _corners(faces, face_len, nv), label, internal)
     margin = _MARGIN_EDGES * float(face_len.mean()) if len(faces) else 0.0
-    cap = max(1, _capacity_guess(vertices, faces, float(radii.max())))
+    cap = max(1, _capacity_guess(vertices, face_2a, float(radii.max())))
     # per-worker scratch, clean between rows: distance, state, heap position, heap keys, heap
     # vertices, touched list, pseudo-source, its offset, the virtual source position
     scratch = (
