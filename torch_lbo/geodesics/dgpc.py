@@ -222,7 +222,7 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=
     fork_safe : bool
         Run one thread with a copy of the kernel compiled without ``parallel=True``, which never
         touches Numba's threading layer: for processes forked from one that used it (the OpenMP
-        layer aborts them). Same results bit for bit, but measured 1.8x slower per row.
+        layer aborts them). Same results bit for bit, at the speed of one thread (since dgpc3).
 
     Returns
     -------

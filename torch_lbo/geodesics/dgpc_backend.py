@@ -24,7 +24,7 @@ class DGPCBalls(BallBackend):
     returns ONE task for all sources whatever ``workers`` is, and the runner runs a single task
     in this process without forking. Should it be run in a forked process anyway, :meth:`balls`
     notices (another pid) and uses the fork-safe serial kernel (Numba's OpenMP layer aborts
-    forked children), 1.8x slower per row. Each row is computed by one thread from clean
+    forked children), as fast as one thread. Each row is computed by one thread from clean
     scratch either way, so the result is bitwise identical for any ``workers``.
     """
 
