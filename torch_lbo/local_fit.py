@@ -51,8 +51,9 @@ a coarse, sharp or thin mesh does not resolve, so each row's order-m weights are
 
 * they are finite and their stability constant :math:`S = \varepsilon^2 \sum_{p \ne x} |w_p|` is at
   most ``max_stability`` (ill-conditioned / degenerate stencils give huge cancelling weights); a
-  row failing this is first refitted once on ``retry_neighbours`` (1.25 k) neighbours, which
-  repairs stencils that lie on a few lines (1-to-4 refined meshes);
+  row failing this, or with S above 1e3 (typical rows: 40-110), is first refitted once on
+  ``retry_neighbours`` (1.25 k) neighbours, kept if better conditioned, which repairs stencils
+  that lie on a few lines (1-to-4 refined meshes);
 * the order-m and order-2 (below) mean-curvature vectors of the row (the weights applied to the
   coordinates) agree: :math:`|L_m x - L_2 x| \le` ``consistency``
   :math:`(\max(|L_2 x|, |II_2|) + 10^{-3}/\varepsilon)`, with :math:`|II_2|` the Frobenius norm of
@@ -84,6 +85,10 @@ from .fit_kernels import fit_weights, frames_design
 from .neighbours import SurfaceGraph, _check_mesh, _check_rows, stencil_arrays, surface_neighbours
 
 __all__ = ["SurfaceGraph", "default_neighbours", "fit_operator", "monomial_exponents", "surface_neighbours"]
+
+#: order-m rows with a stability constant above this (typical rows: 40-110) are refitted once on more
+#: neighbours, and the refit is kept if better conditioned (stencils on a few lines, refined meshes)
+_RETRY_STABILITY = 1e3
 
 #: the resolution test applies to stencils with eps |II| at most this (eps below ~the curvature radius)
 _MAX_UNRESOLVED_CURVATURE = 2.0
@@ -219,7 +224,10 @@ def fit_operator(
         if retry.size and kr:
             # ill-conditioned stencil (e.g. on a few lines): refit once on more neighbours
             again = _fit_group(v, graph, r[pos[retry]], m, kr, opts)
-            took = again["level"] == m
+            # kept if order m now passes and is better conditioned (or the first fit had failed)
+            took = (again["level"] == m) & (
+                (part["level"][retry] < m) | (again["stability"] < part["stability"][retry])
+            )
             parts.append({key: val[took] for key, val in again.items()} | {"pos": pos[retry[took]]})
             keep = np.ones(pos.size, dtype=bool)
             keep[retry[took]] = False
@@ -268,7 +276,8 @@ def _merge(parts, nrows, n):
 
 def _fit_group(v, graph, r, order, k, opts):
     """Dense (R, k) columns (n in empty slots) and values, level, radius, reaches and the
-    ``unstable`` mask (order-m weights not finite or not stable) of the rows r at one (order, k)."""
+    ``unstable`` mask (order-m weights not finite, not stable or above the retry bound) and the
+    order-m stability constants of the rows r at one (order, k)."""
     support, min_normal_dot, adaptive, max_stability, consistency, max_curvature, resolved, block = opts
     n = v.shape[0]
     expo = monomial_exponents(order)
@@ -281,6 +290,7 @@ def _fit_group(v, graph, r, order, k, opts):
     cnt = keep.sum(1)
     level = np.full(r.size, order, dtype=np.int8)
     unstable = np.zeros(r.size, dtype=bool)
+    stability = np.full(r.size, np.inf)
     values = np.zeros(all_cols.shape)
     radius = np.zeros(r.size)
     reaches = np.zeros(r.size, dtype=bool)
@@ -315,7 +325,7 @@ def _fit_group(v, graph, r, order, k, opts):
             w_pos = wt2 * (4 / np.where(den > 0, den, 1.0))[:, None]
         offd = (cols != rb[:, None]) & mask
         curv_lo = np.linalg.norm(info_lo[:, :3] * np.array([1.0, np.sqrt(2.0), 1.0]), axis=1)
-        choice, stable = _choose(
+        choice, stable, s_hi = _choose(
             w_hi, w_lo, curv_lo, pts, offd, q, order, adaptive, max_stability, consistency, max_curvature
         )
         if order > 2 and adaptive and resolved > 0:
@@ -342,7 +352,8 @@ def _fit_group(v, graph, r, order, k, opts):
         w[np.arange(b1 - b0), np.argmax(cols == rb[:, None], axis=1)] = -w.sum(1)
         values[b0:b1, :kb] = w
         level[b0:b1] = choice
-        unstable[b0:b1] = ~stable & ~lonely & (choice < order)
+        unstable[b0:b1] = ~lonely & ((~stable & (choice < order)) | (s_hi > _RETRY_STABILITY))
+        stability[b0:b1] = s_hi
     return {
         "cols": all_cols,
         "vals": values,
@@ -350,12 +361,13 @@ def _fit_group(v, graph, r, order, k, opts):
         "radius": radius,
         "reaches": reaches,
         "unstable": unstable,
+        "stability": stability,
     }
 
 
 def _choose(w_hi, w_lo, curv_lo, pts, offd, q, order, adaptive, max_stability, consistency, max_curvature):
-    """Per-row level (order, 2 or 0, module docstring) and whether the order-m weights were finite
-    and stable. Weights in units of eps; q = eps2 / eps; curv_lo = |II| (Frobenius) of the order-2 chart."""
+    """Per-row level (order, 2 or 0, module docstring), whether the order-m weights were finite
+    and stable, and their stability constant (inf where not finite). Weights in units of eps; q = eps2 / eps; curv_lo = |II| (Frobenius) of the order-2 chart."""
     fin_hi = np.isfinite(w_hi).all(1)
     fin_lo = np.isfinite(w_lo).all(1)
     w_hi = np.where(offd, np.nan_to_num(w_hi, nan=0.0, posinf=0.0, neginf=0.0), 0.0)
@@ -378,4 +390,5 @@ def _choose(w_hi, w_lo, curv_lo, pts, offd, q, order, adaptive, max_stability, c
             scale = np.maximum(n_lo, np.nan_to_num(curv_lo))
             ok_hi &= np.linalg.norm(lx_hi - lx_lo, axis=1) <= consistency * (scale + 1e-3)
         ok_hi &= ok_lo | (order > 2)
-    return np.where(ok_hi, order, np.where(ok_lo, 2, 0)).astype(np.int8), stable
+    s_hi = np.where(fin_hi, s_hi, np.inf)
+    return np.where(ok_hi, order, np.where(ok_lo, 2, 0)).astype(np.int8), stable, s_hi
