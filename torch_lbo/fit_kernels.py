@@ -18,10 +18,11 @@ __all__ = ["fit_weights"]
 
 
 @njit(cache=True)
-def _fit_rows(pmat, wt, z, nm, out, info):  # pragma: no cover - compiled
+def _fit_rows(pmat, wt, z, nm, nm_low, out, info, out_low, info_low):  # pragma: no cover - compiled
     rows, _, k = pmat.shape
     m = np.empty((nm, nm))
     dg = np.empty(nm)
+    rhs = np.empty(nm)
     y = np.empty(nm)
     a = np.empty(nm)
     pw = np.empty((nm, k))
@@ -45,14 +46,16 @@ def _fit_rows(pmat, wt, z, nm, out, info):  # pragma: no cover - compiled
             for j in range(i + 1):
                 m[i, j] = m[i, j] / dg[i] / dg[j]
             m[i, i] += 1e-15
-        # Cholesky M = L L^T in the lower triangle; a non-positive pivot marks the row non-finite
-        ok = True
+        # Cholesky M = L L^T in the lower triangle, stopped at the first non-positive pivot; the
+        # leading nm_low x nm_low block of L is the factor of the order-low fit (monomials are
+        # degree-ordered), so the low fit costs two small solves, not a second factorisation
+        done = nm
         for j in range(nm):
             s = m[j, j]
             for q in range(j):
                 s -= m[j, q] * m[j, q]
             if not s > 0.0:
-                ok = False
+                done = j
                 break
             ljj = np.sqrt(s)
             m[j, j] = ljj
@@ -61,67 +64,80 @@ def _fit_rows(pmat, wt, z, nm, out, info):  # pragma: no cover - compiled
                 for q in range(j):
                     s -= m[i, q] * m[j, q]
                 m[i, j] = s / ljj
-        if not ok:
-            for p in range(k):
-                out[r, p] = np.nan
-            info[r, :] = np.nan
-            continue
-        # height coefficients: (D^-1 M D^-1) y = D^-1 P^T Phi z, c_h = D^-1 y
+        # D^-1 P^T Phi z, shared by both fits
         for i in range(nm):
-            y[i] = 0.0
+            rhs[i] = 0.0
         for p in range(k):
             zp = z[r, p]
             for i in range(nm):
-                y[i] += pw[i, p] * zp
+                rhs[i] += pw[i, p] * zp
         for i in range(nm):
-            y[i] = y[i] / dg[i]
-        _chol_solve(m, y, nm)
-        hu, hv = y[1] / dg[1], y[2] / dg[2]
-        huu, huv, hvv = 2 * y[3] / dg[3], y[4] / dg[4], 2 * y[5] / dg[5]
-        # the height fit's weighted RMS residual: what the order-nm chart does not resolve
-        res2 = 0.0
-        sw = 0.0
+            rhs[i] = rhs[i] / dg[i]
+        _row_solution(m, dg, rhs, pmat, z, wt, r, nm, done, y, a, acc, out, info)
+        if nm_low > 0:
+            _row_solution(m, dg, rhs, pmat, z, wt, r, nm_low, done, y, a, acc, out_low, info_low)
+
+
+@njit(cache=True)
+def _row_solution(m, dg, rhs, pmat, z, wt, r, nm, done, y, a, acc, out, info):  # pragma: no cover
+    """Weights and (Hessian, residual) of row r's fit on the leading nm monomials, from the factor."""
+    k = wt.shape[1]
+    if done < nm:
         for p in range(k):
-            s = z[r, p]
-            for i in range(nm):
-                s -= y[i] / dg[i] * pmat[r, i, p]
-            res2 += wt[r, p] * s * s
-            sw += wt[r, p]
-        info[r, 0] = huu
-        info[r, 1] = huv
-        info[r, 2] = hvv
-        info[r, 3] = np.sqrt(res2 / sw) if sw > 0 else 0.0
-        # the Laplacian functional a of the fitted derivatives (module docstring of local_fit, step 5)
-        g = 1 + hu * hu + hv * hv
-        g11 = 1 - hu * hu / g
-        g12 = -hu * hv / g
-        g22 = 1 - hv * hv / g
-        mean = (g11 * huu + 2 * g12 * huv + g22 * hvv) / g
+            out[r, p] = np.nan
+        info[r, :] = np.nan
+        return
+    # height coefficients: (D^-1 M D^-1) y = D^-1 P^T Phi z, c_h = D^-1 y
+    for i in range(nm):
+        y[i] = rhs[i]
+    _chol_solve(m, y, nm)
+    hu, hv = y[1] / dg[1], y[2] / dg[2]
+    huu, huv, hvv = 2 * y[3] / dg[3], y[4] / dg[4], 2 * y[5] / dg[5]
+    # the height fit's weighted RMS residual: what the order-nm chart does not resolve
+    res2 = 0.0
+    sw = 0.0
+    for p in range(k):
+        s = z[r, p]
         for i in range(nm):
-            a[i] = 0.0
-        a[1] = -mean * hu
-        a[2] = -mean * hv
-        a[3] = 2 * g11
-        a[4] = 2 * g12
-        a[5] = 2 * g22
-        for i in range(nm):
-            a[i] = a[i] / dg[i]
-        _chol_solve(m, a, nm)
-        # weights w = Phi P D^-1 t
-        for i in range(nm):
-            a[i] = a[i] / dg[i]
-        acc[:] = 0.0
-        for i in range(nm):
-            c = a[i]
-            for p in range(k):
-                acc[p] += c * pmat[r, i, p]
+            s -= y[i] / dg[i] * pmat[r, i, p]
+        res2 += wt[r, p] * s * s
+        sw += wt[r, p]
+    info[r, 0] = huu
+    info[r, 1] = huv
+    info[r, 2] = hvv
+    info[r, 3] = np.sqrt(res2 / sw) if sw > 0 else 0.0
+    # the Laplacian functional a of the fitted derivatives (module docstring of local_fit, step 5)
+    g = 1 + hu * hu + hv * hv
+    g11 = 1 - hu * hu / g
+    g12 = -hu * hv / g
+    g22 = 1 - hv * hv / g
+    mean = (g11 * huu + 2 * g12 * huv + g22 * hvv) / g
+    for i in range(nm):
+        a[i] = 0.0
+    a[1] = -mean * hu
+    a[2] = -mean * hv
+    a[3] = 2 * g11
+    a[4] = 2 * g12
+    a[5] = 2 * g22
+    for i in range(nm):
+        a[i] = a[i] / dg[i]
+    _chol_solve(m, a, nm)
+    # weights w = Phi P D^-1 t
+    for i in range(nm):
+        a[i] = a[i] / dg[i]
+    for p in range(k):
+        acc[p] = 0.0
+    for i in range(nm):
+        c = a[i]
         for p in range(k):
-            out[r, p] = acc[p] * wt[r, p]
+            acc[p] += c * pmat[r, i, p]
+    for p in range(k):
+        out[r, p] = acc[p] * wt[r, p]
 
 
 @njit(cache=True)
 def _chol_solve(low, b, n):  # pragma: no cover - compiled
-    """Solve L L^T x = b in place (L in the lower triangle of ``low``)."""
+    """Solve L L^T x = b in place (L in the lower triangle of ``low``, its leading n x n block)."""
     for i in range(n):
         s = b[i]
         for q in range(i):
@@ -134,23 +150,32 @@ def _chol_solve(low, b, n):  # pragma: no cover - compiled
         b[i] = s / low[i, i]
 
 
-def fit_weights(pmat: np.ndarray, wt: np.ndarray, z: np.ndarray, nm: int) -> tuple[np.ndarray, np.ndarray]:
+def fit_weights(pmat: np.ndarray, wt: np.ndarray, z: np.ndarray, nm: int, nm_low: int = 0):
     """Weights (R, k), in units of eps, of the Laplacian of the order fitted on the leading ``nm``
     monomials of ``pmat`` (R, N, k) (degree-ordered, N >= 6) with weights ``wt`` and heights ``z``
     (R, k); NaN rows where the normal matrix is not numerically positive definite. Also (R, 4):
     the fitted height's Hessian (h_uu, h_uv, h_vv) at 0 and the weighted RMS residual of the
-    height fit, sqrt(sum_p wt_p (z_p - h(u_p, v_p))^2 / sum_p wt_p), all in units of eps."""
+    height fit, sqrt(sum_p wt_p (z_p - h(u_p, v_p))^2 / sum_p wt_p), all in units of eps.
+
+    With ``nm_low`` in 6..nm, the same two outputs of the fit on the leading ``nm_low`` monomials
+    with the same weights follow (from the same factorisation): four arrays in all."""
     out = np.empty(wt.shape)
     info = np.empty((wt.shape[0], 4))
+    low = int(nm_low)
+    out_low = np.empty(wt.shape if low else (0, 0))
+    info_low = np.empty((wt.shape[0], 4) if low else (0, 4))
     _fit_rows(
         np.ascontiguousarray(pmat, dtype=np.float64),
         np.ascontiguousarray(wt, dtype=np.float64),
         np.ascontiguousarray(z, dtype=np.float64),
         int(nm),
+        low,
         out,
         info,
+        out_low,
+        info_low,
     )
-    return out, info
+    return (out, info, out_low, info_low) if low else (out, info)
 
 
 @njit(cache=True)

@@ -310,8 +310,13 @@ def _fit_group(v, graph, r, order, k, opts):
         pts = (v[cols] - x0[:, None, :]) / eps[:, None, None]
         wt = np.where(mask, (1 - np.minimum(dist / eps[:, None], 1.0)) ** 2, 0.0)
         uu, vv, zz, pmat = frames_design(pts, wt, nrm[rb], expo)
+        check_resolution = order > 2 and adaptive and resolved > 0
         with np.errstate(all="ignore"):
-            w_hi, info_hi = fit_weights(pmat, wt, zz, nmon)
+            if check_resolution:
+                # order 2 on the same stencil and weights comes from the order-m factorisation
+                w_hi, info_hi, w_mid, info_mid = fit_weights(pmat, wt, zz, nmon, 6)
+            else:
+                w_hi, info_hi = fit_weights(pmat, wt, zz, nmon)
             # order 2 on the k2 nearest of the stencil (more local: thin and coarse features)
             dmask = np.where(mask, dist, np.inf)
             dk2 = np.partition(dmask, min(k2, kb) - 1, axis=1)[:, min(k2, kb) - 1]
@@ -328,11 +333,9 @@ def _fit_group(v, graph, r, order, k, opts):
         choice, stable, s_hi = _choose(
             w_hi, w_lo, curv_lo, pts, offd, q, order, adaptive, max_stability, consistency, max_curvature
         )
-        if order > 2 and adaptive and resolved > 0:
+        if check_resolution:
             # order m fits the height no better than order 2 on the same stencil: the stencil sees
             # a kink, noise or detail it does not resolve, and order 2 on the whole stencil is steadier
-            with np.errstate(all="ignore"):
-                w_mid, info_mid = fit_weights(pmat, wt, zz, 6)
             s_mid = np.abs(np.where(offd, w_mid, 0.0)).sum(1)
             unres = (choice == order) & (info_hi[:, 3] > resolved * info_mid[:, 3])
             # ... unless the stencil is wider than the curvature radius (a very coarse mesh), where
@@ -340,11 +343,10 @@ def _fit_group(v, graph, r, order, k, opts):
             curv_mid = np.linalg.norm(info_mid[:, :3] * np.array([1.0, np.sqrt(2.0), 1.0]), axis=1)
             unres &= curv_mid <= _MAX_UNRESOLVED_CURVATURE
             unres &= np.isfinite(w_mid).all(1) & (s_mid <= max_stability)
-            w_hi = np.where(unres[:, None], w_mid, w_hi)
             choice[unres] = 2
         choice[lonely | (den <= 0)] = -1
         w = np.where((choice == order)[:, None], w_hi, np.where((choice == 2)[:, None], w_lo, w_pos))
-        if order > 2 and adaptive and resolved > 0:
+        if check_resolution:
             w = np.where(unres[:, None], w_mid, w)
         w = np.where(offd & (choice >= 0)[:, None], w, 0.0) / (eps * eps)[:, None]
         w[~offd] = 0.0
