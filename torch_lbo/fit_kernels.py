@@ -22,6 +22,7 @@ def _fit_rows(pmat, wt, z, nm, nm_low, out, info, out_low, info_low):  # pragma:
     rows, _, k = pmat.shape
     m = np.empty((nm, nm))
     dg = np.empty(nm)
+    inv = np.empty(nm)
     rhs = np.empty(nm)
     y = np.empty(nm)
     a = np.empty(nm)
@@ -35,16 +36,24 @@ def _fit_rows(pmat, wt, z, nm, nm_low, out, info, out_low, info_low):  # pragma:
                 pw[i, p] = pmat[r, i, p] * wt[r, p]
         for i in range(nm):
             for j in range(i + 1):
-                m[i, j] = 0.0
-            for p in range(k):
-                c = pw[i, p]
-                for j in range(i + 1):
-                    m[i, j] += c * pmat[r, j, p]
+                acc0 = acc1 = acc2 = acc3 = 0.0
+                p = 0
+                while p + 4 <= k:
+                    acc0 += pw[i, p] * pmat[r, j, p]
+                    acc1 += pw[i, p + 1] * pmat[r, j, p + 1]
+                    acc2 += pw[i, p + 2] * pmat[r, j, p + 2]
+                    acc3 += pw[i, p + 3] * pmat[r, j, p + 3]
+                    p += 4
+                while p < k:
+                    acc0 += pw[i, p] * pmat[r, j, p]
+                    p += 1
+                m[i, j] = (acc0 + acc1) + (acc2 + acc3)
         for i in range(nm):
             dg[i] = np.sqrt(max(m[i, i], 1e-300))
+            inv[i] = 1.0 / dg[i]
         for i in range(nm):
             for j in range(i + 1):
-                m[i, j] = m[i, j] / dg[i] / dg[j]
+                m[i, j] = m[i, j] * inv[i] * inv[j]  # reciprocals: a division costs ~10 products
             m[i, i] += 1e-15
         # Cholesky M = L L^T in the lower triangle, stopped at the first non-positive pivot; the
         # leading nm_low x nm_low block of L is the factor of the order-low fit (monomials are
@@ -59,11 +68,12 @@ def _fit_rows(pmat, wt, z, nm, nm_low, out, info, out_low, info_low):  # pragma:
                 break
             ljj = np.sqrt(s)
             m[j, j] = ljj
+            il = 1.0 / ljj
             for i in range(j + 1, nm):
                 s = m[i, j]
                 for q in range(j):
                     s -= m[i, q] * m[j, q]
-                m[i, j] = s / ljj
+                m[i, j] = s * il
         # D^-1 P^T Phi z, shared by both fits
         for i in range(nm):
             rhs[i] = 0.0
@@ -94,13 +104,18 @@ def _row_solution(m, dg, rhs, pmat, z, wt, r, nm, done, y, a, acc, out, info):  
     hu, hv = y[1] / dg[1], y[2] / dg[2]
     huu, huv, hvv = 2 * y[3] / dg[3], y[4] / dg[4], 2 * y[5] / dg[5]
     # the height fit's weighted RMS residual: what the order-nm chart does not resolve
+    for i in range(nm):
+        y[i] = y[i] / dg[i]  # the height's coefficients c_h
+    for p in range(k):
+        acc[p] = z[r, p]
+    for i in range(nm):
+        c = y[i]
+        for p in range(k):
+            acc[p] -= c * pmat[r, i, p]
     res2 = 0.0
     sw = 0.0
     for p in range(k):
-        s = z[r, p]
-        for i in range(nm):
-            s -= y[i] / dg[i] * pmat[r, i, p]
-        res2 += wt[r, p] * s * s
+        res2 += wt[r, p] * acc[p] * acc[p]
         sw += wt[r, p]
     info[r, 0] = huu
     info[r, 1] = huv
