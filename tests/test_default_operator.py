@@ -151,3 +151,19 @@ def test_a_corrected_build_logs_one_line_and_no_line_per_block(caplog):
         LocalizedLBO(m, correction="quartic", geodesic="euclidean", progress=False)
     lines = [r for r in caplog.records if "moment correction" in r.getMessage()]
     assert len(lines) == 1, [r.getMessage() for r in lines]
+
+
+def test_the_memory_guard_counts_the_larger_boundary_stencils():
+    # a strip two vertices wide: every row is a boundary row (48 neighbours at order 6, not 28)
+    from torch_lbo.memory import BYTES_PER_ENTRY, OperatorTooLarge
+
+    n = 2000
+    x = np.repeat(np.arange(n, dtype=float), 2)
+    y = np.tile([0.0, 1.0], n)
+    v = np.column_stack([x, y, np.zeros(2 * n)])
+    i = np.arange(n - 1) * 2
+    f = np.concatenate([np.column_stack([i, i + 2, i + 1]), np.column_stack([i + 1, i + 2, i + 3])])
+    per_entry = BYTES_PER_ENTRY["fit"]
+    between = 2 * n * per_entry * (28 + 48) / 2  # above 28 entries per row, below 48
+    with pytest.raises(OperatorTooLarge, match="entries"):
+        LocalizedLBO(v, f, max_memory=between, progress=False)

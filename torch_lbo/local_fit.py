@@ -84,7 +84,14 @@ import numpy as np
 from .fit_kernels import fit_weights, frames_design
 from .neighbours import SurfaceGraph, _check_mesh, _check_rows, stencil_arrays, surface_neighbours
 
-__all__ = ["SurfaceGraph", "default_neighbours", "fit_operator", "monomial_exponents", "surface_neighbours"]
+__all__ = [
+    "SurfaceGraph",
+    "default_boundary_order",
+    "default_neighbours",
+    "fit_operator",
+    "monomial_exponents",
+    "surface_neighbours",
+]
 
 #: order-m rows with a stability constant above this (typical rows: 40-110) are refitted once on more
 #: neighbours, and the refit is kept if better conditioned (stencils on a few lines, refined meshes)
@@ -107,6 +114,11 @@ def default_neighbours(order: int) -> int:
     if order not in _DEFAULT_K:
         raise ValueError(f"order must be an integer in 2..6, got {order!r}")
     return _DEFAULT_K[order]
+
+
+def default_boundary_order(order: int) -> int:
+    """Order of the boundary rows for an interior order (the next even order, at most 6)."""
+    return min(_check_order(order, "order") + 2 - order % 2, 6)
 
 
 def fit_operator(
@@ -192,7 +204,7 @@ def fit_operator(
     order = _check_order(order, "order")
     k = _check_neighbours(default_neighbours(order) if neighbours is None else neighbours, order, "neighbours")
     if boundary_order is None:
-        boundary_order = order if neighbours is not None else min(order + 2 - order % 2, 6)
+        boundary_order = order if neighbours is not None else default_boundary_order(order)
     boundary_order = _check_order(boundary_order, "boundary_order")
     if boundary_order < order:
         raise ValueError(f"boundary_order must be >= order ({order}), got {boundary_order!r}")
