@@ -35,7 +35,7 @@ class LocalizedLBO(SparseOperator):
       ``geodesic``, ``symmetric=True``) is given, in which case eq. (14);
     - ``"gmls"``: a generalised moving least squares fit (:mod:`torch_lbo.local_fit`) of order
       ``order`` (default 4) on the 28 nearest vertices *through the surface*, with a per-row
-      a-posteriori choice of order (``op.correction_level``: 4, 2, 0 for the positive fallback).
+      a-posteriori choice of order (``op.correction_level``: 4, 6 on boundary rows, 2, 0 for the positive fallback).
       Fourth-order accurate on resolved surfaces, consistent up to the boundary, 28 entries per
       row, no geodesics. Its weights can be negative and it is not symmetric: it is the operator
       for *pointwise* quantities (curvature, features), not for diffusions or energies (those
