@@ -31,7 +31,7 @@ from .correction import CORRECTIONS, log_levels
 from .fit_build import fit_rows
 from .geodesics import BACKENDS, TruncatedBalls, truncated_distances
 from .geometry import boundary_vertices, one_ring_areas, vertex_components, vertex_normals
-from .local_fit import default_boundary_order, default_neighbours
+from .local_fit import SurfaceGraph, default_boundary_order, default_neighbours
 from .memory import check_build_memory, estimate_entries
 from .mesh_checks import check_manifold_edges, check_mesh, check_rows, mesh_arrays
 from .parameters import VARIANT_RULES, resolve_parameters
@@ -335,12 +335,11 @@ def _build_fit(
     if isinstance(order, bool) or order not in (2, 3, 4, 5, 6):
         raise ValueError(f"`order` must be an integer in 2..6, got {order!r}")
     # boundary rows get a larger stencil (the next even order): count them
-    on_boundary = np.zeros(n, dtype=bool)
-    on_boundary[boundary_vertices(f)] = True
-    n_b = int(on_boundary[row_idx].sum())
+    graph = SurfaceGraph(v, f)
+    n_b = int(graph.on_boundary[row_idx].sum())
     k_in, k_b = default_neighbours(order), default_neighbours(default_boundary_order(order))
     check_build_memory((len(row_idx) - n_b) * float(k_in) + n_b * float(k_b), max_memory, "fit")
-    indptr, cols, vals, level, radius, reaches = fit_rows(v, f, row_idx, order, workers, progress)
+    indptr, cols, vals, level, radius, reaches = fit_rows(v, f, row_idx, order, workers, progress, graph)
     _warn_fallbacks(level, level < order, f"local fit (order {order})")
     seconds = time.perf_counter() - start
     attributes = {

@@ -37,10 +37,16 @@ def _chunk(rows: np.ndarray, order: int):
 
 
 def fit_rows(
-    vertices: np.ndarray, faces: np.ndarray, rows: np.ndarray, order: int, workers: int | None, progress: bool | None
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    rows: np.ndarray,
+    order: int,
+    workers: int | None,
+    progress: bool | None,
+    graph: SurfaceGraph | None = None,
 ) -> tuple[np.ndarray, ...]:
     """(indptr, indices int32, values float64, level int8, radius float64, reaches_boundary bool) of
-    the given rows, in their order."""
+    the given rows, in their order; ``graph`` the mesh's SurfaceGraph if already built."""
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
         raise ValueError(f"`workers` must be >= 1 or None, got {workers}")
@@ -48,7 +54,8 @@ def fit_rows(
     parallel = workers > 1 and len(chunks) > 1 and "fork" in mp.get_all_start_methods()
     parts = []
     _Mesh.vertices, _Mesh.faces = vertices, faces
-    _Mesh.graph = SurfaceGraph(vertices, faces)  # the O(V) per-mesh arrays once, not per chunk
+    # the O(V) per-mesh arrays once, not per chunk
+    _Mesh.graph = SurfaceGraph(vertices, faces) if graph is None else graph
     try:
         with progress_bar(len(rows), "local fit", progress) as bar:
             if parallel:
