@@ -303,14 +303,14 @@ def test_unresolved_rows_use_order2_on_the_whole_stencil():
         return ((lap @ v)[: len(v0)] * n0).sum(1) / 2
 
     spreads = {}
-    for resolved in (0.0, 0.5):
+    for resolved in (0.0, 0.3):
         lap0, _, _ = _matrix(v0, f0, resolved=resolved)
         lapc, lev_c, _ = _matrix(np.asarray(vc), fc, resolved=resolved)
         h0 = h(lap0, v0)
         spreads[resolved] = np.median(np.abs(h(lapc, np.asarray(vc)) - h0)) / np.median(np.abs(h0))
         if resolved:
             assert (lev_c == 2).mean() > 0.9
-    assert spreads[0.0] > 0.25 and spreads[0.5] < 0.1, spreads
+    assert spreads[0.0] > 0.25 and spreads[0.3] < 0.1, spreads
 
 
 def test_the_resolution_test_leaves_stencils_wider_than_the_curvature_radius_alone():

@@ -16,8 +16,11 @@ Formula, for one row (vertex) x with stencil :math:`p_1..p_k` (x included):
    discarding vertices whose area-weighted normal opposes x's (:math:`n_p\cdot n_x \le`
    ``min_normal_dot``): two sheets a few edge lengths apart are never coupled through the air, and
    the stencil size follows the local point density (k nearest), not the mean edge length.
-2. Weights :math:`\phi_p = (1 - |p - x|/\varepsilon)^2` with :math:`\varepsilon` = ``support`` times
-   the distance to the farthest stencil vertex; all lengths are then scaled by :math:`\varepsilon`.
+2. Weights :math:`\phi_p = (1 - |p - x|/\varepsilon)^4` (``weight_power``) with :math:`\varepsilon` =
+   ``support`` times the distance to the farthest stencil vertex; all lengths are then scaled by
+   :math:`\varepsilon`. The fourth power weighs the nearest vertices more than the square did:
+   measured, max error of H on a jittered 10,242 sphere 8.6e-6 -> 4.6e-6, and on the paper's F4 at
+   Table 1 level 1 (a bump 3 spacings wide) 0.319 -> 0.126.
 3. Frame :math:`(e_1, e_2, n)`: eigenvectors of the :math:`\phi`-weighted covariance of the
    stencil, n the one of the smallest eigenvalue, oriented by the vertex normal. Local coordinates
    :math:`(u_p, v_p, z_p)` of :math:`(p - x)/\varepsilon`.
@@ -53,7 +56,8 @@ a coarse, sharp or thin mesh does not resolve, so each row's order-m weights are
   most ``max_stability`` (ill-conditioned / degenerate stencils give huge cancelling weights); a
   row failing this, or with S above 1e3 (typical rows: 40-110), is first refitted once on
   ``retry_neighbours`` (1.25 k) neighbours, kept if better conditioned, which repairs stencils
-  that lie on a few lines (1-to-4 refined meshes);
+  that lie on a few lines (1-to-4 refined meshes). Both bounds are 10x larger on the one-sided
+  boundary rows of order 6, whose typical S is 30-150x the interior's;
 * the order-m and order-2 (below) mean-curvature vectors of the row (the weights applied to the
   coordinates) agree: :math:`|L_m x - L_2 x| \le` ``consistency``
   :math:`(\max(|L_2 x|, |II_2|) + 10^{-3}/\varepsilon)`, with :math:`|II_2|` the Frobenius norm of
@@ -61,12 +65,14 @@ a coarse, sharp or thin mesh does not resolve, so each row's order-m weights are
   resolved surface their difference is the order-2 truncation error, far below this; on a crease,
   a corner or a feature of the stencil's size the fits disagree and order m is not trusted;
 * order m resolves the surface: the weighted RMS residual of its height fit is at most
-  ``resolved`` times that of an order-2 height fit on the same stencil. On a smooth, resolved
-  surface order m fits 30-1000x better (measured: residual ratio <= 0.012 on an ellipsoid, 1e-3
-  on jittered and random-point spheres); where the stencil sees a kink (chord midpoints, a
-  polyhedron), noise or detail it does not resolve, it does not (ratio 0.5-0.9), and the order-2
-  weights on the whole stencil are used instead (level 2): they amplify what is not resolved far
-  less (median change of H under a chord-midpoint retriangulation of an ellipsoid: 0.36 -> 0.03).
+  ``resolved`` (0.3) times that of an order-2 height fit on the same stencil and weights (from the
+  same factorisation). On a smooth, resolved surface order m fits 70-3000x better (measured with
+  the fourth-power weights: residual ratio <= 0.015 on an ellipsoid, 2e-3 on jittered and 1e-3 on
+  random-point spheres); where the stencil sees a kink (chord midpoints: a polyhedron), noise or
+  detail it does not resolve, it does not (ratio 0.25-0.9), and an order-2 fit on the whole
+  stencil with the smoother weights :math:`(1 - d/\varepsilon)^2` is used instead (level 2): it
+  amplifies what is not resolved far less (median change of H at the old vertices under a
+  chord-midpoint refinement of an ellipsoid: 1.05 -> 0.036; with the fit's own weights 0.9).
   Not where the stencil is wider than the curvature radius (:math:`\varepsilon |II_2| > 2`).
 
 Otherwise the order-2 weights (same frame and coordinates; fit on the 14 nearest vertices of the
@@ -81,8 +87,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .fit_kernels import fit_weights, frames_design
-from .neighbours import SurfaceGraph, _check_mesh, _check_rows, stencil_arrays, surface_neighbours
+from .fit_group import _DEFAULT_K, default_neighbours, fit_group, monomial_exponents
+from .neighbours import SurfaceGraph, _check_mesh, _check_rows, surface_neighbours
 
 __all__ = [
     "SurfaceGraph",
@@ -92,28 +98,6 @@ __all__ = [
     "monomial_exponents",
     "surface_neighbours",
 ]
-
-#: order-m rows with a stability constant above this (typical rows: 40-110) are refitted once on more
-#: neighbours, and the refit is kept if better conditioned (stencils on a few lines, refined meshes)
-_RETRY_STABILITY = 1e3
-
-#: the resolution test applies to stencils with eps |II| at most this (eps below ~the curvature radius)
-_MAX_UNRESOLVED_CURVATURE = 2.0
-
-#: default stencil size per order (entries per row): about twice the number of monomials.
-_DEFAULT_K = {2: 14, 3: 20, 4: 28, 5: 40, 6: 48}
-
-
-def monomial_exponents(order: int) -> np.ndarray:
-    """Exponents (a, b) of the monomials u^a v^b with a + b <= order, ordered by degree, shape (n, 2)."""
-    return np.array([(d - b, b) for d in range(order + 1) for b in range(d + 1)], dtype=np.int64)
-
-
-def default_neighbours(order: int) -> int:
-    """Default stencil size (the row's vertex included) for a fit of the given order."""
-    if order not in _DEFAULT_K:
-        raise ValueError(f"order must be an integer in 2..6, got {order!r}")
-    return _DEFAULT_K[order]
 
 
 def default_boundary_order(order: int) -> int:
@@ -131,12 +115,13 @@ def fit_operator(
     boundary_order: int | None = None,
     retry_neighbours: int | None = None,
     support: float = 1.1,
+    weight_power: float = 4.0,
     min_normal_dot: float = 0.0,
     adaptive: bool = True,
     max_stability: float = 1e4,
     consistency: float = 0.5,
     max_curvature: float = 8.0,
-    resolved: float = 0.5,
+    resolved: float = 0.3,
     block: int = 4096,
     graph: SurfaceGraph | None = None,
     stencil_info: bool = False,
@@ -170,6 +155,9 @@ def fit_operator(
         ``ceil(1.25 k)`` (boundary rows: 1.25 times theirs), never more than ``2 k``; 0 disables it.
     support : float
         Weight support radius in units of the farthest stencil distance (> 1).
+    weight_power : float
+        Exponent of the fit weights :math:`(1 - d/\varepsilon)^{p}` (> 0; 4: measured more accurate
+        than 2 on every sphere and on 28 of the 30 Table 1 cells, module docstring).
     min_normal_dot : float
         Stencil vertices whose normal has a dot product <= this with the row's are discarded.
     adaptive : bool
@@ -214,13 +202,15 @@ def fit_operator(
         k_retry = _check_neighbours(k_retry, order, "retry_neighbours")
     if not support > 1:
         raise ValueError(f"support must be > 1, got {support!r}")
+    if not weight_power > 0:
+        raise ValueError(f"weight_power must be > 0, got {weight_power!r}")
     if not 0 <= resolved <= 1:
         raise ValueError(f"resolved must be in [0, 1], got {resolved!r}")
     if block < 1:
         raise ValueError(f"block must be >= 1, got {block!r}")
     if graph is None:
         graph = SurfaceGraph(v, f)
-    opts = (support, min_normal_dot, adaptive, max_stability, consistency, max_curvature, resolved, block)
+    opts = (support, weight_power, min_normal_dot, adaptive, max_stability, consistency, max_curvature, resolved, block)
     # groups of rows with one (order, k) each: interior rows, then boundary rows (one-sided)
     on_b = graph.on_boundary[r]
     groups = [(np.flatnonzero(~on_b), order, k), (np.flatnonzero(on_b), boundary_order, kb)]
@@ -230,12 +220,13 @@ def fit_operator(
     for pos, m, kg in groups:
         if pos.size == 0:
             continue
-        part = _fit_group(v, graph, r[pos], m, kg, opts)
+        one_sided = m != order
+        part = fit_group(v, graph, r[pos], m, kg, opts, one_sided)
         retry = np.flatnonzero(part["unstable"])
         kr = min(max(k_retry, int(np.ceil(1.25 * kg))), 2 * k) if k_retry else 0  # at most 2x the interior's
         if retry.size and kr:
             # ill-conditioned stencil (e.g. on a few lines): refit once on more neighbours
-            again = _fit_group(v, graph, r[pos[retry]], m, kr, opts)
+            again = fit_group(v, graph, r[pos[retry]], m, kr, opts, one_sided)
             # kept if order m now passes and is better conditioned (or the first fit had failed)
             took = (again["level"] == m) & (
                 (part["level"][retry] < m) | (again["stability"] < part["stability"][retry])
@@ -284,125 +275,3 @@ def _merge(parts, nrows, n):
     indptr = np.zeros(nrows + 1, dtype=np.int64)
     np.cumsum(keep.sum(1), out=indptr[1:])
     return indptr, cols[keep].astype(np.int32), vals[keep], level, radius, reaches
-
-
-def _fit_group(v, graph, r, order, k, opts):
-    """Dense (R, k) columns (n in empty slots) and values, level, radius, reaches and the
-    ``unstable`` mask (order-m weights not finite, not stable or above the retry bound) and the
-    order-m stability constants of the rows r at one (order, k)."""
-    support, min_normal_dot, adaptive, max_stability, consistency, max_curvature, resolved, block = opts
-    n = v.shape[0]
-    expo = monomial_exponents(order)
-    nmon = expo.shape[0]
-    k2 = default_neighbours(2)
-    nrm = graph.normals
-    # dense (R, k): sorted columns, empty slots (n, inf) last
-    all_cols, all_dist = stencil_arrays(graph, r, k, min_normal_dot)
-    keep = all_cols < n
-    cnt = keep.sum(1)
-    level = np.full(r.size, order, dtype=np.int8)
-    unstable = np.zeros(r.size, dtype=bool)
-    stability = np.full(r.size, np.inf)
-    values = np.zeros(all_cols.shape)
-    radius = np.zeros(r.size)
-    reaches = np.zeros(r.size, dtype=bool)
-    for b0 in range(0, r.size, block):
-        b1 = min(b0 + block, r.size)
-        rb = r[b0:b1]
-        kb = max(int(cnt[b0:b1].max()), 1)
-        dist = all_dist[b0:b1, :kb]
-        cols = np.where(keep[b0:b1, :kb], all_cols[b0:b1, :kb], 0)
-        mask = np.isfinite(dist)
-        radius[b0:b1] = np.max(np.where(mask, dist, 0.0), axis=1)
-        reaches[b0:b1] = (graph.on_boundary[cols] & mask).any(1)
-        eps = support * radius[b0:b1]
-        lonely = eps <= 0
-        eps = np.where(lonely, 1.0, eps)
-        x0 = v[rb]
-        pts = (v[cols] - x0[:, None, :]) / eps[:, None, None]
-        wt = np.where(mask, (1 - np.minimum(dist / eps[:, None], 1.0)) ** 2, 0.0)
-        uu, vv, zz, pmat = frames_design(pts, wt, nrm[rb], expo)
-        check_resolution = order > 2 and adaptive and resolved > 0
-        with np.errstate(all="ignore"):
-            if check_resolution:
-                # order 2 on the same stencil and weights comes from the order-m factorisation
-                w_hi, info_hi, w_mid, info_mid = fit_weights(pmat, wt, zz, nmon, 6)
-            else:
-                w_hi, info_hi = fit_weights(pmat, wt, zz, nmon)
-            # order 2 on the k2 nearest of the stencil (more local: thin and coarse features)
-            dmask = np.where(mask, dist, np.inf)
-            dk2 = np.partition(dmask, min(k2, kb) - 1, axis=1)[:, min(k2, kb) - 1]
-            dk2 = np.where(np.isfinite(dk2), dk2, eps / support)
-            q = np.where(dk2 > 0, support * dk2 / eps, 1.0)  # eps2 / eps
-            wt2 = np.where(mask, (1 - np.minimum(dist / (eps * q)[:, None], 1.0)) ** 2, 0.0)
-            w_lo, info_lo = fit_weights(pmat, wt2, zz, 6)
-            # positive fallback: phi_p scaled so that u^2 + v^2 maps to 4
-            rr = uu * uu + vv * vv
-            den = np.einsum("rk,rk->r", wt2, rr)
-            w_pos = wt2 * (4 / np.where(den > 0, den, 1.0))[:, None]
-        offd = (cols != rb[:, None]) & mask
-        curv_lo = np.linalg.norm(info_lo[:, :3] * np.array([1.0, np.sqrt(2.0), 1.0]), axis=1)
-        choice, stable, s_hi = _choose(
-            w_hi, w_lo, curv_lo, pts, offd, q, order, adaptive, max_stability, consistency, max_curvature
-        )
-        if check_resolution:
-            # order m fits the height no better than order 2 on the same stencil: the stencil sees
-            # a kink, noise or detail it does not resolve, and order 2 on the whole stencil is steadier
-            s_mid = np.abs(np.where(offd, w_mid, 0.0)).sum(1)
-            unres = (choice == order) & (info_hi[:, 3] > resolved * info_mid[:, 3])
-            # ... unless the stencil is wider than the curvature radius (a very coarse mesh), where
-            # order 2 is no steadier (icosphere 1: |H - 1| 0.47 instead of 0.24)
-            curv_mid = np.linalg.norm(info_mid[:, :3] * np.array([1.0, np.sqrt(2.0), 1.0]), axis=1)
-            unres &= curv_mid <= _MAX_UNRESOLVED_CURVATURE
-            unres &= np.isfinite(w_mid).all(1) & (s_mid <= max_stability)
-            choice[unres] = 2
-        choice[lonely | (den <= 0)] = -1
-        w = np.where((choice == order)[:, None], w_hi, np.where((choice == 2)[:, None], w_lo, w_pos))
-        if check_resolution:
-            w = np.where(unres[:, None], w_mid, w)
-        w = np.where(offd & (choice >= 0)[:, None], w, 0.0) / (eps * eps)[:, None]
-        w[~offd] = 0.0
-        # the row's own vertex is always in its stencil: the diagonal makes the row sum exactly 0
-        w[np.arange(b1 - b0), np.argmax(cols == rb[:, None], axis=1)] = -w.sum(1)
-        values[b0:b1, :kb] = w
-        level[b0:b1] = choice
-        unstable[b0:b1] = ~lonely & ((~stable & (choice < order)) | (s_hi > _RETRY_STABILITY))
-        stability[b0:b1] = s_hi
-    return {
-        "cols": all_cols,
-        "vals": values,
-        "level": level,
-        "radius": radius,
-        "reaches": reaches,
-        "unstable": unstable,
-        "stability": stability,
-    }
-
-
-def _choose(w_hi, w_lo, curv_lo, pts, offd, q, order, adaptive, max_stability, consistency, max_curvature):
-    """Per-row level (order, 2 or 0, module docstring), whether the order-m weights were finite
-    and stable, and their stability constant (inf where not finite). Weights in units of eps; q = eps2 / eps; curv_lo = |II| (Frobenius) of the order-2 chart."""
-    fin_hi = np.isfinite(w_hi).all(1)
-    fin_lo = np.isfinite(w_lo).all(1)
-    w_hi = np.where(offd, np.nan_to_num(w_hi, nan=0.0, posinf=0.0, neginf=0.0), 0.0)
-    w_lo = np.where(offd, np.nan_to_num(w_lo, nan=0.0, posinf=0.0, neginf=0.0), 0.0)
-    s_hi = np.abs(w_hi).sum(1)
-    s_lo = np.abs(w_lo).sum(1) * q * q
-    lx_hi = np.matmul(w_hi[:, None, :], pts)[:, 0]
-    lx_lo = np.matmul(w_lo[:, None, :], pts)[:, 0]
-    n_lo = np.linalg.norm(lx_lo, axis=1)
-    ok_lo = fin_lo & (s_lo <= max_stability) & (n_lo * q <= max_curvature)
-    stable = fin_hi & (s_hi <= max_stability)
-    if not adaptive:
-        ok_hi = fin_hi
-        ok_lo = fin_lo
-    else:
-        ok_hi = stable.copy()
-        if order > 2:
-            # relative to the curvature norm, not |H|: H ~ 0 on a curved surface (a saddle) must not
-            # reject a good order-m row (both in units of 1/eps)
-            scale = np.maximum(n_lo, np.nan_to_num(curv_lo))
-            ok_hi &= np.linalg.norm(lx_hi - lx_lo, axis=1) <= consistency * (scale + 1e-3)
-        ok_hi &= ok_lo | (order > 2)
-    s_hi = np.where(fin_hi, s_hi, np.inf)
-    return np.where(ok_hi, order, np.where(ok_lo, 2, 0)).astype(np.int8), stable, s_hi

@@ -1,0 +1,178 @@
+"""One group of local-fit rows at one (order, stencil size): stencil, frame, fits, per-row level.
+
+The weights stage of :func:`torch_lbo.local_fit.fit_operator` (formula and the per-row choice of
+order in that module's docstring): dense (R, k) stencils through the surface
+(:mod:`torch_lbo.neighbours`), weighted-PCA frames and design matrices, the order-m, order-2 and
+fallback weights (:mod:`torch_lbo.fit_kernels`), and the a-posteriori level of each row.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .fit_kernels import fit_weights, frames_design
+from .neighbours import stencil_arrays
+
+__all__ = ["choose_level", "default_neighbours", "fit_group", "monomial_exponents"]
+
+#: order-m rows with a stability constant above this (typical rows: 40-110) are refitted once on more
+#: neighbours, and the refit is kept if better conditioned (stencils on a few lines, refined meshes)
+_RETRY_STABILITY = 1e3
+
+#: the stability bounds (``max_stability`` and the retry bound) of the one-sided boundary rows of
+#: the higher boundary order are this many times larger: their typical S is 30-150x the interior's
+#: (measured, order 6 on 48 neighbours: median 1.4e3 on a cap, 6.9e3 on a square's straight edges)
+_ONE_SIDED_STABILITY = 10.0
+
+#: the resolution test applies to stencils with eps |II| at most this (eps below ~the curvature radius)
+_MAX_UNRESOLVED_CURVATURE = 2.0
+
+#: default stencil size per order (entries per row): about twice the number of monomials.
+_DEFAULT_K = {2: 14, 3: 20, 4: 28, 5: 40, 6: 48}
+
+
+def monomial_exponents(order: int) -> np.ndarray:
+    """Exponents (a, b) of the monomials u^a v^b with a + b <= order, ordered by degree, shape (n, 2)."""
+    return np.array([(d - b, b) for d in range(order + 1) for b in range(d + 1)], dtype=np.int64)
+
+
+def default_neighbours(order: int) -> int:
+    """Default stencil size (the row's vertex included) for a fit of the given order."""
+    if order not in _DEFAULT_K:
+        raise ValueError(f"order must be an integer in 2..6, got {order!r}")
+    return _DEFAULT_K[order]
+
+
+def fit_group(v, graph, r, order, k, opts, one_sided=False):
+    """Dense (R, k) columns (n in empty slots) and values, level, radius, reaches and the
+    ``unstable`` mask (order-m weights not finite, not stable or above the retry bound) and the
+    order-m stability constants of the rows r at one (order, k)."""
+    support, weight_power, min_normal_dot, adaptive, max_stability, consistency, max_curvature, resolved, block = opts
+    scale = _ONE_SIDED_STABILITY if one_sided else 1.0
+    limit_hi, limit_retry = max_stability * scale, _RETRY_STABILITY * scale
+    n = v.shape[0]
+    expo = monomial_exponents(order)
+    nmon = expo.shape[0]
+    k2 = default_neighbours(2)
+    nrm = graph.normals
+    # dense (R, k): sorted columns, empty slots (n, inf) last
+    all_cols, all_dist = stencil_arrays(graph, r, k, min_normal_dot)
+    keep = all_cols < n
+    cnt = keep.sum(1)
+    level = np.full(r.size, order, dtype=np.int8)
+    unstable = np.zeros(r.size, dtype=bool)
+    stability = np.full(r.size, np.inf)
+    values = np.zeros(all_cols.shape)
+    radius = np.zeros(r.size)
+    reaches = np.zeros(r.size, dtype=bool)
+    for b0 in range(0, r.size, block):
+        b1 = min(b0 + block, r.size)
+        rb = r[b0:b1]
+        kb = max(int(cnt[b0:b1].max()), 1)
+        dist = all_dist[b0:b1, :kb]
+        cols = np.where(keep[b0:b1, :kb], all_cols[b0:b1, :kb], 0)
+        mask = np.isfinite(dist)
+        radius[b0:b1] = np.max(np.where(mask, dist, 0.0), axis=1)
+        reaches[b0:b1] = (graph.on_boundary[cols] & mask).any(1)
+        eps = support * radius[b0:b1]
+        lonely = eps <= 0
+        eps = np.where(lonely, 1.0, eps)
+        x0 = v[rb]
+        pts = (v[cols] - x0[:, None, :]) / eps[:, None, None]
+        wt = np.where(mask, (1 - np.minimum(dist / eps[:, None], 1.0)) ** weight_power, 0.0)
+        uu, vv, zz, pmat = frames_design(pts, wt, nrm[rb], expo)
+        check_resolution = order > 2 and adaptive and resolved > 0
+        with np.errstate(all="ignore"):
+            if check_resolution:
+                # order 2 on the same stencil and weights comes from the order-m factorisation
+                w_hi, info_hi, w_mid, info_mid = fit_weights(pmat, wt, zz, nmon, 6)
+            else:
+                w_hi, info_hi = fit_weights(pmat, wt, zz, nmon)
+            # order 2 on the k2 nearest of the stencil (more local: thin and coarse features)
+            dmask = np.where(mask, dist, np.inf)
+            dk2 = np.partition(dmask, min(k2, kb) - 1, axis=1)[:, min(k2, kb) - 1]
+            dk2 = np.where(np.isfinite(dk2), dk2, eps / support)
+            q = np.where(dk2 > 0, support * dk2 / eps, 1.0)  # eps2 / eps
+            wt2 = np.where(mask, (1 - np.minimum(dist / (eps * q)[:, None], 1.0)) ** 2, 0.0)
+            w_lo, info_lo = fit_weights(pmat, wt2, zz, 6)
+            # positive fallback: phi_p scaled so that u^2 + v^2 maps to 4
+            rr = uu * uu + vv * vv
+            den = np.einsum("rk,rk->r", wt2, rr)
+            w_pos = wt2 * (4 / np.where(den > 0, den, 1.0))[:, None]
+        offd = (cols != rb[:, None]) & mask
+        curv_lo = np.linalg.norm(info_lo[:, :3] * np.array([1.0, np.sqrt(2.0), 1.0]), axis=1)
+        choice, stable, s_hi = choose_level(
+            w_hi, w_lo, curv_lo, pts, offd, q, order, adaptive, (limit_hi, max_stability), consistency, max_curvature
+        )
+        if check_resolution:
+            # order m fits the height no better than order 2 on the same stencil: the stencil sees
+            # a kink, noise or detail it does not resolve (residuals at rounding level, e.g. on a
+            # plane, say nothing: floor in units of eps) ...
+            unres = (choice == order) & (info_hi[:, 3] > resolved * info_mid[:, 3]) & (info_mid[:, 3] > 1e-9)
+            # ... unless the stencil is wider than the curvature radius (a very coarse mesh), where
+            # order 2 is no steadier (icosphere 1: |H - 1| 0.47 instead of 0.24)
+            curv_mid = np.linalg.norm(info_mid[:, :3] * np.array([1.0, np.sqrt(2.0), 1.0]), axis=1)
+            unres &= curv_mid <= _MAX_UNRESOLVED_CURVATURE
+            # such rows get order 2 on the whole stencil with the smoother (1 - d/eps)^2 weights:
+            # with the fit's sharper weights it still resolves a chord-midpoint kink (measured)
+            idx = np.flatnonzero(unres)
+            w_un = np.zeros((idx.size, kb))
+            if idx.size:
+                smooth = np.where(mask[idx], (1 - np.minimum(dist[idx] / eps[idx, None], 1.0)) ** 2, 0.0)
+                with np.errstate(all="ignore"):
+                    w_un, _ = fit_weights(pmat[idx], smooth, zz[idx], 6)
+                good = np.isfinite(w_un).all(1) & (np.abs(np.where(offd[idx], w_un, 0.0)).sum(1) <= max_stability)
+                idx, w_un = idx[good], w_un[good]
+            choice[idx] = 2
+        choice[lonely | (den <= 0)] = -1
+        w = np.where((choice == order)[:, None], w_hi, np.where((choice == 2)[:, None], w_lo, w_pos))
+        if check_resolution:
+            w[idx] = w_un
+        w = np.where(offd & (choice >= 0)[:, None], w, 0.0) / (eps * eps)[:, None]
+        w[~offd] = 0.0
+        # the row's own vertex is always in its stencil: the diagonal makes the row sum exactly 0
+        w[np.arange(b1 - b0), np.argmax(cols == rb[:, None], axis=1)] = -w.sum(1)
+        values[b0:b1, :kb] = w
+        level[b0:b1] = choice
+        unstable[b0:b1] = ~lonely & ((~stable & (choice < order)) | (s_hi > limit_retry))
+        stability[b0:b1] = s_hi
+    return {
+        "cols": all_cols,
+        "vals": values,
+        "level": level,
+        "radius": radius,
+        "reaches": reaches,
+        "unstable": unstable,
+        "stability": stability,
+    }
+
+
+def choose_level(w_hi, w_lo, curv_lo, pts, offd, q, order, adaptive, limits, consistency, max_curvature):
+    """Per-row level (order, 2 or 0, module docstring), whether the order-m weights were finite
+    and stable, and their stability constant (inf where not finite). ``limits``: the stability
+    bounds of order m and of order 2. Weights in units of eps; q = eps2 / eps; curv_lo = |II| (Frobenius) of the order-2 chart."""
+    fin_hi = np.isfinite(w_hi).all(1)
+    fin_lo = np.isfinite(w_lo).all(1)
+    w_hi = np.where(offd, np.nan_to_num(w_hi, nan=0.0, posinf=0.0, neginf=0.0), 0.0)
+    w_lo = np.where(offd, np.nan_to_num(w_lo, nan=0.0, posinf=0.0, neginf=0.0), 0.0)
+    s_hi = np.abs(w_hi).sum(1)
+    s_lo = np.abs(w_lo).sum(1) * q * q
+    lx_hi = np.matmul(w_hi[:, None, :], pts)[:, 0]
+    lx_lo = np.matmul(w_lo[:, None, :], pts)[:, 0]
+    n_lo = np.linalg.norm(lx_lo, axis=1)
+    limit_hi, limit_lo = limits
+    ok_lo = fin_lo & (s_lo <= limit_lo) & (n_lo * q <= max_curvature)
+    stable = fin_hi & (s_hi <= limit_hi)
+    if not adaptive:
+        ok_hi = fin_hi
+        ok_lo = fin_lo
+    else:
+        ok_hi = stable.copy()
+        if order > 2:
+            # relative to the curvature norm, not |H|: H ~ 0 on a curved surface (a saddle) must not
+            # reject a good order-m row (both in units of 1/eps)
+            scale = np.maximum(n_lo, np.nan_to_num(curv_lo))
+            ok_hi &= np.linalg.norm(lx_hi - lx_lo, axis=1) <= consistency * (scale + 1e-3)
+        ok_hi &= ok_lo | (order > 2)
+    s_hi = np.where(fin_hi, s_hi, np.inf)
+    return np.where(ok_hi, order, np.where(ok_lo, 2, 0)).astype(np.int8), stable, s_hi
