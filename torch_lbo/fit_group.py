@@ -79,7 +79,8 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
         eps = np.where(lonely, 1.0, eps)
         x0 = v[rb]
         pts = (v[cols] - x0[:, None, :]) / eps[:, None, None]
-        wt = np.where(mask, (1 - np.minimum(dist / eps[:, None], 1.0)) ** weight_power, 0.0)
+        base = np.where(mask, 1 - np.minimum(dist / eps[:, None], 1.0), 0.0)
+        wt = np.square(np.square(base)) if weight_power == 4 else base**weight_power  # 4: no pow()
         uu, vv, zz, pmat = frames_design(pts, wt, nrm[rb], expo)
         check_resolution = order > 2 and adaptive and resolved > 0
         with np.errstate(all="ignore"):
