@@ -32,6 +32,14 @@ def _demo(args: argparse.Namespace) -> int:
         operators["paper eq. (14)"] = {"correction": None, "preset": args.preset, "geodesic": args.geodesic}
     if args.correction is None:
         operators = {"paper eq. (14)": {"correction": None, "preset": args.preset, "geodesic": args.geodesic}}
+    if any(options.get("correction", "auto") in ("auto", "gmls") for options in operators.values()):
+        # the local fit's numba kernels compile on their first call (cached on disk after it):
+        # timed apart, so the build time below is the build's
+        start = time.perf_counter()
+        tiny = trimesh.creation.icosphere(subdivisions=1)
+        LocalizedLBO(np.asarray(tiny.vertices), np.asarray(tiny.faces), progress=False)
+        if time.perf_counter() - start > 0.5:
+            print(f"compiled the local fit's kernels in {time.perf_counter() - start:.1f} s (once: numba caches them)")
     maps = []
     for name, options in operators.items():
         start = time.perf_counter()
