@@ -160,7 +160,9 @@ def hostile_table():
             h = np.linalg.norm(lap @ v, axis=1) / 2
             if adaptive:
                 cells.append(f"{np.percentile(h, 99):.3g}, {h.max():.3g}, {int((h > thr).sum())}")
-                cells.append(" / ".join(str(int(c)) for c in ((level >= 4).sum(), (level == 2).sum(), (level == 0).sum())))
+                cells.append(
+                    " / ".join(str(int(c)) for c in ((level >= 4).sum(), (level == 2).sum(), (level == 0).sum()))
+                )
                 cells.append(str(int((~np.isfinite(values)).sum())))
             else:
                 cells.append(f"{h.max():.3g}, {int((h > thr).sum())}")
