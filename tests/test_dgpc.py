@@ -135,11 +135,65 @@ def test_against_pygeodesic_on_a_curved_closed_mesh():
         assert np.all(np.diff(cols) > 0)
         assert np.all(d <= r)
         assert cols.dtype == np.int32
-        assert np.isin(np.flatnonzero(exact <= r * (1 - 1e-3)), cols).all()
+        # (errors are two-sided since dgpc4: a vertex up to ~0.03 h inside r may be left out)
+        assert np.isin(np.flatnonzero(exact <= r - 0.05 * h), cols).all()
         worst = max(worst, np.abs(d - exact[cols]).max())
         worst_dijkstra = max(worst_dijkstra, np.abs(dj[i, cols] - exact[cols]).max())
-    assert worst <= 0.15 * h  # measured 0.11 h on this coarse (642 vertices) ellipsoid
+    assert worst <= 0.06 * h  # measured 0.033 h on this coarse (642 vertices) ellipsoid (0.11 h before dgpc4)
     assert worst_dijkstra > 0.5 * h  # measured 3.1 h
+
+
+def test_steep_graph_surface_does_not_run_short():
+    """The benchmark's steep height field (a 45 x 45 corner of its 203 x 203 grid) against MMP.
+
+    Before the carried virtual sources (dgpc4) the trilateration across ridges of the distance
+    made it up to 0.109 h too short here; now 0.008 h. The overestimate behind saddles (up to
+    0.083 h, unchanged) is not fixed.
+    """
+    import pygeodesic.geodesic as pg
+
+    n, m = 203, 45
+    x, y = np.meshgrid(np.arange(m) / (n - 1), np.arange(m) / (n - 1), indexing="ij")
+    v = np.column_stack([x.ravel(), y.ravel(), 0.08 * (np.sin(6 * np.pi * x) * np.sin(6 * np.pi * y)).ravel()])
+    idx = np.arange(m * m).reshape(m, m)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    f = np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
+    h = mean_edge(v, f)
+    sources = idx[8:37:4, 8:37:4].ravel()
+    indptr, indices, distances = truncated_balls(v, f, sources, 11 * h)
+    alg = pg.PyGeodesicAlgorithmExact(v, f.astype(np.int32))
+    short, long_ = 0.0, 0.0
+    for i, s in enumerate(sources):
+        exact, _ = alg.geodesicDistances(np.array([s], np.int32), None)
+        cols, dd = rows_of(indptr, indices, distances, i)
+        short = max(short, (exact[cols] - dd).max())
+        long_ = max(long_, (dd - exact[cols]).max())
+    assert short <= 0.02 * h  # measured 0.008 h (0.109 h before dgpc4)
+    assert long_ <= 0.12 * h  # measured 0.083 h (saddle shadows; the same before dgpc4)
+
+
+def test_fan_angles_are_the_angle_sums():
+    from torch_lbo.geodesics._dgpc_fans import fan_columns
+
+    m = trimesh.creation.icosphere(subdivisions=2)
+    v, f = np.asarray(m.vertices) * [1.0, 0.6, 0.4], np.asarray(m.faces, dtype=np.int64)
+    face_len, _ = dgpc._face_geometry(v, f)
+    cols, vfan = fan_columns(f, face_len, np.argsort(f.ravel(), kind="stable"), len(v))
+    total = vfan[:, 0]
+    assert np.all(total > 0)  # closed fans everywhere
+    assert np.isclose((2 * np.pi - total).sum(), 4 * np.pi)  # Gauss-Bonnet
+    assert np.allclose(vfan[:, 1:], np.column_stack([np.cos(total), np.sin(total)]))
+    codes = cols.reshape(-1, 2, 3, 3)[..., 0]  # tau (phi + 1) of the three edges of each side
+    assert np.all(np.abs(codes) >= 1.0) and np.all(np.abs(codes) - 1.0 <= total.max() + 1e-12)
+    phi = np.abs(codes) - 1.0
+    assert np.allclose(cols.reshape(-1, 2, 3, 3)[..., 1], np.cos(phi))
+    # an open fan (one triangle): no wrap-around
+    _, vfan = fan_columns(np.array([[0, 1, 2]]), np.ones((1, 3)), np.arange(3), 3)
+    assert np.all(vfan[:, 0] == -1.0)
+    # a non-manifold hinge vertex (three sheets on one edge): no fan at all
+    hinge = np.array([[0, 1, 2], [0, 1, 3], [0, 1, 4]])
+    _, vfan = fan_columns(hinge, np.ones((3, 3)), np.argsort(hinge.ravel(), kind="stable"), 5)
+    assert vfan[0, 0] == 0.0 and vfan[1, 0] == 0.0 and np.all(vfan[2:, 0] == -1.0)
 
 
 def test_great_circle_distances_on_a_fine_sphere():

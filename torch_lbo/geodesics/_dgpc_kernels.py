@@ -13,6 +13,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from ._dgpc_fans import _corner_source, _theta_at_k
+
 # Vertex states in the per-thread scratch.
 _UNSEEN = 0  # distance inf, not in the heap
 _OPEN = 1  # tentative distance, in the heap
@@ -96,7 +98,9 @@ def _trilaterate(ln, inv2ln, kx, ky, ui, uj):
 
 
 @njit(cache=True, inline="always")
-def _relax(k, cand, cs, co, sx, sy, sz, src, dist, state, pos, hk, hv, touched, psrc, poff, spos, nt, n):
+def _relax(
+    k, cand, cs, co, src, dist, state, pos, hk, hv, touched, psrc, poff, nt, n, fs, qx, qy, ck, cpk, spk, kx, ky
+):
     """Lower k's tentative distance to ``cand`` (via pseudo-source ``cs`` at offset ``co``).
 
     Returns the new (touched count, heap size).
@@ -122,45 +126,18 @@ def _relax(k, cand, cs, co, sx, sy, sz, src, dist, state, pos, hk, hv, touched, 
     else:
         return nt, n
     dist[k] = cand
+    # where k's source lies (its fan angle is worked out when k is popped)
+    fs[k, 1] = qx
+    fs[k, 2] = qy
+    fs[k, 3] = ck
+    fs[k, 4] = cpk
+    fs[k, 5] = spk
+    fs[k, 6] = kx
+    fs[k, 7] = ky
     psrc[k] = cs
-    if cs != src:  # (the root family never reads its offset or virtual source)
+    if cs != src:  # (the root family never reads its offset)
         poff[k] = co
-        spos[k, 0], spos[k, 1], spos[k, 2] = sx, sy, sz
     return nt, n
-
-
-@njit(cache=True, inline="always")
-def _unit_normal(vert, a, b, c):
-    """Unit normal of the triangle (a, b, c) (nonzero area)."""
-    ux, uy, uz = vert[b, 0] - vert[a, 0], vert[b, 1] - vert[a, 1], vert[b, 2] - vert[a, 2]
-    vx, vy, vz = vert[c, 0] - vert[a, 0], vert[c, 1] - vert[a, 1], vert[c, 2] - vert[a, 2]
-    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
-    s = math.sqrt(nx * nx + ny * ny + nz * nz)
-    return nx / s, ny / s, nz / s
-
-
-@njit(cache=True)
-def _family_step(vert, spos, a, k, j_any, poa, ua, cand):
-    """Candidate U_c + |S k| of a pseudo-source family member a for k (S moved into the plane
-    of the triangle (a, k, j_any)), only outwards (> U_a). Returns (cand, taken, sx, sy, sz)."""
-    dx = spos[a, 0] - vert[k, 0]
-    dy = spos[a, 1] - vert[k, 1]
-    dz = spos[a, 2] - vert[k, 2]
-    t = poa + math.sqrt(dx * dx + dy * dy + dz * dz)
-    if not (ua < t < cand):
-        return cand, False, 0.0, 0.0, 0.0
-    # k's virtual source: in the triangle's plane, at distance t - poa from k towards a's (so
-    # that the chord never spans more than one triangle)
-    nx, ny, nz = _unit_normal(vert, a, k, j_any)
-    w = dx * nx + dy * ny + dz * nz
-    dx -= w * nx
-    dy -= w * ny
-    dz -= w * nz
-    ln = math.sqrt(dx * dx + dy * dy + dz * dz)
-    if not ln > 0.0:
-        return cand, False, 0.0, 0.0, 0.0
-    g = (t - poa) / ln
-    return t, True, vert[k, 0] + g * dx, vert[k, 1] + g * dy, vert[k, 2] + g * dz
 
 
 # parallel=True although nothing in here runs in parallel (no prange, no array expressions: no
@@ -169,7 +146,7 @@ def _family_step(vert, spos, a, k, j_any, poa, ua, cand):
 # from a plain Python loop); _balls_block used to get that speed only by accident, and
 # _balls_block_serial not at all.
 @njit(cache=True, parallel=True)
-def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc, poff, spos, out_idx, out_d):
+def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc, poff, fs, out_idx, out_d):
     """Propagate from ``src`` up to ``reach``; write the sorted ball (d <= radius) when it fits.
 
     The mesh is in the kernel's own vertex order (``src`` too); the ball is written with the
@@ -178,10 +155,12 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc,
     The scratch arrays (V,) come in clean (dist inf, state _UNSEEN) and are left clean.
     Returns the ball's size (written into ``out_idx``/``out_d`` only if <= their length).
     """
-    w_ptr, w_bc, w_geo, vert, corner, label, internal = mesh
+    w_ptr, w_bc, w_geo, vert, corner, label, internal, w_fan, vfan = mesh
     nt = 0
     n = 0
     dist[src] = 0.0
+    fs[src, 0] = np.nan
+    fs[src, 3] = 0.0
     psrc[src] = src
     state[src] = _FINAL
     touched[nt] = src
@@ -193,6 +172,10 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc,
                 continue
             # the exact edge length |src v|
             dist[v] = w_geo[e, G_AB if side == 0 else G_AC]
+            c9 = 9 * side
+            fs[v, 1] = fs[v, 2] = 0.0  # (the source itself, at a of this wedge)
+            fs[v, 3], fs[v, 4], fs[v, 5] = w_fan[e, c9], w_fan[e, c9 + 1], w_fan[e, c9 + 2]
+            fs[v, 6], fs[v, 7] = w_geo[e, G_KX0 + 3 * side], w_geo[e, G_KY0 + 3 * side]
             psrc[v] = src
             state[v] = _FROZEN
             touched[nt] = v
@@ -208,6 +191,12 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc,
         if n > 0:
             _sift_down(hk, hv, pos, n, hk[n], hv[n])
         state[a] = _FINAL
+        # a's fan angle towards its source, from the wedge side that set its distance
+        fs[a, 0], fs[a, 1], fs[a, 2] = _theta_at_k(
+            fs[a, 3], fs[a, 4], fs[a, 5], vfan[a, 0], vfan[a, 1], vfan[a, 2], fs[a, 6], fs[a, 7], fs[a, 1], fs[a, 2]
+        )
+        tha, tca, tsa = fs[a, 0], fs[a, 1], fs[a, 2]
+        tota, cta, sta = vfan[a, 0], vfan[a, 1], vfan[a, 2]
         psa = psrc[a]
         poa = poff[a] if psa != src else 0.0
         is_corner = corner[a]
@@ -229,40 +218,95 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc,
                 if sk == _FROZEN or k == a:
                     continue
                 cand = ua + l_ak
+                c9 = 9 * side
+                qx = qy = 0.0  # k's source in the frame (Dijkstra: a itself)
                 if is_corner:
-                    # Dijkstra through a reflex boundary corner: a becomes the pseudo-source
-                    # of k (its own family of distances U_a + |a x|)
-                    cs, co, sx, sy, sz = a, ua, vert[a, 0], vert[a, 1], vert[a, 2]
+                    # Dijkstra through a reflex boundary corner: a becomes the
+                    # pseudo-source of k (its own family of distances U_a + |a x|)
+                    cs, co = a, ua
                 else:
-                    cs, co, sx, sy, sz = src, 0.0, 0.0, 0.0, 0.0
+                    cs, co = src, 0.0
                 if psa != src and ky > 0.0:
-                    cand, taken, qx, qy, qz = _family_step(vert, spos, a, k, j, poa, ua, cand)
-                    if taken:
-                        cs, co, sx, sy, sz = psa, poa, qx, qy, qz
+                    # a family member's own source (offset poa), outwards only
+                    t, fx, fy = _corner_source(
+                        tha,
+                        tca,
+                        tsa,
+                        tota,
+                        cta,
+                        sta,
+                        w_fan[e, c9 + 3],
+                        w_fan[e, c9 + 4],
+                        w_fan[e, c9 + 5],
+                        ua - poa,
+                        l_aj,
+                        kx,
+                        ky,
+                        False,
+                    )
+                    t += poa
+                    if ua < t < cand:
+                        cand, cs, co, qx, qy = t, psa, poa, fx, fy
                 if j != a and j != k and state[j] == _FINAL:
-                    if psa != src and psrc[j] == psa and poff[j] == poa:
-                        # a and j in one pseudo-source's family: trilaterate its virtual
+                    psj = psrc[j]
+                    poj = poff[j] if psj != src else 0.0
+                    if psj == psa and poj == poa:
+                        # one family (the root's or a pseudo-source's): trilaterate its virtual
                         # source from the distances to it, in the triangle's plane
-                        d, qx, qy = _trilaterate(l_aj, inv2, kx, ky, ua - poa, dist[j] - poa)
-                        if poa + d < cand:
-                            cand, cs, co = poa + d, psa, poa
-                            # back to space: a + qx e1 + qy e2 (e1 along aj, e2 towards k)
-                            e1x = (vert[j, 0] - vert[a, 0]) / l_aj
-                            e1y = (vert[j, 1] - vert[a, 1]) / l_aj
-                            e1z = (vert[j, 2] - vert[a, 2]) / l_aj
-                            e2x = (vert[k, 0] - vert[a, 0] - kx * e1x) / ky
-                            e2y = (vert[k, 1] - vert[a, 1] - kx * e1y) / ky
-                            e2z = (vert[k, 2] - vert[a, 2] - kx * e1z) / ky
-                            sx = vert[a, 0] + qx * e1x + qy * e2x
-                            sy = vert[a, 1] + qx * e1y + qy * e2y
-                            sz = vert[a, 2] + qx * e1z + qy * e2z
+                        d, tx, ty = _trilaterate(l_aj, inv2, kx, ky, ua - poa, dist[j] - poa)
+                        d += poa
+                        fam, fo = psa, poa
                     else:
-                        # the root's family (or mixed): trilaterate from the plain distances
-                        d, qx, qy = _trilaterate(l_aj, inv2, kx, ky, ua, dist[j])
-                        if d < cand:
-                            cand, cs, co, sx, sy, sz = d, src, 0.0, 0.0, 0.0, 0.0
+                        # mixed: from the plain distances, in the root's family
+                        d, tx, ty = _trilaterate(l_aj, inv2, kx, ky, ua, dist[j])
+                        fam, fo = src, 0.0
+                    if d < cand and d < dist[k]:
+                        # across a ridge of the distance (a and j reached from two different
+                        # unfoldings) the trilaterated source lies between the two and runs
+                        # short: the distance is then the lesser of those from the sources a
+                        # and j carry themselves (only when both are known and valid). Not
+                        # inlined: inlined, the propagation ran 1.5x slower (same run)
+                        ta, ax, ay = _corner_source(
+                        tha, tca, tsa, tota, cta, sta,
+                            w_fan[e, c9 + 3], w_fan[e, c9 + 4], w_fan[e, c9 + 5], ua - poa, l_aj, kx, ky, False,
+                        )  # fmt: skip
+                        ta += poa
+                        if d * (1.0 + 1e-9) < ta < np.inf:  # (else min(ta, tj) <= d: no raise)
+                            tj, jx, jy = _corner_source(
+                                fs[j, 0], fs[j, 1], fs[j, 2], vfan[j, 0], vfan[j, 1], vfan[j, 2],
+                                w_fan[e, c9 + 6], w_fan[e, c9 + 7], w_fan[e, c9 + 8], dist[j] - poj, l_aj, kx, ky, True,
+                            )  # fmt: skip
+                            tj += poj
+                            if ta <= tj < np.inf:
+                                d, tx, ty, fam, fo = ta, ax, ay, psa, poa
+                            elif d < tj < ta:
+                                d, tx, ty, fam, fo = tj, jx, jy, psj, poj
+                    if d < cand:
+                        cand, cs, co, qx, qy = d, fam, fo, tx, ty
                 nt, n = _relax(
-                    k, cand, cs, co, sx, sy, sz, src, dist, state, pos, hk, hv, touched, psrc, poff, spos, nt, n
+                    k,
+                    cand,
+                    cs,
+                    co,
+                    src,
+                    dist,
+                    state,
+                    pos,
+                    hk,
+                    hv,
+                    touched,
+                    psrc,
+                    poff,
+                    nt,
+                    n,
+                    fs,
+                    qx,
+                    qy,
+                    w_fan[e, c9],
+                    w_fan[e, c9 + 1],
+                    w_fan[e, c9 + 2],
+                    kx,
+                    ky,
                 )
     # the ball: every finalised vertex (all at distance <= radius)
     m = 0
@@ -292,7 +336,7 @@ def _balls_block(mesh, sources, radii, margin, cap, scratch, out_idx, out_d, siz
     Worker w takes rows w, w + workers, ...: each row is computed by one thread from clean
     scratch, so the result does not depend on the number of workers.
     """
-    dist, state, pos, hk, hv, touched, psrc, poff, spos = scratch
+    dist, state, pos, hk, hv, touched, psrc, poff, fs = scratch
     nw = dist.shape[0]
     nr = sources.shape[0]
     for w in prange(nw):
@@ -311,7 +355,7 @@ def _balls_block(mesh, sources, radii, margin, cap, scratch, out_idx, out_d, siz
                 touched[w],
                 psrc[w],
                 poff[w],
-                spos[w],
+                fs[w],
                 out_idx[lo : lo + cap],
                 out_d[lo : lo + cap],
             )
@@ -324,7 +368,7 @@ def _balls_block_serial(mesh, sources, radii, margin, cap, scratch, out_idx, out
     Numba's OpenMP layer aborts a forked child that touches it once the parent has started its
     threads; this version never does. Same row code, so bitwise the same results.
     """
-    dist, state, pos, hk, hv, touched, psrc, poff, spos = scratch
+    dist, state, pos, hk, hv, touched, psrc, poff, fs = scratch
     nw = dist.shape[0]
     nr = sources.shape[0]
     for w in range(nw):
@@ -343,37 +387,10 @@ def _balls_block_serial(mesh, sources, radii, margin, cap, scratch, out_idx, out
                 touched[w],
                 psrc[w],
                 poff[w],
-                spos[w],
+                fs[w],
                 out_idx[lo : lo + cap],
                 out_d[lo : lo + cap],
             )
-
-
-@njit(cache=True)
-def _fill_wedges(faces, face_len, face_2a, order, w_bc, geo):
-    """Wedge e = corner ``order[e]`` (face * 3 + corner) into ``w_bc``, ``geo`` (see ``G_*``)."""
-    for e in range(order.shape[0]):
-        f = order[e] // 3
-        ca = order[e] % 3
-        cb = (ca + 1) % 3
-        cc = (ca + 2) % 3
-        w_bc[e, 0] = faces[f, cb]
-        w_bc[e, 1] = faces[f, cc]
-        l_bc, l_ca, l_ab = face_len[f, ca], face_len[f, cb], face_len[f, cc]
-        geo[e, G_AB] = l_ab
-        geo[e, G_AC] = l_ca
-        for side in range(2):
-            ln, lk = (l_ca, l_ab) if side == 0 else (l_ab, l_ca)
-            col = 2 + 3 * side
-            # frame: a at (0, 0), j at (ln, 0), k at (kx, ky > 0); ky = 0 when degenerate
-            if ln > 0.0 and face_2a[f] > 0.0:
-                geo[e, col] = 0.5 / ln
-                geo[e, col + 1] = (lk * lk + ln * ln - l_bc * l_bc) / (2.0 * ln)
-                geo[e, col + 2] = face_2a[f] / ln
-            else:
-                geo[e, col] = 0.0
-                geo[e, col + 1] = 0.0
-                geo[e, col + 2] = 0.0
 
 
 @njit(cache=True)

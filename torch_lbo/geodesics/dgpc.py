@@ -28,13 +28,23 @@ distances, in the spirit of the discrete geodesic polar coordinates of Melvær &
 * pseudo-sources (reflex boundary corners): a vertex reached by a Dijkstra step through a
   boundary vertex with interior angle > pi belongs to that corner's family (offset U_c, virtual
   source position in space); two family members trilaterate the family's virtual source with
-  the offset removed, and a member also offers U_c + |S k| (S its virtual source, moved into
-  the triangle's plane, only outwards). Behind the corner of a flat L-shape: 0.013 h instead of
-  0.40 h. Saddles are not pseudo-sources (measured worse on a steep graph surface, see
-  :func:`_corners`).
+  the offset removed, and a member also offers U_c + |S k| (S its carried virtual source, see
+  below, only outwards). Behind the corner of a flat L-shape: 0.013 h instead of 0.40 h.
+  Saddles are not pseudo-sources (see :func:`_corners`).
 
-Known weakness: on steep, strongly curved surfaces the trilateration runs short by up to
-0.11 h (benchmark graph surface; mean 0.005 h): not fixed.
+* carried virtual sources (dgpc4): every vertex keeps the direction towards the virtual source
+  that set its distance as a *fan angle* (the angle around the vertex through its unfolded
+  triangles, :mod:`._dgpc_fans`), so the source can be laid into any other triangle of the
+  vertex exactly. The exact polyhedral distance is the minimum of several unfoldings; across
+  a ridge between two of them (behind every vertex of positive curvature) the trilateration
+  from two corners reached by different unfoldings places a source between the two and runs
+  short. A trilaterated candidate is therefore raised to the lesser of the distances from the
+  sources the two corners carry, when both are valid (in a single unfolding all three agree).
+  Steep graph surface of the benchmark: most negative error -0.108 h -> -0.007 h.
+
+Known weakness: behind saddles (geodesics passing through or next to a vertex of negative
+curvature) the distances run long, up to 0.09 h on the benchmark graph surface (mean 0.003 h):
+not fixed.
 
 The propagation runs on the whole mesh (no patch extraction) and only moves across faces, so
 it never leaves the source's connected component, even when another component touches it in
@@ -63,7 +73,8 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
-from ._dgpc_kernels import _balls_block, _balls_block_serial, _compact, _fill_wedges
+from ._dgpc_fans import _fill_wedges, fan_columns
+from ._dgpc_kernels import _balls_block, _balls_block_serial, _compact
 
 __all__ = ["geodesic_distance_matrix", "truncated_balls"]
 
@@ -124,7 +135,7 @@ def _check_inputs(vertices, faces, sources, radii):
 
 
 def _wedges(faces: np.ndarray, face_len: np.ndarray, face_2a: np.ndarray, nv: int):
-    """Per-vertex wedges as CSR: (w_ptr (V+1,) int64, w_bc (3F, 2) int32, w_geo (3F, 8) float64).
+    """Per-vertex wedges as CSR: (w_ptr (V+1,) int64, w_bc (3F, 2) int32, w_geo (3F, 8) float64, order).
 
     Wedge e of vertex a is one incident triangle (a, b, c) in its own orientation: w_bc[e] =
     (b, c) and w_geo[e] its geometry in the two frames of the propagation (columns ``G_*`` of
@@ -138,7 +149,7 @@ def _wedges(faces: np.ndarray, face_len: np.ndarray, face_2a: np.ndarray, nv: in
     _fill_wedges(faces, face_len, face_2a, order, w_bc, geo)
     w_ptr = np.zeros(nv + 1, dtype=np.int64)
     np.cumsum(np.bincount(flat, minlength=nv), out=w_ptr[1:])
-    return w_ptr, w_bc, geo
+    return w_ptr, w_bc, geo, order
 
 
 def _face_geometry(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -155,7 +166,8 @@ def _corners(faces: np.ndarray, face_len: np.ndarray, nv: int) -> np.ndarray:
     Shortest paths bend through these vertices and through saddles (interior angle sum > 2 pi).
     Saddles are left out on purpose: on the steep graph surface of the benchmark, half of the
     vertices are saddles and treating them as pseudo-sources made the distances up to 1.3 h too
-    short (against 0.11 h without); the virtual-source chords cut across the curved surface.
+    short (against 0.11 h without; dgpc2, when the sources were 3-D chords); with the carried
+    fan-angle sources (dgpc4) they change nothing measurable (30 rows, same figures).
     """
     if len(faces) == 0:
         return np.zeros(nv, dtype=np.bool_)
@@ -258,12 +270,14 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=
     vertices, faces = np.ascontiguousarray(vertices[label]), internal[faces].astype(np.int64)
     sources = internal[sources].astype(np.int64)
     face_len, face_2a = _face_geometry(vertices, faces)
-    w_ptr, w_bc, w_geo = _wedges(faces, face_len, face_2a, nv)
-    mesh = (w_ptr, w_bc, w_geo, vertices, _corners(faces, face_len, nv), label, internal)
+    w_ptr, w_bc, w_geo, order = _wedges(faces, face_len, face_2a, nv)
+    w_fan, vfan = fan_columns(faces, face_len, order, nv)
+    mesh = (w_ptr, w_bc, w_geo, vertices, _corners(faces, face_len, nv), label, internal, w_fan, vfan)
     margin = _MARGIN_EDGES * float(face_len.mean()) if len(faces) else 0.0
     cap = max(1, _capacity_guess(vertices, face_2a, float(radii.max())))
     # per-worker scratch, clean between rows: distance, state, heap position, heap keys, heap
-    # vertices, touched list, pseudo-source, its offset, the virtual source position
+    # vertices, touched list, pseudo-source, its offset, and per vertex
+    # (fan angle, cos, sin) towards its source, then what sets them at the pop (see _one_ball)
     scratch = (
         np.full((workers, nv), np.inf),
         np.zeros((workers, nv), dtype=np.int8),
@@ -273,7 +287,7 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=
         np.zeros((workers, nv), dtype=np.int32),
         np.zeros((workers, nv), dtype=np.int32),
         np.zeros((workers, nv), dtype=np.float64),
-        np.zeros((workers, nv, 3), dtype=np.float64),
+        np.zeros((workers, nv, 8), dtype=np.float64),
     )
 
     block = _balls_block_serial if fork_safe else _balls_block
