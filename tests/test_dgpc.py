@@ -183,10 +183,10 @@ def test_fan_angles_are_the_angle_sums():
     assert np.all(total > 0)  # closed fans everywhere
     assert np.isclose((2 * np.pi - total).sum(), 4 * np.pi)  # Gauss-Bonnet
     assert np.allclose(vfan[:, 1:], np.column_stack([np.cos(total), np.sin(total)]))
-    codes = cols.reshape(-1, 2, 3, 3)[..., 0]  # tau (phi + 1) of the three edges of each side
-    assert np.all(np.abs(codes) >= 1.0) and np.all(np.abs(codes) - 1.0 <= total.max() + 1e-12)
+    codes = cols.reshape(-1, 4, 3)[..., 0]  # tau (phi + 1) of the four edges of each wedge
+    assert np.all(np.abs(codes) >= 1.0) and np.all(np.abs(codes) - 1.0 <= total.max() + 1e-5)
     phi = np.abs(codes) - 1.0
-    assert np.allclose(cols.reshape(-1, 2, 3, 3)[..., 1], np.cos(phi))
+    assert np.allclose(cols.reshape(-1, 4, 3)[..., 1], np.cos(phi), atol=1e-5)
     # an open fan (one triangle): no wrap-around
     _, vfan = fan_columns(np.array([[0, 1, 2]]), np.ones((1, 3)), np.arange(3), 3)
     assert np.all(vfan[:, 0] == -1.0)

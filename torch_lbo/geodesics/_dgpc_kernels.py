@@ -172,9 +172,9 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc,
                 continue
             # the exact edge length |src v|
             dist[v] = w_geo[e, G_AB if side == 0 else G_AC]
-            c9 = 9 * side
+            ck = 3 * side
             fs[v, 1] = fs[v, 2] = 0.0  # (the source itself, at a of this wedge)
-            fs[v, 3], fs[v, 4], fs[v, 5] = w_fan[e, c9], w_fan[e, c9 + 1], w_fan[e, c9 + 2]
+            fs[v, 3], fs[v, 4], fs[v, 5] = w_fan[e, ck], w_fan[e, ck + 1], w_fan[e, ck + 2]
             fs[v, 6], fs[v, 7] = w_geo[e, G_KX0 + 3 * side], w_geo[e, G_KY0 + 3 * side]
             psrc[v] = src
             state[v] = _FROZEN
@@ -218,7 +218,9 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc,
                 if sk == _FROZEN or k == a:
                     continue
                 cand = ua + l_ak
-                c9 = 9 * side
+                # fan columns (see fan_columns): k -> a at k, a -> j at a, j -> a at j; tau
+                # is towards the corner's other edge, i.e. away from k for a and j: negated
+                ck, ca, cj = 3 * side, 9 - 3 * side, 3 - 3 * side
                 qx = qy = 0.0  # k's source in the frame (Dijkstra: a itself)
                 if is_corner:
                     # Dijkstra through a reflex boundary corner: a becomes the
@@ -235,9 +237,9 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc,
                         tota,
                         cta,
                         sta,
-                        w_fan[e, c9 + 3],
-                        w_fan[e, c9 + 4],
-                        w_fan[e, c9 + 5],
+                        -w_fan[e, ca],
+                        w_fan[e, ca + 1],
+                        w_fan[e, ca + 2],
                         ua - poa,
                         l_aj,
                         kx,
@@ -248,16 +250,14 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc,
                     if ua < t < cand:
                         cand, cs, co, qx, qy = t, psa, poa, fx, fy
                 if j != a and j != k and state[j] == _FINAL:
-                    psj = psrc[j]
-                    poj = poff[j] if psj != src else 0.0
-                    if psj == psa and poj == poa:
-                        # one family (the root's or a pseudo-source's): trilaterate its virtual
-                        # source from the distances to it, in the triangle's plane
+                    if psa != src and psrc[j] == psa and poff[j] == poa:
+                        # one pseudo-source's family: trilaterate its virtual source from the
+                        # distances to it, in the triangle's plane
                         d, tx, ty = _trilaterate(l_aj, inv2, kx, ky, ua - poa, dist[j] - poa)
                         d += poa
                         fam, fo = psa, poa
                     else:
-                        # mixed: from the plain distances, in the root's family
+                        # the root's family (or mixed): from the plain distances
                         d, tx, ty = _trilaterate(l_aj, inv2, kx, ky, ua, dist[j])
                         fam, fo = src, 0.0
                     if d < cand and d < dist[k]:
@@ -268,13 +268,15 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc,
                         # inlined: inlined, the propagation ran 1.5x slower (same run)
                         ta, ax, ay = _corner_source(
                         tha, tca, tsa, tota, cta, sta,
-                            w_fan[e, c9 + 3], w_fan[e, c9 + 4], w_fan[e, c9 + 5], ua - poa, l_aj, kx, ky, False,
+                            -w_fan[e, ca], w_fan[e, ca + 1], w_fan[e, ca + 2], ua - poa, l_aj, kx, ky, False,
                         )  # fmt: skip
                         ta += poa
                         if d * (1.0 + 1e-9) < ta < np.inf:  # (else min(ta, tj) <= d: no raise)
+                            psj = psrc[j]
+                            poj = poff[j] if psj != src else 0.0
                             tj, jx, jy = _corner_source(
                                 fs[j, 0], fs[j, 1], fs[j, 2], vfan[j, 0], vfan[j, 1], vfan[j, 2],
-                                w_fan[e, c9 + 6], w_fan[e, c9 + 7], w_fan[e, c9 + 8], dist[j] - poj, l_aj, kx, ky, True,
+                                -w_fan[e, cj], w_fan[e, cj + 1], w_fan[e, cj + 2], dist[j] - poj, l_aj, kx, ky, True,
                             )  # fmt: skip
                             tj += poj
                             if ta <= tj < np.inf:
@@ -302,9 +304,9 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc,
                     fs,
                     qx,
                     qy,
-                    w_fan[e, c9],
-                    w_fan[e, c9 + 1],
-                    w_fan[e, c9 + 2],
+                    w_fan[e, ck],
+                    w_fan[e, ck + 1],
+                    w_fan[e, ck + 2],
                     kx,
                     ky,
                 )
