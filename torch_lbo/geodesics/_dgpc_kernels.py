@@ -155,7 +155,7 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc,
     The scratch arrays (V,) come in clean (dist inf, state _UNSEEN) and are left clean.
     Returns the ball's size (written into ``out_idx``/``out_d`` only if <= their length).
     """
-    w_ptr, w_bc, w_geo, vert, corner, label, internal, w_fan, vfan = mesh
+    w_ptr, w_bc, w_geo, corner, label, internal, w_fan, vfan = mesh
     nt = 0
     n = 0
     dist[src] = 0.0

@@ -272,7 +272,7 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=
     face_len, face_2a = _face_geometry(vertices, faces)
     w_ptr, w_bc, w_geo, order = _wedges(faces, face_len, face_2a, nv)
     w_fan, vfan = fan_columns(faces, face_len, order, nv)
-    mesh = (w_ptr, w_bc, w_geo, vertices, _corners(faces, face_len, nv), label, internal, w_fan, vfan)
+    mesh = (w_ptr, w_bc, w_geo, _corners(faces, face_len, nv), label, internal, w_fan, vfan)
     margin = _MARGIN_EDGES * float(face_len.mean()) if len(faces) else 0.0
     cap = max(1, _capacity_guess(vertices, face_2a, float(radii.max())))
     # per-worker scratch, clean between rows: distance, state, heap position, heap keys, heap
