@@ -64,6 +64,22 @@ def test_paper_table1(name, level):
     assert abs(err - paper) <= tol, (name, level, err, paper)
 
 
+@pytest.mark.parametrize("level", [0, 1])
+@pytest.mark.parametrize("name", ["F2", "F3", "F4", "F5", "F6"])
+def test_paper_table1_with_dgpc_geodesics(name, level):
+    # eq. (14) on the compiled DGPC balls: the cells it claims within 1% of the paper (measured
+    # 0.9998-1.0026; F1, printed with one significant digit, is 1.012 / 1.013)
+    uv, faces = regular_grid(TABLE1_INTERVALS[level])
+    rows = grid_points(uv, table1_points())
+    surface = SURFACES[name]
+    hn = mean_curvature_normal(
+        graph_vertices(surface, uv), faces, preset="regular", scale=1.0, rows=rows, geodesic="dgpc"
+    )
+    err = max_curvature_error(hn.numpy(), surface, uv[rows])
+    paper = PAPER_TABLE1[name][level]
+    assert abs(err - paper) <= 0.01 * paper, (name, level, err, paper)
+
+
 def test_exact_surface_curvatures():
     # F1 is a sphere of radius sqrt(18); F2 at the origin has H = 2 along +z.
     uv = np.array([[0.0, 0.0], [0.3, -0.7], [1.0, 1.0]])
