@@ -157,7 +157,7 @@ def fit_operator(
         Weight support radius in units of the farthest stencil distance (> 1).
     weight_power : float
         Exponent of the fit weights :math:`(1 - d/\varepsilon)^{p}` (> 0; 4: measured more accurate
-        than 2 on every sphere and on 28 of the 30 Table 1 cells, module docstring).
+        than 2 on every sphere and on 26 of the 30 Table 1 cells, module docstring).
     min_normal_dot : float
         Stencil vertices whose normal has a dot product <= this with the row's are discarded.
     adaptive : bool
