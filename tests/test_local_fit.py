@@ -236,6 +236,14 @@ def test_bad_inputs_raise():
         fit_operator(v, f, rows=np.array([len(v)]))
     with pytest.raises(ValueError, match="support"):
         fit_operator(v, f, support=1.0)
+    with pytest.raises(ValueError, match="weight_power"):
+        fit_operator(v, f, weight_power=0)
+    with pytest.raises(ValueError, match="resolved"):
+        fit_operator(v, f, resolved=2.0)
+    with pytest.raises(ValueError, match="boundary_order must be >= order"):
+        fit_operator(v, f, order=4, boundary_order=2)
+    with pytest.raises(ValueError, match="retry_neighbours"):
+        fit_operator(v, f, retry_neighbours=5)
     bad = v.copy()
     bad[0, 0] = np.nan
     with pytest.raises(ValueError, match="finite"):
