@@ -147,8 +147,8 @@ def test_steep_graph_surface_does_not_run_short():
     """The benchmark's steep height field (a 45 x 45 corner of its 203 x 203 grid) against MMP.
 
     Before the carried virtual sources (dgpc4) the trilateration across ridges of the distance
-    made it up to 0.109 h too short here; now 0.008 h. The overestimate behind saddles (up to
-    0.083 h, unchanged) is not fixed.
+    made it up to 0.109 h too short here; now 0.008 h. The overestimate behind saddles was up to
+    0.083 h until the saddle windows (dgpc5): now 0.035 h.
     """
     import pygeodesic.geodesic as pg
 
@@ -169,7 +169,7 @@ def test_steep_graph_surface_does_not_run_short():
         short = max(short, (exact[cols] - dd).max())
         long_ = max(long_, (dd - exact[cols]).max())
     assert short <= 0.02 * h  # measured 0.008 h (0.109 h before dgpc4)
-    assert long_ <= 0.12 * h  # measured 0.083 h (saddle shadows; the same before dgpc4)
+    assert long_ <= 0.05 * h  # measured 0.035 h (0.083 h before the saddle windows of dgpc5)
 
 
 def test_fan_angles_are_the_angle_sums():

@@ -8,136 +8,30 @@ in both frames the propagation needs, so that a pop streams through contiguous a
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit, prange
 
 from ._dgpc_fans import _corner_source, _theta_at_k
-
-# Vertex states in the per-thread scratch.
-_UNSEEN = 0  # distance inf, not in the heap
-_OPEN = 1  # tentative distance, in the heap
-_FROZEN = 2  # one ring of the source: exact edge length, in the heap, never updated
-_FINAL = 3  # popped
-
-# A finalised vertex is reopened when its distance drops below this fraction of its value.
-_REOPEN = 1.0 - 1e-6
-
-# Columns of the wedge geometry (W, 8) float64: for the wedge of vertex a in triangle (a, b, c)
-# |ab|, |ac|, then for side 0 (k = b, j = c; frame a = (0, 0), c = (|ac|, 0)) 1 / (2 |ac|),
-# b = (kx, ky); for side 1 (k = c, j = b; frame a = (0, 0), b = (|ab|, 0)) 1 / (2 |ab|), c =
-# (kx, ky). ky = 0 marks a degenerate triangle (no trilateration).
-G_AB, G_AC, G_I0, G_KX0, G_KY0, G_I1, G_KX1, G_KY1 = range(8)
-
-
-@njit(cache=True, inline="always")
-def _sift_up(hk, hv, pos, p, key, v):
-    """Put vertex v with this key at heap slot p or above."""
-    while p > 0:
-        parent = (p - 1) >> 1
-        kp = hk[parent]
-        if kp <= key:
-            break
-        u = hv[parent]
-        hk[p] = kp
-        hv[p] = u
-        pos[u] = p
-        p = parent
-    hk[p] = key
-    hv[p] = v
-    pos[v] = p
-
-
-@njit(cache=True, inline="always")
-def _sift_down(hk, hv, pos, n, key, v):
-    """Put vertex v with this key at the root slot or below (heap of n entries)."""
-    p = 0
-    while True:
-        c = 2 * p + 1
-        if c >= n:
-            break
-        kc = hk[c]
-        if c + 1 < n and hk[c + 1] < kc:
-            c += 1
-            kc = hk[c]
-        if kc >= key:
-            break
-        u = hv[c]
-        hk[p] = kc
-        hv[p] = u
-        pos[u] = p
-        p = c
-    hk[p] = key
-    hv[p] = v
-    pos[v] = p
-
-
-@njit(cache=True, inline="always")
-def _trilaterate(ln, inv2ln, kx, ky, ui, uj):
-    """Distance at k from the virtual source of edge (i, j), in the plane of triangle (i, j, k).
-
-    Frame: i at (0, 0), j at (ln, 0), k at (kx, ky) with ky > 0 (ky = 0: degenerate, inf).
-    Returns (distance, sx, sy): inf when no point is at distance ui from i and uj from j, or when
-    the segment from that virtual source s = (sx, sy) (sy < 0) to k misses the edge ij.
-    """
-    if not ky > 0.0:
-        return np.inf, 0.0, 0.0
-    sx = (ui * ui - uj * uj) * inv2ln + 0.5 * ln
-    sy2 = ui * ui - sx * sx
-    if sy2 < 0.0:
-        return np.inf, 0.0, 0.0
-    sy = -math.sqrt(sy2)
-    # the segment from s to k meets y = 0 at x, with x (ky - sy) = sx ky - sy kx
-    cross = sx * ky - sy * kx
-    if cross < 0.0 or cross > ln * (ky - sy):
-        return np.inf, 0.0, 0.0
-    dx = kx - sx
-    dy = ky - sy
-    return math.sqrt(dx * dx + dy * dy), sx, sy
-
-
-@njit(cache=True, inline="always")
-def _relax(
-    k, cand, cs, co, src, dist, state, pos, hk, hv, touched, psrc, poff, nt, n, fs, qx, qy, ck, cpk, spk, kx, ky
-):
-    """Lower k's tentative distance to ``cand`` (via pseudo-source ``cs`` at offset ``co``).
-
-    Returns the new (touched count, heap size).
-    """
-    s = state[k]
-    if s == _FINAL:
-        # label correcting: a finalised vertex that gets a clearly shorter distance (through a
-        # triangle whose other corner was finalised after it) is reopened
-        if not cand < dist[k] * _REOPEN:
-            return nt, n
-        state[k] = _OPEN
-        n += 1
-        _sift_up(hk, hv, pos, n - 1, cand, k)
-    elif cand < dist[k]:
-        if s == _UNSEEN:
-            state[k] = _OPEN
-            touched[nt] = k
-            nt += 1
-            n += 1
-            _sift_up(hk, hv, pos, n - 1, cand, k)
-        else:
-            _sift_up(hk, hv, pos, pos[k], cand, k)
-    else:
-        return nt, n
-    dist[k] = cand
-    # where k's source lies (its fan angle is worked out when k is popped)
-    fs[k, 1] = qx
-    fs[k, 2] = qy
-    fs[k, 3] = ck
-    fs[k, 4] = cpk
-    fs[k, 5] = spk
-    fs[k, 6] = kx
-    fs[k, 7] = ky
-    psrc[k] = cs
-    if cs != src:  # (the root family never reads its offset)
-        poff[k] = co
-    return nt, n
+from ._dgpc_relax import (
+    _FINAL,
+    _FROZEN,
+    _SADDLE,
+    _SADDLE_DEPTH,
+    _UNSEEN,
+    G_AB,
+    G_AC,
+    G_I0,
+    G_I1,
+    G_KX0,
+    G_KX1,
+    G_KY0,
+    G_KY1,
+    _relax,
+    _saddle_windows,
+    _sift_down,
+    _sift_up,
+    _trilaterate,
+)
 
 
 # parallel=True although nothing in here runs in parallel (no prange, no array expressions: no
@@ -158,6 +52,9 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc,
     w_ptr, w_bc, w_geo, corner, label, internal, w_fan, vfan = mesh
     nt = 0
     n = 0
+    # the window stack of _saddle_windows
+    stk = np.empty((2 * _SADDLE_DEPTH + 4, 10))
+    stv = np.empty((2 * _SADDLE_DEPTH + 4, 4), dtype=np.int64)
     dist[src] = 0.0
     fs[src, 0] = np.nan
     fs[src, 3] = 0.0
@@ -200,6 +97,10 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc,
         psa = psrc[a]
         poa = poff[a] if psa != src else 0.0
         is_corner = corner[a]
+        if vfan[a, 0] > _SADDLE:
+            nt, n = _saddle_windows(
+                mesh, a, ua, src, dist, state, pos, hk, hv, touched, psrc, poff, nt, n, fs, stk, stv
+            )
         for e in range(w_ptr[a], w_ptr[a + 1]):
             b = w_bc[e, 0]
             c = w_bc[e, 1]

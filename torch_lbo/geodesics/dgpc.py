@@ -30,7 +30,7 @@ distances, in the spirit of the discrete geodesic polar coordinates of Melvær &
   source position in space); two family members trilaterate the family's virtual source with
   the offset removed, and a member also offers U_c + |S k| (S its carried virtual source, see
   below, only outwards). Behind the corner of a flat L-shape: 0.013 h instead of 0.40 h.
-  Saddles are not pseudo-sources (see :func:`_corners`).
+  Saddles are not pseudo-sources of families (see :func:`_corners`); see the windows below.
 
 * carried virtual sources (dgpc4): every vertex keeps the direction towards the virtual source
   that set its distance as a *fan angle* (the angle around the vertex through its unfolded
@@ -42,9 +42,15 @@ distances, in the spirit of the discrete geodesic polar coordinates of Melvær &
   sources the two corners carry, when both are valid (in a single unfolding all three agree).
   Steep graph surface of the benchmark: most negative error -0.108 h -> -0.007 h.
 
-Known weakness: behind saddles (geodesics passing through or next to a vertex of negative
-curvature) the distances run long, up to 0.09 h on the benchmark graph surface (mean 0.003 h):
-not fixed.
+* saddle windows (dgpc5): behind a saddle (angle sum > 2 pi + 0.005 rad) the geodesics pass
+  through or next to it and the trilaterations run long. A popped saddle s lays the triangles
+  in its shadow (widened by 0.2 rad) flat, 3 deep, as a point-source window, and offers each
+  vertex k inside it d(s) + |s k| (a path on the surface: never short), carrying the direction
+  to s (:func:`._dgpc_relax._saddle_windows`). Benchmark graph surface: max error 0.090 h ->
+  0.039 h (overestimate), most negative unchanged.
+
+Known weakness: the remaining overestimate on the steep graph surface (0.039 h, mean 0.0015 h)
+is not understood; issue #15 asks for 0.02 h.
 
 The propagation runs on the whole mesh (no patch extraction) and only moves across faces, so
 it never leaves the source's connected component, even when another component touches it in
