@@ -39,8 +39,15 @@ def _corner_source(th, tc, ts, tot, ct_, st_, code, cp, sp, dv, ln, kx, ky, at_j
     if not (0.0 < rel < math.pi):
         return np.inf, 0.0, 0.0
     c = dv * cr
-    sy = -dv * sr
     sx = ln - c if at_j else c
+    return _through_edge(ln, kx, ky, sx, -dv * sr)
+
+
+@njit(cache=True, inline="always")
+def _through_edge(ln, kx, ky, sx, sy):
+    """(distance from the virtual source s = (sx, sy), sy < 0, to k = (kx, ky), sx, sy), or inf
+    when the segment s -> k misses the edge from (0, 0) to (ln, 0)."""
+    # the segment from s to k meets y = 0 at x, with x (ky - sy) = sx ky - sy kx
     cross = sx * ky - sy * kx
     if cross < 0.0 or cross > ln * (ky - sy):
         return np.inf, 0.0, 0.0

@@ -232,6 +232,32 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc,
     return m
 
 
+@njit(cache=True)
+def _worker_rows(mesh, sources, radii, margin, cap, scratch, w, out_idx, out_d, sizes):
+    """Rows w, w + workers, ... of a block, each from worker w's clean scratch."""
+    dist, state, pos, hk, hv, touched, psrc, poff, fs = scratch
+    nw = dist.shape[0]
+    for i in range(w, sources.shape[0], nw):
+        lo = i * cap
+        sizes[i] = _one_ball(
+            mesh,
+            sources[i],
+            radii[i],
+            radii[i] + margin,
+            dist[w],
+            state[w],
+            pos[w],
+            hk[w],
+            hv[w],
+            touched[w],
+            psrc[w],
+            poff[w],
+            fs[w],
+            out_idx[lo : lo + cap],
+            out_d[lo : lo + cap],
+        )
+
+
 @njit(cache=True, parallel=True)
 def _balls_block(mesh, sources, radii, margin, cap, scratch, out_idx, out_d, sizes):
     """Balls of ``sources`` into a (rows x cap) slab; ``scratch`` holds (workers, V) arrays.
@@ -239,29 +265,8 @@ def _balls_block(mesh, sources, radii, margin, cap, scratch, out_idx, out_d, siz
     Worker w takes rows w, w + workers, ...: each row is computed by one thread from clean
     scratch, so the result does not depend on the number of workers.
     """
-    dist, state, pos, hk, hv, touched, psrc, poff, fs = scratch
-    nw = dist.shape[0]
-    nr = sources.shape[0]
-    for w in prange(nw):
-        for i in range(w, nr, nw):
-            lo = i * cap
-            sizes[i] = _one_ball(
-                mesh,
-                sources[i],
-                radii[i],
-                radii[i] + margin,
-                dist[w],
-                state[w],
-                pos[w],
-                hk[w],
-                hv[w],
-                touched[w],
-                psrc[w],
-                poff[w],
-                fs[w],
-                out_idx[lo : lo + cap],
-                out_d[lo : lo + cap],
-            )
+    for w in prange(scratch[0].shape[0]):
+        _worker_rows(mesh, sources, radii, margin, cap, scratch, w, out_idx, out_d, sizes)
 
 
 @njit(cache=True)
@@ -271,29 +276,8 @@ def _balls_block_serial(mesh, sources, radii, margin, cap, scratch, out_idx, out
     Numba's OpenMP layer aborts a forked child that touches it once the parent has started its
     threads; this version never does. Same row code, so bitwise the same results.
     """
-    dist, state, pos, hk, hv, touched, psrc, poff, fs = scratch
-    nw = dist.shape[0]
-    nr = sources.shape[0]
-    for w in range(nw):
-        for i in range(w, nr, nw):
-            lo = i * cap
-            sizes[i] = _one_ball(
-                mesh,
-                sources[i],
-                radii[i],
-                radii[i] + margin,
-                dist[w],
-                state[w],
-                pos[w],
-                hk[w],
-                hv[w],
-                touched[w],
-                psrc[w],
-                poff[w],
-                fs[w],
-                out_idx[lo : lo + cap],
-                out_d[lo : lo + cap],
-            )
+    for w in range(scratch[0].shape[0]):
+        _worker_rows(mesh, sources, radii, margin, cap, scratch, w, out_idx, out_d, sizes)
 
 
 @njit(cache=True)

@@ -13,6 +13,8 @@ import math
 import numpy as np
 from numba import njit
 
+from ._dgpc_fans import _through_edge
+
 # Vertex states in the per-thread scratch.
 _UNSEEN = 0  # distance inf, not in the heap
 _OPEN = 1  # tentative distance, in the heap
@@ -85,14 +87,7 @@ def _trilaterate(ln, inv2ln, kx, ky, ui, uj):
     sy2 = ui * ui - sx * sx
     if sy2 < 0.0:
         return np.inf, 0.0, 0.0
-    sy = -math.sqrt(sy2)
-    # the segment from s to k meets y = 0 at x, with x (ky - sy) = sx ky - sy kx
-    cross = sx * ky - sy * kx
-    if cross < 0.0 or cross > ln * (ky - sy):
-        return np.inf, 0.0, 0.0
-    dx = kx - sx
-    dy = ky - sy
-    return math.sqrt(dx * dx + dy * dy), sx, sy
+    return _through_edge(ln, kx, ky, sx, -math.sqrt(sy2))
 
 
 @njit(cache=True, inline="always")
