@@ -86,7 +86,7 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
         with np.errstate(all="ignore"):
             if check_resolution:
                 # order 2 on the same stencil and weights comes from the order-m factorisation
-                w_hi, info_hi, w_mid, info_mid = fit_weights(pmat, wt, zz, nmon, 6)
+                w_hi, info_hi, info_mid = fit_weights(pmat, wt, zz, nmon, 6)
             else:
                 w_hi, info_hi = fit_weights(pmat, wt, zz, nmon)
             # order 2 on the k2 nearest of the stencil (more local: thin and coarse features)
@@ -101,7 +101,7 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
             den = np.einsum("rk,rk->r", wt2, rr)
             w_pos = wt2 * (4 / np.where(den > 0, den, 1.0))[:, None]
         offd = (cols != rb[:, None]) & mask
-        curv_lo = np.linalg.norm(info_lo[:, :3] * np.array([1.0, np.sqrt(2.0), 1.0]), axis=1)
+        curv_lo = _curvature_norm(info_lo)
         choice, stable, s_hi = choose_level(
             w_hi, w_lo, curv_lo, pts, offd, q, order, adaptive, (limit_hi, max_stability), consistency, max_curvature
         )
@@ -112,14 +112,13 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
             unres = (choice == order) & (info_hi[:, 3] > resolved * info_mid[:, 3]) & (info_mid[:, 3] > 1e-9)
             # ... unless the stencil is wider than the curvature radius (a very coarse mesh), where
             # order 2 is no steadier (icosphere 1: |H - 1| 0.47 instead of 0.24)
-            curv_mid = np.linalg.norm(info_mid[:, :3] * np.array([1.0, np.sqrt(2.0), 1.0]), axis=1)
-            unres &= curv_mid <= _MAX_UNRESOLVED_CURVATURE
+            unres &= _curvature_norm(info_mid) <= _MAX_UNRESOLVED_CURVATURE
             # such rows get order 2 on the whole stencil with the smoother (1 - d/eps)^2 weights:
             # with the fit's sharper weights it still resolves a chord-midpoint kink (measured)
             idx = np.flatnonzero(unres)
             w_un = np.zeros((idx.size, kb))
             if idx.size:
-                smooth = np.where(mask[idx], (1 - np.minimum(dist[idx] / eps[idx, None], 1.0)) ** 2, 0.0)
+                smooth = np.square(base[idx])
                 with np.errstate(all="ignore"):
                     w_un, _ = fit_weights(pmat[idx], smooth, zz[idx], 6)
                 good = np.isfinite(w_un).all(1) & (np.abs(np.where(offd[idx], w_un, 0.0)).sum(1) <= max_stability)
@@ -146,6 +145,12 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
         "unstable": unstable,
         "stability": stability,
     }
+
+
+def _curvature_norm(info):
+    """Frobenius norm of the fitted height's Hessian, sqrt(h_uu^2 + 2 h_uv^2 + h_vv^2), per row of
+    a :func:`torch_lbo.fit_kernels.fit_weights` info array (the curvature norm |II|, units of 1/eps)."""
+    return np.linalg.norm(info[:, :3] * np.array([1.0, np.sqrt(2.0), 1.0]), axis=1)
 
 
 def choose_level(w_hi, w_lo, curv_lo, pts, offd, q, order, adaptive, limits, consistency, max_curvature):

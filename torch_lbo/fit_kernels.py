@@ -18,7 +18,7 @@ __all__ = ["fit_weights"]
 
 
 @njit(cache=True)
-def _fit_rows(pmat, wt, z, nm, nm_low, out, info, out_low, info_low):  # pragma: no cover - compiled
+def _fit_rows(pmat, wt, z, nm, nm_low, out, info, info_low):  # pragma: no cover - compiled
     rows, _, k = pmat.shape
     m = np.empty((nm, nm))
     dg = np.empty(nm)
@@ -83,18 +83,20 @@ def _fit_rows(pmat, wt, z, nm, nm_low, out, info, out_low, info_low):  # pragma:
                 rhs[i] += pw[i, p] * zp
         for i in range(nm):
             rhs[i] = rhs[i] / dg[i]
-        _row_solution(m, dg, rhs, pmat, z, wt, r, nm, done, y, a, acc, out, info)
-        if nm_low > 0:
-            _row_solution(m, dg, rhs, pmat, z, wt, r, nm_low, done, y, a, acc, out_low, info_low)
+        _row_solution(m, dg, rhs, pmat, z, wt, r, nm, done, y, a, acc, out, info, True)
+        if nm_low > 0:  # its Hessian and residual only (the resolution test), not its weights
+            _row_solution(m, dg, rhs, pmat, z, wt, r, nm_low, done, y, a, acc, out, info_low, False)
 
 
 @njit(cache=True)
-def _row_solution(m, dg, rhs, pmat, z, wt, r, nm, done, y, a, acc, out, info):  # pragma: no cover
-    """Weights and (Hessian, residual) of row r's fit on the leading nm monomials, from the factor."""
+def _row_solution(m, dg, rhs, pmat, z, wt, r, nm, done, y, a, acc, out, info, weights):  # pragma: no cover
+    """(Hessian, residual) and, if ``weights``, the weights of row r's fit on the leading nm
+    monomials, from the factor."""
     k = wt.shape[1]
     if done < nm:
-        for p in range(k):
-            out[r, p] = np.nan
+        if weights:
+            for p in range(k):
+                out[r, p] = np.nan
         info[r, :] = np.nan
         return
     # height coefficients: (D^-1 M D^-1) y = D^-1 P^T Phi z, c_h = D^-1 y
@@ -121,6 +123,8 @@ def _row_solution(m, dg, rhs, pmat, z, wt, r, nm, done, y, a, acc, out, info):  
     info[r, 1] = huv
     info[r, 2] = hvv
     info[r, 3] = np.sqrt(res2 / sw) if sw > 0 else 0.0
+    if not weights:
+        return
     # the Laplacian functional a of the fitted derivatives (module docstring of local_fit, step 5)
     g = 1 + hu * hu + hv * hv
     g11 = 1 - hu * hu / g
@@ -172,12 +176,11 @@ def fit_weights(pmat: np.ndarray, wt: np.ndarray, z: np.ndarray, nm: int, nm_low
     the fitted height's Hessian (h_uu, h_uv, h_vv) at 0 and the weighted RMS residual of the
     height fit, sqrt(sum_p wt_p (z_p - h(u_p, v_p))^2 / sum_p wt_p), all in units of eps.
 
-    With ``nm_low`` in 6..nm, the same two outputs of the fit on the leading ``nm_low`` monomials
-    with the same weights follow (from the same factorisation): four arrays in all."""
+    With ``nm_low`` in 6..nm, the (R, 4) Hessian and residual of the fit on the leading ``nm_low``
+    monomials with the same weights follow (from the same factorisation): three arrays in all."""
     out = np.empty(wt.shape)
     info = np.empty((wt.shape[0], 4))
     low = int(nm_low)
-    out_low = np.empty(wt.shape if low else (0, 0))
     info_low = np.empty((wt.shape[0], 4) if low else (0, 4))
     _fit_rows(
         np.ascontiguousarray(pmat, dtype=np.float64),
@@ -187,10 +190,9 @@ def fit_weights(pmat: np.ndarray, wt: np.ndarray, z: np.ndarray, nm: int, nm_low
         low,
         out,
         info,
-        out_low,
         info_low,
     )
-    return (out, info, out_low, info_low) if low else (out, info)
+    return (out, info, info_low) if low else (out, info)
 
 
 @njit(cache=True)
