@@ -38,8 +38,9 @@ def _demo(args: argparse.Namespace) -> int:
         start = time.perf_counter()
         tiny = trimesh.creation.icosphere(subdivisions=1)
         LocalizedLBO(np.asarray(tiny.vertices), np.asarray(tiny.faces), progress=False)
-        if time.perf_counter() - start > 0.5:
-            print(f"compiled the local fit's kernels in {time.perf_counter() - start:.1f} s (once: numba caches them)")
+        compile_s = time.perf_counter() - start
+        if compile_s > 0.5:
+            print(f"compiled the local fit's kernels in {compile_s:.1f} s (once: numba caches them)")
     maps = []
     for name, options in operators.items():
         start = time.perf_counter()
