@@ -280,9 +280,10 @@ def _graph_subdivided(times=2, seed=0):
 
 def test_unstable_stencils_are_retried_on_more_neighbours():
     # refined 1-to-4 meshes put some one-sided stencils on a few lines: their fit is unstable
+    # (without the curvature scale, which would also refit the rows the first fit gave up on)
     v, f = _graph_subdivided()
-    _, lev0, _ = _matrix(v, f, retry_neighbours=0)
-    lap, lev, (indptr, _, _) = _matrix(v, f)
+    _, lev0, _ = _matrix(v, f, retry_neighbours=0, curvature_scale=0.0)
+    lap, lev, (indptr, _, _) = _matrix(v, f, curvature_scale=0.0)
     asked = np.where(np.isin(np.arange(len(v)), boundary_vertices(f)), 6, 4)
     assert (lev0 < asked).sum() > (lev < asked).sum()
     retried = np.diff(indptr) > 48
@@ -291,9 +292,11 @@ def test_unstable_stencils_are_retried_on_more_neighbours():
     assert np.abs(lap @ np.ones(len(v))).max() < 1e-9 * np.abs(lap).max()
 
 
-def test_unresolved_rows_use_order2_on_the_whole_stencil():
+def test_unresolved_rows_are_not_fitted_to_their_kinks():
     # chord midpoints make the refined mesh the old polyhedron: order 4 resolves its kinks and
-    # its H at the old vertices moves by ~40%; the resolution test hands those rows to order 2
+    # its H at the old vertices moves by ~100%; the resolution test hands those rows to order 2
+    # on their stencil (curvature_scale=0: 0.036) or, by default, to the curvature scale
+    # (fit_scale: 0.137; eq. (14) with Euclidean distances moves by 0.206 here)
     def onto(p):
         return p / np.sqrt(((p / np.array([1.0, 0.8, 0.6])) ** 2).sum(1))[:, None]
 
@@ -311,14 +314,14 @@ def test_unresolved_rows_use_order2_on_the_whole_stencil():
         return ((lap @ v)[: len(v0)] * n0).sum(1) / 2
 
     spreads = {}
-    for resolved in (0.0, 0.3):
-        lap0, _, _ = _matrix(v0, f0, resolved=resolved)
-        lapc, lev_c, _ = _matrix(np.asarray(vc), fc, resolved=resolved)
+    for key, kw in {"no test": {"resolved": 0.0}, "stencil": {"curvature_scale": 0.0}, "default": {}}.items():
+        lap0, _, _ = _matrix(v0, f0, **kw)
+        lapc, lev_c, _ = _matrix(np.asarray(vc), fc, **kw)
         h0 = h(lap0, v0)
-        spreads[resolved] = np.median(np.abs(h(lapc, np.asarray(vc)) - h0)) / np.median(np.abs(h0))
-        if resolved:
+        spreads[key] = np.median(np.abs(h(lapc, np.asarray(vc)) - h0)) / np.median(np.abs(h0))
+        if key == "stencil":
             assert (lev_c == 2).mean() > 0.9
-    assert spreads[0.0] > 0.25 and spreads[0.3] < 0.1, spreads
+    assert spreads["no test"] > 0.5 and spreads["stencil"] < 0.06 and spreads["default"] < 0.18, spreads
 
 
 def test_the_resolution_test_leaves_stencils_wider_than_the_curvature_radius_alone():

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from .fit_kernels import fit_weights, frames_design
+from .fit_scale import MAX_UNRESOLVED_CURVATURE, curvature_scale_rows
 from .neighbours import stencil_arrays
 
 __all__ = ["choose_level", "default_neighbours", "fit_group", "monomial_exponents"]
@@ -24,8 +25,8 @@ _RETRY_STABILITY = 1e3
 #: (measured, order 6 on 48 neighbours: median 1.4e3 on a cap, 6.9e3 on a square's straight edges)
 _ONE_SIDED_STABILITY = 10.0
 
-#: the resolution test applies to stencils with eps |II| at most this (eps below ~the curvature radius)
-_MAX_UNRESOLVED_CURVATURE = 2.0
+#: the curvature-scale search of the unresolved rows goes up to this many times the k-nearest radius
+_MAX_SCALE_GROWTH = 4.0
 
 #: default stencil size per order (entries per row): about twice the number of monomials.
 _DEFAULT_K = {2: 14, 3: 20, 4: 28, 5: 40, 6: 48}
@@ -47,7 +48,10 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
     """Dense (R, k) columns (n in empty slots) and values, level, radius, reaches and the
     ``unstable`` mask (order-m weights not finite, not stable or above the retry bound) and the
     order-m stability constants of the rows r at one (order, k)."""
-    support, weight_power, min_normal_dot, adaptive, max_stability, consistency, max_curvature, resolved, block = opts
+    support, weight_power, min_normal_dot, adaptive, max_stability, consistency, max_curvature, resolved, block = opts[
+        :9
+    ]
+    curvature_scale = opts[9]
     scale = _ONE_SIDED_STABILITY if one_sided else 1.0
     limit_hi, limit_retry = max_stability * scale, _RETRY_STABILITY * scale
     n = v.shape[0]
@@ -112,7 +116,7 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
             unres = (choice == order) & (info_hi[:, 3] > resolved * info_mid[:, 3]) & (info_mid[:, 3] > 1e-9)
             # ... unless the stencil is wider than the curvature radius (a very coarse mesh), where
             # order 2 is no steadier (icosphere 1: |H - 1| 0.47 instead of 0.24)
-            unres &= _curvature_norm(info_mid) <= _MAX_UNRESOLVED_CURVATURE
+            unres &= _curvature_norm(info_mid) <= MAX_UNRESOLVED_CURVATURE
             # such rows get order 2 on the whole stencil with the smoother (1 - d/eps)^2 weights:
             # with the fit's sharper weights it still resolves a chord-midpoint kink (measured)
             idx = np.flatnonzero(unres)
@@ -124,6 +128,19 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
                 good = np.isfinite(w_un).all(1) & (np.abs(np.where(offd[idx], w_un, 0.0)).sum(1) <= max_stability)
                 idx, w_un = idx[good], w_un[good]
             choice[idx] = 2
+            # ... and, where that fit succeeds, at the surface's curvature scale instead of the
+            # mesh's spacing (fit_scale): what a retriangulation of the same surface agrees on
+            # (the rows at order 2 by the consistency test too: a crease or a feature the size of
+            # the stencil is not resolved either; their search starts at their own k2 stencil)
+            rescaled = None
+            cand = np.flatnonzero(choice == 2)
+            if cand.size and curvature_scale > 0:
+                start = np.where(unres[cand], radius[b0:b1][cand], dk2[cand])
+                stop = _MAX_SCALE_GROWTH * radius[b0:b1][cand]
+                rescaled = (
+                    cand,
+                    *curvature_scale_rows(v, graph, rb[cand], start, stop, k, expo, opts, curvature_scale),
+                )
         choice[lonely | (den <= 0)] = -1
         w = np.where((choice == order)[:, None], w_hi, np.where((choice == 2)[:, None], w_lo, w_pos))
         if check_resolution:
@@ -133,6 +150,12 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
         # the row's own vertex is always in its stencil: the diagonal makes the row sum exactly 0
         w[np.arange(b1 - b0), np.argmax(cols == rb[:, None], axis=1)] = -w.sum(1)
         values[b0:b1, :kb] = w
+        if check_resolution and rescaled is not None:
+            idx_s, cs_cols, cs_vals, cs_radius, cs_level, cs_ok = rescaled
+            at = b0 + idx_s[cs_ok]
+            all_cols[at], values[at], radius[at] = cs_cols[cs_ok], cs_vals[cs_ok], cs_radius[cs_ok]
+            choice[idx_s[cs_ok]] = cs_level[cs_ok]
+            reaches[at] = (graph.on_boundary[np.minimum(cs_cols[cs_ok], n - 1)] & (cs_cols[cs_ok] < n)).any(1)
         level[b0:b1] = choice
         unstable[b0:b1] = ~lonely & ((~stable & (choice < order)) | (s_hi > limit_retry))
         stability[b0:b1] = s_hi

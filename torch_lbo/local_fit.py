@@ -122,6 +122,7 @@ def fit_operator(
     consistency: float = 0.5,
     max_curvature: float = 8.0,
     resolved: float = 0.3,
+    curvature_scale: float = 1.0,
     block: int = 4096,
     graph: SurfaceGraph | None = None,
     stencil_info: bool = False,
@@ -166,6 +167,10 @@ def fit_operator(
     max_stability, consistency, max_curvature, resolved : float
         Thresholds of the order choice (module docstring); ``resolved=0`` disables the
         resolution test.
+    curvature_scale : float
+        The rows that fail the resolution test are fitted (order 2) at the radius R* where
+        R |II(R)| equals this, a length of the surface and not of the mesh
+        (:mod:`torch_lbo.fit_scale`); 0 keeps them on their k-nearest stencil.
     block : int
         Rows per batch of small solves (peak memory about ``block * k * N * 60`` bytes).
     graph : SurfaceGraph, optional
@@ -206,11 +211,24 @@ def fit_operator(
         raise ValueError(f"weight_power must be > 0, got {weight_power!r}")
     if not 0 <= resolved <= 1:
         raise ValueError(f"resolved must be in [0, 1], got {resolved!r}")
+    if not curvature_scale >= 0:
+        raise ValueError(f"curvature_scale must be >= 0, got {curvature_scale!r}")
     if block < 1:
         raise ValueError(f"block must be >= 1, got {block!r}")
     if graph is None:
         graph = SurfaceGraph(v, f)
-    opts = (support, weight_power, min_normal_dot, adaptive, max_stability, consistency, max_curvature, resolved, block)
+    opts = (
+        support,
+        weight_power,
+        min_normal_dot,
+        adaptive,
+        max_stability,
+        consistency,
+        max_curvature,
+        resolved,
+        block,
+        curvature_scale,
+    )
     # groups of rows with one (order, k) each: interior rows, then boundary rows (one-sided)
     on_b = graph.on_boundary[r]
     groups = [(np.flatnonzero(~on_b), order, k), (np.flatnonzero(on_b), boundary_order, kb)]

@@ -1,0 +1,216 @@
+"""The curvature scale of the local-fit rows that the mesh does not resolve.
+
+Where the per-row order choice of :func:`torch_lbo.fit_group.fit_group` ends at order 2 (the
+resolution test finds that the k-nearest stencil sees a kink, noise or detail, or the order-4
+and order-2 values disagree), a fit at the mesh's spacing measures the triangulation, not the
+surface: on a 1-to-4 chord-midpoint refinement (the same polyhedron) the stencil halves and the
+curvature of every old vertex (a cone) grows; on a noisy mesh the noise's curvature grows like
+1 / spacing^2. Such a row is fitted instead at a radius that is a length of the surface, not of
+the mesh:
+
+    R* = the smallest R >= rho with  R |II(R)| = c   (default c = 1: the curvature radius),
+
+``rho`` the radius of the row's own stencil, ``|II(R)|`` the Frobenius norm of the Hessian of an
+order-2 height fit over the vertices within R (weights (1 - d/eps)^2, eps = support R), searched on
+5 radii from rho to 4x the k-nearest radius (geometric) and interpolated in log R; where R |II|
+stays below c, R* is the largest. Measured on the bunny of ``tests/data`` (1,241 vertices): at a
+given R, |II(R)| agrees across the mesh, its 1-to-4 refinements and its decimation to half (median
+R|II| 0.90 / 0.88 / 0.89 at R = 3 edges), and so does R* (median ratio 0.98-1.18 between meshes).
+
+At R* the row is the group's order m if that resolves the surface there (the resolution test at
+R*: a noisy or decimated smooth surface is resolved at a few spacings), else order 2, each fitted
+on k of the vertices within R* chosen by farthest-point sampling from the row's vertex: the row
+keeps its width, so the operator stays compact. A resolved surface has no such rows, so
+convergence on resolved meshes is untouched: this is the "robust where not resolved" half of the
+default operator.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .fit_kernels import fit_weights, frames_design
+from .neighbours import stencil_arrays
+
+__all__ = ["curvature_scale_rows"]
+
+#: radii searched per row, geometrically from its start to its stop radius
+SCALE_STEPS = 5
+
+#: rows per batch (the order-m design matrices of 16 k candidates: ~27 MB per 512 rows)
+_BLOCK = 512
+
+#: candidates searched per row, in units of k: (max step)^2 = 16 times the stencil's area
+_SEARCH_FACTOR = 16
+
+#: the resolution test applies to stencils with eps |II| at most this (eps below ~the curvature
+#: radius; beyond, order 2 is no steadier: icosphere 1, |H - 1| 0.47 instead of 0.24)
+MAX_UNRESOLVED_CURVATURE = 2.0
+
+_FROBENIUS = np.array([1.0, np.sqrt(2.0), 1.0])
+
+_QUADRATIC = np.array([(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)], dtype=np.int64)
+
+
+@njit(cache=True)
+def _farthest_points(pts, inside, m, out):  # pragma: no cover - compiled
+    """Per row, ``m`` of the points with ``inside`` chosen by farthest-point sampling, starting at
+    the nearest one (the row's own vertex, at 0); their slots in ``out`` (-1 where fewer)."""
+    rows, k, _ = pts.shape
+    gap = np.empty(k)
+    for r in range(rows):
+        first, best = -1, np.inf
+        for p in range(k):
+            if inside[r, p]:
+                d = pts[r, p, 0] ** 2 + pts[r, p, 1] ** 2 + pts[r, p, 2] ** 2
+                if d < best:
+                    first, best = p, d
+        for j in range(m):
+            out[r, j] = -1
+        if first < 0:
+            continue
+        for p in range(k):
+            gap[p] = np.inf if inside[r, p] else -1.0
+        cur = first
+        for j in range(m):
+            out[r, j] = cur
+            gap[cur] = -1.0
+            far, fd = -1, -1.0
+            for p in range(k):
+                if gap[p] < 0:
+                    continue
+                dx = pts[r, p, 0] - pts[r, cur, 0]
+                dy = pts[r, p, 1] - pts[r, cur, 1]
+                dz = pts[r, p, 2] - pts[r, cur, 2]
+                d = dx * dx + dy * dy + dz * dz
+                if d < gap[p]:
+                    gap[p] = d
+                if gap[p] > fd:  # ties: the lowest slot
+                    far, fd = p, gap[p]
+            if far < 0:
+                break
+            cur = far
+    return out
+
+
+def _fit(pts, dist, radius, normals, support, power, expo, nm_low=0):
+    """Weighted fits on the points within ``radius`` (R,), weights (1 - d/eps)^power, eps =
+    support * radius, in the monomials ``expo``: :func:`~torch_lbo.fit_kernels.fit_weights`'s
+    outputs (weights (R, K) in units of eps, info, [info of the low fit]) and eps. The points within
+    a radius must come first in each row (``dist`` ascending, or the taken slots first): only the
+    prefix of slots within some row's radius is fitted."""
+    full = dist.shape[1]
+    # a multiple of 4 (the normal matrix's sums run in 4 interleaved chains with a serial tail): a
+    # row's value then does not depend on the other rows of its batch, bitwise, for any grouping
+    width = -(-max(int((dist <= radius[:, None]).sum(1).max()), 1) // 4) * 4
+    if width > full:
+        pts = np.pad(pts, ((0, 0), (0, width - full), (0, 0)))
+        dist = np.pad(dist, ((0, 0), (0, width - full)), constant_values=np.inf)
+    pts, dist = pts[:, :width], dist[:, :width]
+    eps = support * radius
+    base = np.where(dist <= radius[:, None], 1 - np.minimum(dist / eps[:, None], 1.0), 0.0)
+    wt = np.square(base) if power == 2 else np.square(np.square(base))
+    _, _, zz, pmat = frames_design(pts / eps[:, None, None], wt, normals, expo)
+    w, *info = fit_weights(pmat, wt, zz, expo.shape[0], nm_low)
+    w = np.pad(w, ((0, 0), (0, max(full - width, 0))))[:, :full]
+    return (w, *info, eps)
+
+
+def curvature_scale_rows(v, graph, rows, start, stop, k, expo_hi, opts, target=1.0):
+    """The rows ``rows`` (R,) at a scale of the surface (module docstring).
+
+    Parameters
+    ----------
+    v : (V, 3) float64 vertices; graph : :class:`~torch_lbo.neighbours.SurfaceGraph`
+    rows : (R,) int64
+    start, stop : (R,) the radii searched, ``SCALE_STEPS`` points from ``start`` to ``stop``
+        geometrically (the candidates are the ``16 k`` nearest: ``stop`` <= 4x the k-nearest radius)
+    k : entries per row (m); expo_hi : (N, 2) the monomials of the group's order m, tried at the
+        larger radii
+    opts : the options tuple of :func:`torch_lbo.local_fit.fit_operator`
+    target : c, the value of R |II(R)| at R* (dimensionless)
+
+    Returns
+    -------
+    cols : (R, k) int64 sorted, V in empty slots; vals : (R, k) float64 (row sums 0, physical units);
+    radius : (R,) the radius used; level : (R,) int8, ``order`` where resolved at that radius, else 2;
+    ok : (R,) bool, False where the fit is not finite or not stable (keep the caller's row there)
+    """
+    parts = [
+        _scale_block(
+            v, graph, rows[b : b + _BLOCK], start[b : b + _BLOCK], stop[b : b + _BLOCK], k, expo_hi, opts, target
+        )
+        for b in range(0, rows.size, _BLOCK)
+    ]
+    if not parts:
+        return _scale_block(v, graph, rows, start, stop, k, expo_hi, opts, target)
+    return tuple(np.concatenate([p[i] for p in parts]) for i in range(5))
+
+
+def _scale_block(v, graph, rows, start, stop, k, expo_hi, opts, target):
+    support, _, min_normal_dot, _, max_stability = opts[:5]
+    resolved = opts[7]
+    n = v.shape[0]
+    order = int(expo_hi.sum(1).max())
+    cols_b, dist_b = stencil_arrays(graph, rows, _SEARCH_FACTOR * k, min_normal_dot)
+    # nearest first (ties by index): each radius's fit then runs over a prefix of the slots only
+    by_dist = np.argsort(dist_b, axis=1, kind="stable")
+    cols_b, dist_b = np.take_along_axis(cols_b, by_dist, 1), np.take_along_axis(dist_b, by_dist, 1)
+    keep = cols_b < n
+    cols0 = np.where(keep, cols_b, 0)
+    pts = v[cols0] - v[rows][:, None, :]
+    dist = np.where(keep, dist_b, np.inf)
+    nrm = graph.normals[rows]
+    ratio = np.maximum(stop / np.maximum(start, 1e-300), 1.0)
+    grid = start[:, None] * ratio[:, None] ** (np.arange(SCALE_STEPS) / (SCALE_STEPS - 1))[None, :]
+    # per radius: R |II(R)| of an order-2 fit (eps |II| / support, from the eps-scaled fit)
+    curv = np.zeros(grid.shape)
+    with np.errstate(all="ignore"):
+        for j in range(SCALE_STEPS):
+            _, info, _ = _fit(pts, dist, grid[:, j], nrm, support, 2, _QUADRATIC)
+            curv[:, j] = np.linalg.norm(info[:, :3] * _FROBENIUS, axis=1) / support
+        radius = _crossing(grid, np.nan_to_num(curv, nan=0.0), target)
+        # order m where it resolves the surface at R* (the resolution test of fit_group there)
+        _, hi, mid, _ = _fit(pts, dist, radius, nrm, support, 4, expo_hi, 6)
+    hi_ok = (hi[:, 3] <= resolved * mid[:, 3]) & (
+        np.linalg.norm(mid[:, :3] * _FROBENIUS, axis=1) <= MAX_UNRESOLVED_CURVATURE
+    )
+    level = np.where(hi_ok, order, 2).astype(np.int8)
+    # m points within the radius, spread out; the fit on them
+    slots = _farthest_points(pts, keep & (dist <= radius[:, None]), k, np.empty((rows.size, k), dtype=np.int64))
+    taken = slots >= 0
+    slots0 = np.where(taken, slots, 0)
+    sel_cols = np.where(taken, np.take_along_axis(cols_b, slots0, axis=1), n)
+    sel_dist = np.where(taken, np.take_along_axis(dist, slots0, axis=1), np.inf)
+    sel_pts = np.take_along_axis(pts, slots0[:, :, None], axis=1)
+    w = np.zeros((rows.size, k))
+    eps = support * radius
+    with np.errstate(all="ignore"):
+        for lev, power, expo in ((2, 2, _QUADRATIC), (order, 4, expo_hi)):
+            at = np.flatnonzero(level == lev)
+            if at.size:
+                w[at] = _fit(sel_pts[at], sel_dist[at], radius[at], nrm[at], support, power, expo)[0]
+    offd = taken & (sel_cols != rows[:, None])
+    w = np.where(offd, w, 0.0)
+    need = np.where(level == 2, 6, expo_hi.shape[0])
+    ok = np.isfinite(w).all(1) & (np.abs(w).sum(1) <= max_stability) & (taken.sum(1) >= need)
+    w = np.nan_to_num(w) / (eps * eps)[:, None]
+    w[~taken] = 0.0
+    w[np.arange(rows.size), np.argmax(sel_cols == rows[:, None], axis=1)] = -w.sum(1)
+    # columns sorted (empty slots, V, last), values along
+    order_ = np.argsort(sel_cols, axis=1, kind="stable")
+    return np.take_along_axis(sel_cols, order_, 1), np.take_along_axis(w, order_, 1), radius, level, ok
+
+
+def _crossing(grid, curv, target):
+    """(R,) the first radius of ``grid`` (R, J) where ``curv`` reaches ``target``, interpolated
+    linearly in log R between grid points; the first radius if already there, the last if never."""
+    above = curv >= target
+    first = np.where(above.any(1), np.argmax(above, axis=1), grid.shape[1] - 1)
+    j = np.maximum(first, 1)
+    r = np.arange(grid.shape[0])
+    c0, c1 = curv[r, j - 1], curv[r, j]
+    t = np.clip((target - c0) / np.where(c1 > c0, c1 - c0, 1.0), 0.0, 1.0)
+    interp = grid[r, j - 1] * (grid[r, j] / grid[r, j - 1]) ** t
+    return np.where(first == 0, grid[:, 0], np.where(above.any(1), interp, grid[:, -1]))
