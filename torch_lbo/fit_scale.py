@@ -149,7 +149,7 @@ def curvature_scale_rows(v, graph, rows, start, stop, k, expo_hi, opts, target=1
 
 
 def _scale_block(v, graph, rows, start, stop, k, expo_hi, opts, target):
-    support, _, min_normal_dot, _, max_stability = opts[:5]
+    support, _, min_normal_dot, _, max_stability, consistency = opts[:6]
     resolved = opts[7]
     n = v.shape[0]
     order = int(expo_hi.sum(1).max())
@@ -184,15 +184,25 @@ def _scale_block(v, graph, rows, start, stop, k, expo_hi, opts, target):
     sel_cols = np.where(taken, np.take_along_axis(cols_b, slots0, axis=1), n)
     sel_dist = np.where(taken, np.take_along_axis(dist, slots0, axis=1), np.inf)
     sel_pts = np.take_along_axis(pts, slots0[:, :, None], axis=1)
-    w = np.zeros((rows.size, k))
     eps = support * radius
-    with np.errstate(all="ignore"):
-        for lev, power, expo in ((2, 2, _QUADRATIC), (order, 4, expo_hi)):
-            at = np.flatnonzero(level == lev)
-            if at.size:
-                w[at] = _fit(sel_pts[at], sel_dist[at], radius[at], nrm[at], support, power, expo)[0]
     offd = taken & (sel_cols != rows[:, None])
-    w = np.where(offd, w, 0.0)
+    with np.errstate(all="ignore"):
+        w, info_lo, _ = _fit(sel_pts, sel_dist, radius, nrm, support, 2, _QUADRATIC)
+        w = np.where(offd, w, 0.0)
+        at = np.flatnonzero(level == order)
+        if at.size:
+            w_hi = np.where(offd[at], _fit(sel_pts[at], sel_dist[at], radius[at], nrm[at], support, 4, expo_hi)[0], 0.0)
+            # and where it agrees with order 2, as in fit_group's consistency test (units of 1/eps):
+            # a crease inside the larger stencil can pass the resolution test, not this one
+            scaled = sel_pts[at] / eps[at][:, None, None]
+            lx_hi = np.einsum("rk,rkd->rd", np.nan_to_num(w_hi), scaled)
+            lx_lo = np.einsum("rk,rkd->rd", np.nan_to_num(w[at]), scaled)
+            curv_lo = np.linalg.norm(info_lo[at, :3] * _FROBENIUS, axis=1)
+            scale = np.maximum(np.linalg.norm(lx_lo, axis=1), np.nan_to_num(curv_lo))
+            good = np.isfinite(w_hi).all(1) & (np.abs(w_hi).sum(1) <= max_stability)
+            good &= np.linalg.norm(lx_hi - lx_lo, axis=1) <= consistency * (scale + 1e-3)
+            w[at[good]] = w_hi[good]
+            level[at[~good]] = 2
     need = np.where(level == 2, 6, expo_hi.shape[0])
     ok = np.isfinite(w).all(1) & (np.abs(w).sum(1) <= max_stability) & (taken.sum(1) >= need)
     w = np.nan_to_num(w) / (eps * eps)[:, None]
