@@ -105,3 +105,15 @@ def test_rescaled_rows_do_not_depend_on_their_batch():
     sub = sp.csr_matrix((val, ix, ip), shape=(len(rows), len(v)))
     ref = sp.csr_matrix((full[2], full[1], full[0]), shape=(len(v), len(v)))[rows]
     np.testing.assert_array_equal(sub.toarray(), ref.toarray())
+
+
+def test_rescaled_rows_bitwise_identical_for_any_number_of_workers():
+    import torch
+
+    from torch_lbo import LocalizedLBO
+
+    m = load_mesh(BUNNY)
+    v, f = np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+    a = LocalizedLBO(v, f, workers=1, progress=False)
+    b = LocalizedLBO(v, f, workers=2, progress=False)
+    assert torch.equal(a.values, b.values) and torch.equal(a.correction_level, b.correction_level)
