@@ -4,9 +4,10 @@ from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
+import torch
 import trimesh
 
-from torch_lbo import load_mesh
+from torch_lbo import LocalizedLBO, load_mesh
 from torch_lbo.fit_scale import _crossing, _farthest_points
 from torch_lbo.local_fit import fit_operator
 
@@ -108,10 +109,6 @@ def test_rescaled_rows_do_not_depend_on_their_batch():
 
 
 def test_rescaled_rows_bitwise_identical_for_any_number_of_workers():
-    import torch
-
-    from torch_lbo import LocalizedLBO
-
     m = load_mesh(BUNNY)
     v, f = np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
     a = LocalizedLBO(v, f, workers=1, progress=False)
