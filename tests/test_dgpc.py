@@ -148,7 +148,8 @@ def test_steep_graph_surface_does_not_run_short():
 
     Before the carried virtual sources (dgpc4) the trilateration across ridges of the distance
     made it up to 0.109 h too short here; now 0.008 h. The overestimate behind saddles was up to
-    0.083 h until the saddle windows (dgpc5): now 0.035 h.
+    0.083 h until the saddle windows (dgpc5): now 0.035 h. Windows 8 triangles deep instead of 3
+    (dgpc6): mean error 0.00186 -> 0.00142 h, entries more than 0.02 h long 312 -> 84.
     """
     import pygeodesic.geodesic as pg
 
@@ -162,14 +163,16 @@ def test_steep_graph_surface_does_not_run_short():
     sources = idx[8:37:4, 8:37:4].ravel()
     indptr, indices, distances = truncated_balls(v, f, sources, 11 * h)
     alg = pg.PyGeodesicAlgorithmExact(v, f.astype(np.int32))
-    short, long_ = 0.0, 0.0
+    errors = []
     for i, s in enumerate(sources):
         exact, _ = alg.geodesicDistances(np.array([s], np.int32), None)
         cols, dd = rows_of(indptr, indices, distances, i)
-        short = max(short, (exact[cols] - dd).max())
-        long_ = max(long_, (dd - exact[cols]).max())
-    assert short <= 0.02 * h  # measured 0.008 h (0.109 h before dgpc4)
-    assert long_ <= 0.05 * h  # measured 0.035 h (0.083 h before the saddle windows of dgpc5)
+        errors.append((dd - exact[cols]) / h)
+    errors = np.concatenate(errors)
+    assert -errors.min() <= 0.02  # measured 0.008 h (0.109 h before dgpc4)
+    assert errors.max() <= 0.05  # measured 0.035 h (0.083 h before the saddle windows of dgpc5)
+    assert np.abs(errors).mean() <= 0.0016  # measured 0.00142 h (0.00186 h with windows 3 deep)
+    assert (errors > 0.02).sum() <= 150  # measured 84 (312 with windows 3 deep)
 
 
 def test_fan_angles_are_the_angle_sums():

@@ -52,7 +52,8 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc,
     w_ptr, w_bc, w_geo, corner, label, internal, w_fan, vfan = mesh
     nt = 0
     n = 0
-    # the window stack of _saddle_windows
+    # the window stack of _saddle_windows (its size follows _SADDLE_DEPTH: an edit of
+    # _dgpc_relax.py alone leaves Numba's cache of this function stale, so touch this file too)
     stk = np.empty((2 * _SADDLE_DEPTH + 4, 10))
     stv = np.empty((2 * _SADDLE_DEPTH + 4, 4), dtype=np.int64)
     dist[src] = 0.0

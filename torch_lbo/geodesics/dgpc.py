@@ -44,13 +44,14 @@ distances, in the spirit of the discrete geodesic polar coordinates of Melvær &
 
 * saddle windows (dgpc5): behind a saddle (angle sum > 2 pi + 0.005 rad) the geodesics pass
   through or next to it and the trilaterations run long. A popped saddle s lays the triangles
-  in its shadow (widened by 0.2 rad) flat, 3 deep, as a point-source window, and offers each
-  vertex k inside it d(s) + |s k| (a path on the surface: never short), carrying the direction
-  to s (:func:`._dgpc_relax._saddle_windows`). Benchmark graph surface: max error 0.090 h ->
-  0.039 h (overestimate), most negative unchanged.
+  in its shadow (widened by 0.2 rad) flat, 8 deep (3 until dgpc6), as a point-source window,
+  and offers each vertex k inside it d(s) + |s k| (a path on the surface: never short),
+  carrying the direction to s (:func:`._dgpc_relax._saddle_windows`). Benchmark graph surface:
+  max error 0.090 h -> 0.039 h (overestimate), most negative unchanged.
 
-Known weakness: the remaining overestimate on the steep graph surface (0.039 h, mean 0.0015 h)
-is not understood; issue #15 asks for 0.02 h.
+Known weakness: the remaining overestimate on the steep graph surface (0.038 h; issue #15 asks
+for 0.02 h) is the ridge raise picking up the errors of the carried sources (dgpc6, see
+docs/geodesics-dgpc.md).
 
 The propagation runs on the whole mesh (no patch extraction) and only moves across faces, so
 it never leaves the source's connected component, even when another component touches it in
