@@ -133,7 +133,7 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
             # (the rows at order 2 by the consistency test too: a crease or a feature the size of
             # the stencil is not resolved either; their search starts at their own k2 stencil)
             rescaled = None
-            cand = np.flatnonzero(choice == 2)
+            cand = np.flatnonzero((choice == 2) & ~lonely & (den > 0))
             if cand.size and curvature_scale > 0:
                 start = np.where(unres[cand], radius[b0:b1][cand], dk2[cand])
                 stop = _MAX_SCALE_GROWTH * radius[b0:b1][cand]
