@@ -1,12 +1,14 @@
 """Build time of the operators against the cotangent builds users compare with, same run.
 
-    python benchmarks/bench_build.py [--mesh icosphere|torus] [--sizes 10000 100000]
+    python benchmarks/bench_build.py [--mesh icosphere|noisy-icosphere|torus] [--sizes 10000 100000]
         [--configs exact-regular exact-default heat-regular ...] [--sample-rows 2000]
         [--max-seconds 900]
 
 Meshes: an icosphere of radius 1 (the subdivision level whose vertex count is closest to each
 size: 10,242 / 40,962 / 163,842 / 655,362) or a torus lattice (R = 1, r = 0.4, n x n vertices
-with n = round(sqrt(size))). For each mesh: robust-laplacian's `mesh_laplacian` and libigl's
+with n = round(sqrt(size))); ``noisy-icosphere``: the icosphere with Gaussian noise of 5% of its
+mean edge length on every coordinate (seed 0), where every row of the default operator fails the
+resolution test and is fitted at its curvature scale (docs/local-fit.md). For each mesh: robust-laplacian's `mesh_laplacian` and libigl's
 `cotmatrix` (the baselines), one potpourri3d heat-method solve per vertex (timed on 20 sources
 and extrapolated), and our builds (every row, all cores). For the exact and Euclidean backends,
 whose cost is per row, two builds of ``--sample-rows`` and 3x as many random rows (``rows=``)
@@ -59,7 +61,11 @@ def make_mesh(kind: str, size: int) -> tuple[np.ndarray, np.ndarray]:
         return torus(round(float(np.sqrt(size))))
     sub = min(range(10), key=lambda k: abs(10 * 4**k + 2 - size))
     m = trimesh.creation.icosphere(subdivisions=sub)
-    return np.asarray(m.vertices), np.asarray(m.faces)
+    v = np.asarray(m.vertices)
+    if kind == "noisy-icosphere":
+        sigma = 0.05 * float(np.asarray(m.edges_unique_length).mean())
+        v = v + np.random.default_rng(0).normal(scale=sigma, size=v.shape)
+    return v, np.asarray(m.faces)
 
 
 def timed(fn, *args, **kwargs) -> tuple[float, object]:
@@ -70,7 +76,7 @@ def timed(fn, *args, **kwargs) -> tuple[float, object]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--mesh", choices=["icosphere", "torus"], default="icosphere")
+    ap.add_argument("--mesh", choices=["icosphere", "noisy-icosphere", "torus"], default="icosphere")
     ap.add_argument("--sizes", type=int, nargs="+", default=[10_000])
     ap.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
     ap.add_argument("--sample-rows", type=int, default=1000)
