@@ -81,6 +81,14 @@ stencil with their own support radius :math:`\varepsilon_2`) are used if finite,
 (truly degenerate rows only) a
 positive fallback :math:`w_p = c\,\phi_p` with c such that the row maps :math:`u^2 + v^2` to 4
 (level 0). Rows without any neighbour are zero (level -1).
+
+Rows that end at order 2 (consistency or resolution test failed) are then refitted at the
+surface's curvature scale (:mod:`torch_lbo.fit_scale`, ``curvature_scale``): the radius R* where
+R |II(R)| = 1, on k farthest-spread vertices within it, at order m where that passes both tests
+there, else order 2. A fit at the mesh's own spacing measures the triangulation there (the cones
+of a polyhedron, noise); R* is a length of the surface, so a retriangulation of an under-resolved
+scan agrees with itself (the bunny of ``tests/data``: median change of H 0.43 -> 0.15-0.19, eq.
+(14) 0.20-0.28). Resolved meshes have no such rows.
 """
 
 from __future__ import annotations
