@@ -8,6 +8,8 @@ in both frames the propagation needs, so that a pop streams through contiguous a
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit, prange
 
@@ -32,6 +34,44 @@ from ._dgpc_relax import (
     _sift_up,
     _trilaterate,
 )
+
+# The ridge raise, corrected (dgpc7). In a region of positive curvature the geodesics bend
+# towards each other, and a vertex's carried source (a point source at its distance, on the
+# tangent of its geodesic) overestimates its neighbours sideways; over several raises that bias
+# added up to +0.038 h on the steep graph (no ridge there: the exact paths fan out without
+# crossing). At a real ridge both sources fit the vertex b behind the edge (a, j); when both
+# overestimate it, the raise is lowered by _OVER times that excess (never below the
+# trilateration). Graph, 30 / 200 rows, min / max in h: 1.0: -0.013 / +0.025; 0.5: -0.0065 /
+# +0.025 and -0.0085 / +0.031; 0.35: -0.0065 / +0.025 and -0.0062 / +0.031 (main -0.0065 /
+# +0.038 and -0.0047 / +0.044); 0.25: max +0.032 (30 rows). Only at corners with an angle
+# deficit above 0.002 rad (the spheres have none: their rows run main's code, bitwise).
+_OVER = 0.35
+_CURVED = 2.0 * math.pi - 0.002
+
+
+@njit(cache=True)
+def _behind(mesh, a, j, k, ln, ax, ay, jx, jy, poa, poj, dist, state):
+    """How much the sources a and j carry overestimate the vertex b behind the edge (a, j).
+
+    b is the third corner of the triangle across (a, j) from k; s_a = (ax, ay), s_j = (jx, jy)
+    in the frame of (a, j, k) (a at (0, 0), j at (ln, 0), k above), offsets poa, poj. Returns
+    max(0, min(|b s_a| + poa, |b s_j| + poj) - d(b)); 0 when b is not final or missing.
+    """
+    w_ptr, w_bc, w_geo = mesh[0], mesh[1], mesh[2]
+    for e in range(w_ptr[a], w_ptr[a + 1]):
+        if w_bc[e, 0] == j and w_bc[e, 1] != k:
+            b, bx, by = w_bc[e, 1], w_geo[e, G_KX1], w_geo[e, G_KY1]
+        elif w_bc[e, 1] == j and w_bc[e, 0] != k:
+            b, bx, by = w_bc[e, 0], w_geo[e, G_KX0], w_geo[e, G_KY0]
+        else:
+            continue
+        if state[b] != _FINAL:
+            return 0.0
+        # b lies below the edge in the frame of (a, j, k)
+        fa = math.sqrt((bx - ax) ** 2 + (by + ay) ** 2) + poa
+        fj = math.sqrt((bx - jx) ** 2 + (by + jy) ** 2) + poj
+        return max(0.0, min(fa, fj) - dist[b])
+    return 0.0
 
 
 # parallel=True although nothing in here runs in parallel (no prange, no array expressions: no
@@ -181,10 +221,15 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc,
                                 -w_fan[e, cj], w_fan[e, cj + 1], w_fan[e, cj + 2], dist[j] - poj, l_aj, kx, ky, True,
                             )  # fmt: skip
                             tj += poj
-                            if ta <= tj < np.inf:
-                                d, tx, ty, fam, fo = ta, ax, ay, psa, poa
-                            elif d < tj < ta:
-                                d, tx, ty, fam, fo = tj, jx, jy, psj, poj
+                            if d < tj < np.inf:
+                                # (corrected when both sources overestimate b: see _OVER)
+                                over = 0.0
+                                if 0.0 < tota < _CURVED or 0.0 < vfan[j, 0] < _CURVED:
+                                    over = _behind(mesh, a, j, k, l_aj, ax, ay, jx, jy, poa, poj, dist, state)
+                                if ta <= tj:
+                                    d, tx, ty, fam, fo = max(d, ta - _OVER * over), ax, ay, psa, poa
+                                else:
+                                    d, tx, ty, fam, fo = max(d, tj - _OVER * over), jx, jy, psj, poj
                     if d < cand:
                         cand, cs, co, qx, qy = d, fam, fo, tx, ty
                 nt, n = _relax(
