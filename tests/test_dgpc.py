@@ -175,6 +175,32 @@ def test_steep_graph_surface_does_not_run_short():
     assert (errors > 0.02).sum() <= 150  # measured 84 (312 with windows 3 deep)
 
 
+def test_steep_graph_ridge_raise_does_not_drift():
+    """Row 30068 of the benchmark's steep graph (grid vertex (148, 24)), on a block around it.
+
+    Behind a bump the carried sources overestimate their neighbours sideways and the ridge
+    raise took their lesser value step after step: +0.038 h (main up to dgpc6). With the raise
+    lowered where both sources overestimate the vertex behind the edge (dgpc7): +0.021 h.
+    """
+    import pygeodesic.geodesic as pg
+
+    n, (si, sj) = 203, (148, 24)
+    i = np.arange(si - 28, si + 28)
+    j = np.arange(0, sj + 28)
+    x, y = np.meshgrid(i / (n - 1), j / (n - 1), indexing="ij")
+    v = np.column_stack([x.ravel(), y.ravel(), 0.08 * (np.sin(6 * np.pi * x) * np.sin(6 * np.pi * y)).ravel()])
+    idx = np.arange(x.size).reshape(x.shape)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    f = np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
+    h = mean_edge(v, f)
+    s = idx[28, sj]
+    indptr, indices, distances = truncated_balls(v, f, np.array([s]), 11 * h)
+    exact, _ = pg.PyGeodesicAlgorithmExact(v, f.astype(np.int32)).geodesicDistances(np.array([s], np.int32), None)
+    errors = (distances - exact[indices]) / h
+    assert errors.max() <= 0.03  # measured 0.021 h (0.038 h before dgpc7)
+    assert -errors.min() <= 0.01  # measured 0.006 h (0.001 h before dgpc7)
+
+
 def test_fan_angles_are_the_angle_sums():
     from torch_lbo.geodesics._dgpc_fans import fan_columns
 
