@@ -149,7 +149,8 @@ def test_steep_graph_surface_does_not_run_short():
     Before the carried virtual sources (dgpc4) the trilateration across ridges of the distance
     made it up to 0.109 h too short here; now 0.008 h. The overestimate behind saddles was up to
     0.083 h until the saddle windows (dgpc5): now 0.035 h. Windows 8 triangles deep instead of 3
-    (dgpc6): mean error 0.00186 -> 0.00142 h, entries more than 0.02 h long 312 -> 84.
+    (dgpc6): mean error 0.00186 -> 0.00142 h, entries more than 0.02 h long 312 -> 84. The
+    corrected ridge raise (dgpc7): max 0.033 h, mean 0.00137 h, 68 entries more than 0.02 h long.
     """
     import pygeodesic.geodesic as pg
 
