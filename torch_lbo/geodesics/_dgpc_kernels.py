@@ -93,7 +93,8 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc,
     nt = 0
     n = 0
     # the window stack of _saddle_windows (its size follows _SADDLE_DEPTH: an edit of
-    # _dgpc_relax.py alone leaves Numba's cache of this function stale, so touch this file too)
+    # _dgpc_relax.py alone leaves Numba's cache of this function stale, so touch this file too;
+    # last touched for dgpc8's _SADDLE)
     stk = np.empty((2 * _SADDLE_DEPTH + 4, 10))
     stv = np.empty((2 * _SADDLE_DEPTH + 4, 4), dtype=np.int64)
     dist[src] = 0.0

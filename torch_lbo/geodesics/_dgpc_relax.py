@@ -140,8 +140,13 @@ def _relax(
 # found that the other rows' worst values drop with the depth, 8 instead of 3 taking the next
 # worst from 0.035 h to 0.029 h, mean 0.0021 -> 0.0016 h, see docs/geodesics-dgpc.md); the cone
 # is the shadow (fan angles tha + pi .. tha + tot - pi) widened by _SHADOW_MARGIN rad on each
-# side (0: 0.065 h, 0.05: 0.041 h, 0.2 and 0.5: 0.038 h, as the full cone).
-_SADDLE = 2.0 * math.pi + 0.005
+# side (0: 0.065 h, 0.05: 0.041 h, 0.2 and 0.5: 0.038 h, as the full cone). dgpc8: excess
+# 0.003 rad instead of 0.005 (row 7218's worst vertex, +0.025 h, came from a chain of plain
+# trilaterations whose exact paths pass 0.05-0.1 h beside saddles of excess 0.003-0.0048 rad;
+# graph, 30 / 200 rows, max 0.0254 -> 0.0227 h and 0.0305 h (same), mean 0.00151 -> 0.00127
+# and 0.00135 -> 0.00116 h, minima unchanged; 0.002: the same maxima, mean 0.00116 / 0.00107 h
+# at ~1.4x the graph's cost per row against ~1.25x for 0.003; the spheres have no saddles).
+_SADDLE = 2.0 * math.pi + 0.003
 _SADDLE_DEPTH = 8
 _SHADOW_MARGIN = 0.2
 
