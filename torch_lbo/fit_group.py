@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .fit_kernels import fit_weights, frames_design
+from .fit_kernels import curvature_norm, fit_weights, frames_design, orders_agree
 from .fit_scale import MAX_UNRESOLVED_CURVATURE, curvature_scale_rows
 from .neighbours import stencil_arrays
 
@@ -48,10 +48,8 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
     """Dense (R, k) columns (n in empty slots) and values, level, radius, reaches and the
     ``unstable`` mask (order-m weights not finite, not stable or above the retry bound) and the
     order-m stability constants of the rows r at one (order, k)."""
-    support, weight_power, min_normal_dot, adaptive, max_stability, consistency, max_curvature, resolved, block = opts[
-        :9
-    ]
-    curvature_scale = opts[9]
+    (support, weight_power, min_normal_dot, adaptive, max_stability, consistency, max_curvature, resolved, block,
+     curvature_scale) = opts  # fmt: skip
     scale = _ONE_SIDED_STABILITY if one_sided else 1.0
     limit_hi, limit_retry = max_stability * scale, _RETRY_STABILITY * scale
     n = v.shape[0]
@@ -105,7 +103,7 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
             den = np.einsum("rk,rk->r", wt2, rr)
             w_pos = wt2 * (4 / np.where(den > 0, den, 1.0))[:, None]
         offd = (cols != rb[:, None]) & mask
-        curv_lo = _curvature_norm(info_lo)
+        curv_lo = curvature_norm(info_lo)
         choice, stable, s_hi = choose_level(
             w_hi, w_lo, curv_lo, pts, offd, q, order, adaptive, (limit_hi, max_stability), consistency, max_curvature
         )
@@ -116,7 +114,7 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
             unres = (choice == order) & (info_hi[:, 3] > resolved * info_mid[:, 3]) & (info_mid[:, 3] > 1e-9)
             # ... unless the stencil is wider than the curvature radius (a very coarse mesh), where
             # order 2 is no steadier (icosphere 1: |H - 1| 0.47 instead of 0.24)
-            unres &= _curvature_norm(info_mid) <= MAX_UNRESOLVED_CURVATURE
+            unres &= curvature_norm(info_mid) <= MAX_UNRESOLVED_CURVATURE
             # such rows get order 2 on the whole stencil with the smoother (1 - d/eps)^2 weights:
             # with the fit's sharper weights it still resolves a chord-midpoint kink (measured)
             idx = np.flatnonzero(unres)
@@ -139,7 +137,21 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
                 stop = _MAX_SCALE_GROWTH * radius[b0:b1][cand]
                 rescaled = (
                     cand,
-                    *curvature_scale_rows(v, graph, rb[cand], start, stop, k, expo, opts, curvature_scale),
+                    *curvature_scale_rows(
+                        v,
+                        graph,
+                        rb[cand],
+                        start,
+                        stop,
+                        k,
+                        expo,
+                        support=support,
+                        min_normal_dot=min_normal_dot,
+                        max_stability=max_stability,
+                        consistency=consistency,
+                        resolved=resolved,
+                        target=curvature_scale,
+                    ),
                 )
         choice[lonely | (den <= 0)] = -1
         w = np.where((choice == order)[:, None], w_hi, np.where((choice == 2)[:, None], w_lo, w_pos))
@@ -170,12 +182,6 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
     }
 
 
-def _curvature_norm(info):
-    """Frobenius norm of the fitted height's Hessian, sqrt(h_uu^2 + 2 h_uv^2 + h_vv^2), per row of
-    a :func:`torch_lbo.fit_kernels.fit_weights` info array (the curvature norm |II|, units of 1/eps)."""
-    return np.linalg.norm(info[:, :3] * np.array([1.0, np.sqrt(2.0), 1.0]), axis=1)
-
-
 def choose_level(w_hi, w_lo, curv_lo, pts, offd, q, order, adaptive, limits, consistency, max_curvature):
     """Per-row level (order, 2 or 0, module docstring), whether the order-m weights were finite
     and stable, and their stability constant (inf where not finite). ``limits``: the stability
@@ -200,8 +206,7 @@ def choose_level(w_hi, w_lo, curv_lo, pts, offd, q, order, adaptive, limits, con
         if order > 2:
             # relative to the curvature norm, not |H|: H ~ 0 on a curved surface (a saddle) must not
             # reject a good order-m row (both in units of 1/eps)
-            scale = np.maximum(n_lo, np.nan_to_num(curv_lo))
-            ok_hi &= np.linalg.norm(lx_hi - lx_lo, axis=1) <= consistency * (scale + 1e-3)
+            ok_hi &= orders_agree(lx_hi, lx_lo, curv_lo, consistency)
         ok_hi &= ok_lo | (order > 2)
     s_hi = np.where(fin_hi, s_hi, np.inf)
     return np.where(ok_hi, order, np.where(ok_lo, 2, 0)).astype(np.int8), stable, s_hi

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["fit_weights"]
+__all__ = ["curvature_norm", "fit_weights", "orders_agree"]
 
 
 @njit(cache=True)
@@ -193,6 +193,21 @@ def fit_weights(pmat: np.ndarray, wt: np.ndarray, z: np.ndarray, nm: int, nm_low
         info_low,
     )
     return (out, info, info_low) if low else (out, info)
+
+
+def curvature_norm(info: np.ndarray) -> np.ndarray:
+    """(R,) Frobenius norm of the fitted height's Hessian, sqrt(h_uu^2 + 2 h_uv^2 + h_vv^2), per row
+    of a :func:`fit_weights` info array (the curvature norm |II|, in units of 1/eps)."""
+    return np.linalg.norm(info[:, :3] * np.array([1.0, np.sqrt(2.0), 1.0]), axis=1)
+
+
+def orders_agree(lx_hi: np.ndarray, lx_lo: np.ndarray, curv_lo: np.ndarray, consistency: float) -> np.ndarray:
+    """(R,) the consistency test of the order choice: the order-m and order-2 mean-curvature
+    vectors Lx (R, 3) agree, |L_m x - L_2 x| <= consistency (max(|L_2 x|, |II_2|) + 1e-3), all in
+    units of eps (``curv_lo``: |II_2| of the order-2 fit; relative to the curvature norm, not |H|:
+    a saddle with H = 0 is still curved)."""
+    scale = np.maximum(np.linalg.norm(lx_lo, axis=1), np.nan_to_num(curv_lo))
+    return np.linalg.norm(lx_hi - lx_lo, axis=1) <= consistency * (scale + 1e-3)
 
 
 @njit(cache=True)

@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .fit_kernels import fit_weights, frames_design
+from .fit_kernels import curvature_norm, fit_weights, frames_design, orders_agree
 from .neighbours import stencil_arrays
 
 __all__ = ["curvature_scale_rows"]
@@ -47,8 +47,6 @@ _SEARCH_FACTOR = 16
 #: the resolution test applies to stencils with eps |II| at most this (eps below ~the curvature
 #: radius; beyond, order 2 is no steadier: icosphere 1, |H - 1| 0.47 instead of 0.24)
 MAX_UNRESOLVED_CURVATURE = 2.0
-
-_FROBENIUS = np.array([1.0, np.sqrt(2.0), 1.0])
 
 _QUADRATIC = np.array([(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)], dtype=np.int64)
 
@@ -117,7 +115,22 @@ def _fit(pts, dist, radius, normals, support, power, expo, nm_low=0):
     return (w, *info, eps)
 
 
-def curvature_scale_rows(v, graph, rows, start, stop, k, expo_hi, opts, target=1.0):
+def curvature_scale_rows(
+    v,
+    graph,
+    rows,
+    start,
+    stop,
+    k,
+    expo_hi,
+    *,
+    support,
+    min_normal_dot,
+    max_stability,
+    consistency,
+    resolved,
+    target=1.0,
+):
     """The rows ``rows`` (R,) at a scale of the surface (module docstring).
 
     Parameters
@@ -128,7 +141,8 @@ def curvature_scale_rows(v, graph, rows, start, stop, k, expo_hi, opts, target=1
         geometrically (the candidates are the ``16 k`` nearest: ``stop`` <= 4x the k-nearest radius)
     k : entries per row (m); expo_hi : (N, 2) the monomials of the group's order m, tried at the
         larger radii
-    opts : the options tuple of :func:`torch_lbo.local_fit.fit_operator`
+    support, min_normal_dot, max_stability, consistency, resolved : the options of
+        :func:`torch_lbo.local_fit.fit_operator` of the same names
     target : c, the value of R |II(R)| at R* (dimensionless)
 
     Returns
@@ -137,20 +151,19 @@ def curvature_scale_rows(v, graph, rows, start, stop, k, expo_hi, opts, target=1
     radius : (R,) the radius used; level : (R,) int8, ``order`` where resolved at that radius, else 2;
     ok : (R,) bool, False where the fit is not finite or not stable (keep the caller's row there)
     """
+    opts = (support, min_normal_dot, max_stability, consistency, resolved, target)
     parts = [
-        _scale_block(
-            v, graph, rows[b : b + _BLOCK], start[b : b + _BLOCK], stop[b : b + _BLOCK], k, expo_hi, opts, target
-        )
+        _scale_block(v, graph, rows[b : b + _BLOCK], start[b : b + _BLOCK], stop[b : b + _BLOCK], k, expo_hi, *opts)
         for b in range(0, rows.size, _BLOCK)
     ]
     if not parts:
-        return _scale_block(v, graph, rows, start, stop, k, expo_hi, opts, target)
+        return _scale_block(v, graph, rows, start, stop, k, expo_hi, *opts)
     return tuple(np.concatenate([p[i] for p in parts]) for i in range(5))
 
 
-def _scale_block(v, graph, rows, start, stop, k, expo_hi, opts, target):
-    support, _, min_normal_dot, _, max_stability, consistency = opts[:6]
-    resolved = opts[7]
+def _scale_block(
+    v, graph, rows, start, stop, k, expo_hi, support, min_normal_dot, max_stability, consistency, resolved, target
+):
     n = v.shape[0]
     order = int(expo_hi.sum(1).max())
     cols_b, dist_b = stencil_arrays(graph, rows, _SEARCH_FACTOR * k, min_normal_dot)
@@ -169,13 +182,11 @@ def _scale_block(v, graph, rows, start, stop, k, expo_hi, opts, target):
     with np.errstate(all="ignore"):
         for j in range(SCALE_STEPS):
             _, info, _ = _fit(pts, dist, grid[:, j], nrm, support, 2, _QUADRATIC)
-            curv[:, j] = np.linalg.norm(info[:, :3] * _FROBENIUS, axis=1) / support
+            curv[:, j] = curvature_norm(info) / support
         radius = _crossing(grid, np.nan_to_num(curv, nan=0.0), target)
         # order m where it resolves the surface at R* (the resolution test of fit_group there)
         _, hi, mid, _ = _fit(pts, dist, radius, nrm, support, 4, expo_hi, 6)
-    hi_ok = (hi[:, 3] <= resolved * mid[:, 3]) & (
-        np.linalg.norm(mid[:, :3] * _FROBENIUS, axis=1) <= MAX_UNRESOLVED_CURVATURE
-    )
+    hi_ok = (hi[:, 3] <= resolved * mid[:, 3]) & (curvature_norm(mid) <= MAX_UNRESOLVED_CURVATURE)
     level = np.where(hi_ok, order, 2).astype(np.int8)
     # m points within the radius, spread out; the fit on them
     slots = _farthest_points(pts, keep & (dist <= radius[:, None]), k, np.empty((rows.size, k), dtype=np.int64))
@@ -197,10 +208,8 @@ def _scale_block(v, graph, rows, start, stop, k, expo_hi, opts, target):
             scaled = sel_pts[at] / eps[at][:, None, None]
             lx_hi = np.einsum("rk,rkd->rd", np.nan_to_num(w_hi), scaled)
             lx_lo = np.einsum("rk,rkd->rd", np.nan_to_num(w[at]), scaled)
-            curv_lo = np.linalg.norm(info_lo[at, :3] * _FROBENIUS, axis=1)
-            scale = np.maximum(np.linalg.norm(lx_lo, axis=1), np.nan_to_num(curv_lo))
             good = np.isfinite(w_hi).all(1) & (np.abs(w_hi).sum(1) <= max_stability)
-            good &= np.linalg.norm(lx_hi - lx_lo, axis=1) <= consistency * (scale + 1e-3)
+            good &= orders_agree(lx_hi, lx_lo, curvature_norm(info_lo[at]), consistency)
             w[at[good]] = w_hi[good]
             level[at[~good]] = 2
     need = np.where(level == 2, 6, expo_hi.shape[0])
