@@ -1,4 +1,4 @@
-"""Compiled DGPC truncated balls against exact (MMP) geodesics per row, same run.
+"""Compiled truncated balls (DGPC, exact windows, the default mix) against exact MMP per row, same run.
 
     python benchmarks/bench_geodesics.py [--quick] [--radius-h 11] [--exact-rows 150]
         [--dgpc-rows 0] [--seed 0] [--no-refinement]
@@ -14,15 +14,18 @@ Meshes (about 40k vertices each):
 
 For each mesh, with h the mean edge length and r = ``--radius-h`` h for every row:
 
-* DGPC: :func:`torch_lbo.geodesics.dgpc.truncated_balls` on every vertex (or ``--dgpc-rows`` random
-  rows), 1 thread and all threads, after a warm-up call (compilation excluded);
+* default: :func:`torch_lbo.geodesics.dgpc.truncated_balls` on every vertex (or ``--dgpc-rows``
+  random rows), 1 thread and all threads, after a warm-up call (compilation excluded): DGPC,
+  with the rows whose saddles may put it off recomputed exactly (``exact_saddle_rows``);
+* DGPC alone (``exact_saddle_rows=False``) and the exact windows alone
+  (:func:`torch_lbo.geodesics.windows.exact_truncated_balls`), 1 thread, same rows;
 * exact: one pygeodesic MMP propagation per row on a local patch, as the ``"exact"`` backend
   does (faces whose three vertices are within Euclidean r' + max edge of the source, r' the
   evaluation radius below), on ``--exact-rows`` random rows; the time per row includes the
   patch extraction;
-* error: max |d_dgpc - d_exact| / h over the sampled rows and the vertices with
-  d_exact <= r (DGPC run to 1.1 r there, so that a vertex DGPC puts slightly beyond r still
-  counts its error), plus the mean error.
+* error: max |d - d_exact| / h over the sampled rows and the vertices with d_exact <= r (run to
+  1.1 r there, so that a vertex put slightly beyond r still counts its error), plus the mean
+  error, for the default and for DGPC alone.
 
 Refinement: the ellipsoid at subdivisions 5, 6, 7 with r = ``--radius-h`` h of each mesh (so
 balls keep ~500 vertices): the error in h must not grow.
@@ -39,6 +42,7 @@ import trimesh
 from scipy.spatial import ConvexHull, cKDTree
 
 from torch_lbo.geodesics.dgpc import truncated_balls
+from torch_lbo.geodesics.windows import exact_truncated_balls
 from torch_lbo.geometry import unique_edges
 
 
@@ -136,29 +140,15 @@ class ExactPatches:
         return pverts[keep], d[keep]
 
 
-def time_dgpc(v, f, rows, r, threads):
+def time_balls(v, f, rows, r, threads, fn=truncated_balls, **kw):
     t = time.perf_counter()
-    ip, _, _ = truncated_balls(v, f, rows, r, threads=threads)
+    ip, _, _ = fn(v, f, rows, r, threads=threads, **kw)
     return (time.perf_counter() - t) / len(rows), float(np.diff(ip).mean())
 
 
-def evaluate(name, v, f, args, rng, timing=True):
-    h = mean_edge(v, f)
-    r = args.radius_h * h
-    n = len(v)
-    out = {"mesh": name, "V": n, "h": h}
-    if timing:
-        rows = np.arange(n) if args.dgpc_rows <= 0 else np.sort(rng.choice(n, min(n, args.dgpc_rows), replace=False))
-        truncated_balls(v, f, rows[:64], r)  # warm-up (loads or compiles the kernels)
-        out["dgpc_1t"], out["ball"] = time_dgpc(v, f, rows, r, 1)
-        out["dgpc_nt"], _ = time_dgpc(v, f, rows, r, None)
-    sample = np.sort(rng.choice(n, args.exact_rows, replace=False))
-    exact = ExactPatches(v, f)
-    r_eval = 1.1 * r
-    t = time.perf_counter()
-    ref = [exact.ball(int(s), r_eval) for s in sample]
-    out["exact"] = (time.perf_counter() - t) / len(sample)
-    ip, ix, dd = truncated_balls(v, f, sample, r_eval)
+def errors(ref, csr, r):
+    """(max, mean) |d - d_exact| over the reference rows' vertices with d_exact <= r; missed count."""
+    ip, ix, dd = csr
     worst, total, count, missing = 0.0, 0.0, 0, 0
     for i, (cols, de) in enumerate(ref):
         got_c, got_d = ix[ip[i] : ip[i + 1]], dd[ip[i] : ip[i + 1]]
@@ -171,9 +161,32 @@ def evaluate(name, v, f, args, rng, timing=True):
         worst = max(worst, float(err.max()))
         total += float(err.sum())
         count += len(err)
-    out["max_err_h"] = worst / h
-    out["mean_err_h"] = total / max(count, 1) / h
-    out["missing"] = missing
+    return worst, total / max(count, 1), missing
+
+
+def evaluate(name, v, f, args, rng, timing=True):
+    h = mean_edge(v, f)
+    r = args.radius_h * h
+    n = len(v)
+    out = {"mesh": name, "V": n, "h": h}
+    if timing:
+        rows = np.arange(n) if args.dgpc_rows <= 0 else np.sort(rng.choice(n, min(n, args.dgpc_rows), replace=False))
+        truncated_balls(v, f, rows[:64], r)  # warm-up (loads or compiles the kernels)
+        exact_truncated_balls(v, f, rows[:8], r)
+        out["dgpc_1t"], out["ball"] = time_balls(v, f, rows, r, 1)
+        out["dgpc_nt"], _ = time_balls(v, f, rows, r, None)
+        out["alone_1t"], _ = time_balls(v, f, rows, r, 1, exact_saddle_rows=False)
+        out["windows_1t"], _ = time_balls(v, f, rows, r, 1, fn=exact_truncated_balls)
+    sample = np.sort(rng.choice(n, args.exact_rows, replace=False))
+    exact = ExactPatches(v, f)
+    r_eval = 1.1 * r
+    t = time.perf_counter()
+    ref = [exact.ball(int(s), r_eval) for s in sample]
+    out["exact"] = (time.perf_counter() - t) / len(sample)
+    worst, mean, out["missing"] = errors(ref, truncated_balls(v, f, sample, r_eval), r)
+    out["max_err_h"], out["mean_err_h"] = worst / h, mean / h
+    worst, _, _ = errors(ref, truncated_balls(v, f, sample, r_eval, exact_saddle_rows=False), r)
+    out["alone_err_h"] = worst / h
     return out
 
 
@@ -195,16 +208,18 @@ def main(argv=None) -> int:
     print(f"numba {numba.__version__}, {numba.get_num_threads()} threads; r = {args.radius_h} h\n")
     meshes = {"ellipsoid": ellipsoid, "jittered": jittered, "random-sphere": random_sphere, "graph": graph}
     print(
-        "| mesh | V | ball | DGPC 1 thread (ms/row) | DGPC all threads (ms/row) | exact patch (ms/row) "
-        "| speed-up (1 thread) | max err / h | mean err / h | missed |"
+        "| mesh | V | ball | default 1 thread (ms/row) | default all threads | DGPC alone 1 thread "
+        "| windows alone 1 thread | exact patch (ms/row) | speed-up default (1 thread) | speed-up windows "
+        "| max err / h default | max err / h DGPC alone | mean err / h default | missed |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name, make in meshes.items():
         o = evaluate(name, *make(), args, rng)
         print(
             f"| {name} | {o['V']} | {o['ball']:.0f} | {1e3 * o['dgpc_1t']:.4f} | {1e3 * o['dgpc_nt']:.4f} "
-            f"| {1e3 * o['exact']:.2f} | {o['exact'] / o['dgpc_1t']:.0f}x | {o['max_err_h']:.4f} "
-            f"| {o['mean_err_h']:.5f} | {o['missing']} |",
+            f"| {1e3 * o['alone_1t']:.4f} | {1e3 * o['windows_1t']:.4f} | {1e3 * o['exact']:.2f} "
+            f"| {o['exact'] / o['dgpc_1t']:.0f}x | {o['exact'] / o['windows_1t']:.1f}x | {o['max_err_h']:.2e} "
+            f"| {o['alone_err_h']:.4f} | {o['mean_err_h']:.2e} | {o['missing']} |",
             flush=True,
         )
     if not args.no_refinement:

@@ -162,7 +162,8 @@ def test_steep_graph_surface_does_not_run_short():
     f = np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
     h = mean_edge(v, f)
     sources = idx[8:37:4, 8:37:4].ravel()
-    indptr, indices, distances = truncated_balls(v, f, sources, 11 * h)
+    # (DGPC's own rows: by default rows with saddles are recomputed exactly, see test_windows.py)
+    indptr, indices, distances = truncated_balls(v, f, sources, 11 * h, exact_saddle_rows=False)
     alg = pg.PyGeodesicAlgorithmExact(v, f.astype(np.int32))
     errors = []
     for i, s in enumerate(sources):
@@ -195,7 +196,7 @@ def test_steep_graph_ridge_raise_does_not_drift():
     f = np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
     h = mean_edge(v, f)
     s = idx[28, sj]
-    indptr, indices, distances = truncated_balls(v, f, np.array([s]), 11 * h)
+    indptr, indices, distances = truncated_balls(v, f, np.array([s]), 11 * h, exact_saddle_rows=False)
     exact, _ = pg.PyGeodesicAlgorithmExact(v, f.astype(np.int32)).geodesicDistances(np.array([s], np.int32), None)
     errors = (distances - exact[indices]) / h
     assert errors.max() <= 0.03  # measured 0.021 h (0.038 h before dgpc7)

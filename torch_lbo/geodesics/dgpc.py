@@ -49,9 +49,10 @@ distances, in the spirit of the discrete geodesic polar coordinates of Melvær &
   carrying the direction to s (:func:`._dgpc_relax._saddle_windows`). Benchmark graph surface:
   max error 0.090 h -> 0.039 h (overestimate), most negative unchanged.
 
-Known weakness: the remaining overestimate on the steep graph surface (0.038 h; issue #15 asks
-for 0.02 h) is the ridge raise picking up the errors of the carried sources (dgpc6, see
-docs/geodesics-dgpc.md).
+Known weakness, and what is done about it: behind saddles one source per vertex runs long (up
+to 0.033 h on the steep graph of the benchmark after dgpc8). Rows whose saddles may cause more
+than 0.002 h (r times the sum of their angle excesses) are therefore recomputed exactly by
+window propagation (:mod:`.windows`, ``exact_saddle_rows``).
 
 The propagation runs on the whole mesh (no patch extraction) and only moves across faces, so
 it never leaves the source's connected component, even when another component touches it in
@@ -82,6 +83,8 @@ import scipy.sparse as sp
 
 from ._dgpc_fans import _fill_wedges, fan_columns
 from ._dgpc_kernels import _balls_block, _balls_block_serial, _compact
+from .ball_inputs import check_ball_inputs as _check_inputs
+from .windows import ThreadCount, redo_saddle_rows
 
 __all__ = ["geodesic_distance_matrix", "truncated_balls"]
 
@@ -99,46 +102,6 @@ _SLAB_ENTRIES = 1 << 21
 # --------------------------------------------------------------------------------------------
 # Python API
 # --------------------------------------------------------------------------------------------
-
-
-def _check_inputs(vertices, faces, sources, radii):
-    vertices = np.asarray(vertices)
-    if vertices.ndim != 2 or vertices.shape[1] != 3 or not np.issubdtype(vertices.dtype, np.number):
-        raise ValueError(f"vertices must be a (V, 3) real array, got shape {vertices.shape} and dtype {vertices.dtype}")
-    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
-    if not np.isfinite(vertices).all():
-        raise ValueError(f"vertices (shape {vertices.shape}) contain NaN or inf")
-    nv = vertices.shape[0]
-    faces = np.asarray(faces)
-    if faces.ndim != 2 or faces.shape[1] != 3 or not (np.issubdtype(faces.dtype, np.integer) or faces.size == 0):
-        raise ValueError(f"faces must be a (F, 3) integer array, got shape {faces.shape} and dtype {faces.dtype}")
-    faces = np.ascontiguousarray(faces, dtype=np.int64)
-    if faces.size and (faces.min() < 0 or faces.max() >= nv):
-        raise ValueError(
-            f"faces (shape {faces.shape}) index vertices outside 0..{nv - 1} (min {faces.min()}, max {faces.max()})"
-        )
-    if sources is None:
-        sources = np.arange(nv, dtype=np.int64)
-    sources = np.asarray(sources)
-    if sources.ndim != 1 or not (np.issubdtype(sources.dtype, np.integer) or sources.size == 0):
-        raise ValueError(f"sources must be a (S,) integer array, got shape {sources.shape} and dtype {sources.dtype}")
-    sources = np.ascontiguousarray(sources, dtype=np.int64)
-    if sources.size and (sources.min() < 0 or sources.max() >= nv):
-        raise ValueError(
-            f"sources (shape {sources.shape}) must index vertices 0..{nv - 1} "
-            f"(min {sources.min()}, max {sources.max()})"
-        )
-    radii = np.asarray(radii)
-    if not np.issubdtype(radii.dtype, np.number) or np.iscomplexobj(radii):
-        raise ValueError(f"radii must be real, got dtype {radii.dtype}")
-    if radii.ndim == 0:
-        radii = np.full(sources.shape[0], float(radii))
-    elif radii.shape != sources.shape:
-        raise ValueError(f"radii must be a scalar or have the shape of sources {sources.shape}, got {radii.shape}")
-    radii = np.ascontiguousarray(radii, dtype=np.float64)
-    if not (np.isfinite(radii).all() and (radii >= 0).all()):
-        raise ValueError(f"radii (shape {radii.shape}) must be finite and >= 0")
-    return vertices, faces, sources, radii
 
 
 def _wedges(faces: np.ndarray, face_len: np.ndarray, face_2a: np.ndarray, nv: int):
@@ -221,7 +184,7 @@ def _capacity_guess(vertices, face_2a, radius: float) -> int:
     return int(min(len(vertices), 1.5 * est + 32))
 
 
-def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=False):
+def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=False, exact_saddle_rows=True):
     """Truncated geodesic balls {p : d(p, x) <= r_x} of every source x, as CSR.
 
     Parameters
@@ -242,6 +205,13 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=
         Run one thread with a copy of the kernel compiled without ``parallel=True``, which never
         touches Numba's threading layer: for processes forked from one that used it (the OpenMP
         layer aborts them). Same results bit for bit, at the speed of one thread (since dgpc3).
+    exact_saddle_rows : bool
+        Recompute exactly (:mod:`torch_lbo.geodesics.windows`) every row whose saddles may put
+        DGPC off by more than :data:`~torch_lbo.geodesics.windows.SADDLE_BOUND` (0.002) mean edge
+        lengths (r times the sum of the angle excesses in its ball), where DGPC runs long (up to
+        0.033 h measured on the steep graph); default True. Smooth convex meshes have no saddle
+        and run DGPC alone; meshes full of saddles (scans, steep graphs) cost ~10x more per row
+        (docs/geodesics-dgpc.md). False: DGPC alone.
 
     Returns
     -------
@@ -259,6 +229,7 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=
         On arrays of the wrong shape, dtype or range (the message names the argument).
     """
     vertices, faces, sources, radii = _check_inputs(vertices, faces, sources, radii)
+    caller = (vertices, faces, sources)
     nv, ns = vertices.shape[0], sources.shape[0]
     if threads is not None:
         if not isinstance(threads, numbers.Integral) or not 1 <= threads <= numba.config.NUMBA_NUM_THREADS:
@@ -348,6 +319,12 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=
     np.cumsum(sizes_all, out=indptr[1:])
     indices = np.concatenate(parts_idx) if len(parts_idx) > 1 else parts_idx[0]
     distances = np.concatenate(parts_d) if len(parts_d) > 1 else parts_d[0]
+    if exact_saddle_rows:
+        excess = np.where(vfan[:, 0] > 0.0, vfan[:, 0] - 2.0 * np.pi, 0.0)[internal]
+        with ThreadCount(threads, fork_safe):
+            indptr, indices, distances, _ = redo_saddle_rows(
+                *caller, radii, (indptr, indices, distances), excess, workers=workers, fork_safe=fork_safe
+            )
     return indptr, indices, distances
 
 

@@ -1,0 +1,295 @@
+"""Exact truncated geodesic balls by window propagation (Chen & Han, with ICH's filters), compiled.
+
+For every source x and radius r_x this computes the ball {p : d(p, x) <= r_x} with the *exact*
+polyhedral geodesic distances (those of MMP / pygeodesic, to rounding), on the whole mesh:
+
+* Chen & Han ("Shortest paths on a polyhedron", 1990): a *window* is an interval of an edge
+  through which the straight lines from one image source I (the source, or a pseudo-source
+  vertex, unfolded into the plane of the next face) enter that face, with sigma the length of
+  the path to I. Propagating a window through its face gives the far corner c the candidate
+  sigma + |I c| when the line from I through c crosses the interval, and at most two child
+  windows on the other two edges (left and right of that line). A vertex where shortest paths
+  can bend (a saddle, angle sum > 2 pi; a boundary or non-manifold vertex) becomes a
+  pseudo-source once its distance is known: windows over the far edges of all its faces.
+* the windows are processed in the order of their nearest point (a binary heap), so the
+  propagation stops at r_x: every vertex with d <= r_x has all its candidates by then. The
+  distance of a vertex never depends on the order, only the work does.
+* Xin & Wang's filters ("Improving Chen and Han's algorithm on the discrete geodesic problem",
+  ACM TOG 28(4), 2009), in a provable form: a window is dropped when a path through one of its
+  face's corners is shorter on all of its interval; and *one angle, one split*: the lines of a
+  window that cross the best path found so far from the same edge to the far corner are cut
+  off (they are longer than that path where they cross it).
+
+Cost: exact propagation needs many windows (each vertex's line splits the windows behind it
+for good: ~9,000 per ball of ~500 vertices on a 40k sphere, ~22,000 on the steep graph of the
+benchmark, where every saddle is a pseudo-source), i.e. several times DGPC's cost per row but
+faster than pygeodesic on patches (docs/geodesics-dgpc.md). :func:`torch_lbo.geodesics.dgpc.
+truncated_balls` uses it for the rows whose ball holds a saddle, where DGPC's single source per
+vertex runs long.
+
+Rows are independent, each computed by one thread from clean scratch: bitwise the same for any
+number of threads. Components never mix (windows only cross edges of faces). Degenerate faces
+(zero area) are crossed as segments; zero-length edges carry no windows.
+"""
+
+from __future__ import annotations
+
+import numbers
+import warnings
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+
+from ._window_kernels import balls_block, balls_block_serial, fill_records
+from .ball_inputs import check_ball_inputs
+
+__all__ = ["exact_geodesic_matrix", "exact_truncated_balls", "window_mesh"]
+
+# Angle sum above which an interior vertex is a saddle (a pseudo-source). Above 2 pi by a
+# rounding margin: the vertices of a flat region (sum 2 pi to ~1e-15) need none.
+_SADDLE_MARGIN = 1e-9
+# Rows per slab (entries per slab bounded as in dgpc)
+_SLAB_ENTRIES = 1 << 21
+
+
+def window_mesh(vertices: np.ndarray, faces: np.ndarray):
+    """The kernel's mesh tuple: halfedge records, twins (CSR), vertex -> far halfedges, pseudo flags.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float64 ndarray
+    faces : (F, 3) int64 ndarray
+
+    Returns
+    -------
+    tuple
+        ``(rec (3F, 8) float64, tw_ptr (3F+1,) int64, tw_idx int64, vo_ptr (V+1,) int64,
+        vo_he (3F,) int64, pseudo (V,) bool)``; see :mod:`._window_kernels`.
+    """
+    nv, nf = len(vertices), len(faces)
+    start = faces.ravel()
+    end = np.roll(faces, -1, axis=1).ravel()
+    # twins: the halfedges of the other faces on the same (undirected) edge
+    key = np.minimum(start, end) * max(nv, 1) + np.maximum(start, end)
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    first = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]]) if len(ks) else np.zeros(0, np.int64)
+    size = np.diff(np.r_[first, len(ks)])
+    group_size = np.repeat(size, size)
+    twin_count = np.empty(3 * nf, dtype=np.int64)
+    twin_count[order] = group_size - 1
+    tw_ptr = np.zeros(3 * nf + 1, dtype=np.int64)
+    np.cumsum(twin_count, out=tw_ptr[1:])
+    # every halfedge lists the others of its group, in sorted order
+    grp_start = np.repeat(first, size)
+    pos_in = np.arange(len(order)) - grp_start
+    tw_idx = np.empty(int(tw_ptr[-1]), dtype=np.int64)
+    for off in range(1, int(size.max()) if len(size) else 1):
+        sel = off < group_size
+        other = order[grp_start[sel] + (pos_in[sel] + off) % group_size[sel]]
+        tw_idx[tw_ptr[order[sel]] + off - 1] = other
+    twin_first = np.where(twin_count >= 1, tw_idx[np.minimum(tw_ptr[:-1], max(len(tw_idx) - 1, 0))], -1)
+    rec = np.empty((3 * nf, 8))
+    fill_records(faces, vertices, twin_count, twin_first if len(tw_idx) else np.full(3 * nf, -1), rec)
+    # vertex -> the halfedges opposite it (the far edge of each of its faces)
+    far = np.roll(faces, 1, axis=1).ravel()  # corner i + 2 of halfedge i
+    vo_he = np.argsort(far, kind="stable").astype(np.int64)
+    vo_ptr = np.zeros(nv + 1, dtype=np.int64)
+    np.cumsum(np.bincount(far, minlength=nv), out=vo_ptr[1:])
+    # pseudo-sources: saddles, boundary and non-manifold vertices
+    l_uw, cx, cy = rec[:, 0], rec[:, 1], rec[:, 2]
+    angle = np.arctan2(cy, cx)  # the corner angle at u of each halfedge's face
+    angle[l_uw == 0] = 0.0
+    total = np.bincount(start, weights=angle, minlength=nv)
+    special = np.zeros(nv, dtype=bool)
+    odd = twin_count != 1
+    special[start[odd]] = True
+    special[end[odd]] = True
+    pseudo = special | (total > 2.0 * np.pi + _SADDLE_MARGIN)
+    return rec, tw_ptr, tw_idx, vo_ptr, vo_he, pseudo
+
+
+def _capacity(vertices, faces, radius):
+    if not len(faces):
+        return 1
+    a = (
+        0.5
+        * np.linalg.norm(
+            np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]]),
+            axis=1,
+        ).sum()
+    )
+    per = a / max(len(vertices), 1)
+    est = np.pi * radius**2 / per if per > 0 else len(vertices)
+    return int(min(len(vertices), 1.5 * est + 32))
+
+
+def balls_for_rows(mesh, nv, sources, radii, rows, cap, *, workers=1, fork_safe=False):
+    """The exact balls of ``sources[rows]`` (internal: mesh from :func:`window_mesh`) as lists.
+
+    Returns (sizes (R,), indices list of (m,) int32, distances list of (m,) float64), in the order
+    of ``rows``.
+    """
+    scratch = (
+        np.full((workers, nv), np.inf),
+        np.zeros((workers, nv), dtype=np.bool_),
+        np.full((workers, nv), -1, dtype=np.int64),
+        np.zeros((workers, nv)),
+        np.zeros((workers, nv), dtype=np.int64),
+    )
+    block = balls_block_serial if fork_safe else balls_block
+    idx_out, d_out = [], []
+    start = 0
+    rows = np.ascontiguousarray(rows, dtype=np.int64)
+    while start < len(rows):
+        stop = min(len(rows), start + max(4 * workers, _SLAB_ENTRIES // cap))
+        part = rows[start:stop]
+        out_idx = np.empty(len(part) * cap, dtype=np.int64)
+        out_d = np.empty(len(part) * cap)
+        sizes = np.zeros(len(part), dtype=np.int64)
+        block(mesh, sources, radii, part, cap, scratch, out_idx, out_d, sizes)
+        over = np.flatnonzero(sizes > cap)
+        if len(over):
+            big = int(sizes[over].max())
+            o_idx = np.empty(len(over) * big, dtype=np.int64)
+            o_d = np.empty(len(over) * big)
+            o_sizes = np.zeros(len(over), dtype=np.int64)
+            block(mesh, sources, radii, part[over], big, scratch, o_idx, o_d, o_sizes)
+        for q, m in enumerate(sizes):
+            if m <= cap:
+                lo, src_i, src_d = q * cap, out_idx, out_d
+            else:
+                r = int(np.searchsorted(over, q))
+                lo, src_i, src_d = r * big, o_idx, o_d
+            idx_out.append(src_i[lo : lo + m].astype(np.int32))
+            d_out.append(src_d[lo : lo + m].copy())
+        if len(over):
+            cap = max(cap, big)
+        start = stop
+    return idx_out, d_out
+
+
+def exact_truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=False):
+    """Exact truncated geodesic balls {p : d(p, x) <= r_x} of every source x, as CSR.
+
+    Parameters and returns as :func:`torch_lbo.geodesics.dgpc.truncated_balls` (same checks, same
+    CSR layout: source included at distance exactly 0, indices sorted per row); the distances
+    are the exact polyhedral geodesic distances (to rounding, ~1e-12 of an edge).
+    """
+    vertices, faces, sources, radii = check_ball_inputs(vertices, faces, sources, radii)
+    workers = _workers(threads, fork_safe)
+    nv, ns = len(vertices), len(sources)
+    indptr = np.zeros(ns + 1, dtype=np.int64)
+    if ns == 0:
+        return indptr, np.zeros(0, np.int32), np.zeros(0)
+    mesh = window_mesh(vertices, faces)
+    cap = max(1, _capacity(vertices, faces, float(radii.max())))
+    with ThreadCount(threads, fork_safe):
+        idx, dist = balls_for_rows(mesh, nv, sources, radii, np.arange(ns), cap, workers=workers, fork_safe=fork_safe)
+    np.cumsum([len(x) for x in idx], out=indptr[1:])
+    return indptr, np.concatenate(idx), np.concatenate(dist)
+
+
+def exact_geodesic_matrix(vertices, faces, radius, *, sources=None, threads=None):
+    """Exact truncated geodesic distances as a scipy CSR (S, V) matrix.
+
+    As :func:`torch_lbo.geodesics.dgpc.geodesic_distance_matrix` (diagonal stored as explicit
+    zeros), with the distances of :func:`exact_truncated_balls`.
+    """
+    vertices = np.asarray(vertices)
+    if sources is None:
+        sources = np.arange(vertices.shape[0] if vertices.ndim == 2 else 0, dtype=np.int64)
+    indptr, indices, distances = exact_truncated_balls(vertices, faces, sources, radius, threads=threads)
+    return sp.csr_matrix((distances, indices, indptr), shape=(len(indptr) - 1, vertices.shape[0]))
+
+
+def _workers(threads, fork_safe):
+    if threads is not None and (
+        not isinstance(threads, numbers.Integral) or not 1 <= threads <= numba.config.NUMBA_NUM_THREADS
+    ):
+        raise ValueError(f"threads must be an integer in 1..{numba.config.NUMBA_NUM_THREADS}, got {threads!r}")
+    if fork_safe:
+        return 1
+    return numba.get_num_threads() if threads is None else int(threads)
+
+
+class ThreadCount:
+    """Context: Numba's thread count set to ``threads`` (if given) and restored; quiet warnings."""
+
+    def __init__(self, threads, fork_safe):
+        self.threads = None if fork_safe else threads
+
+    def __enter__(self):
+        self.previous = numba.get_num_threads()
+        self.warn = warnings.catch_warnings()
+        self.warn.__enter__()
+        warnings.simplefilter("ignore", numba.NumbaPerformanceWarning)
+        if self.threads is not None:
+            numba.set_num_threads(self.threads)
+        return self
+
+    def __exit__(self, *exc):
+        if self.threads is not None:
+            numba.set_num_threads(self.previous)
+        self.warn.__exit__(*exc)
+        return False
+
+
+#: Bound, in mean edge lengths h, on the error that saddles may cause a DGPC row: rows with
+#: r * (sum of the positive angle excesses of the vertices of their ball) > SADDLE_BOUND * h are
+#: recomputed exactly by :func:`torch_lbo.geodesics.dgpc.truncated_balls`. A saddle of excess e
+#: turns the images of the source on its two sides by e, so one source per vertex is off by up
+#: to ~e r behind it, and the turns add up. Measured on the steep graph (docs/geodesics-dgpc.md):
+#: DGPC errors up to 0.033 h, 0.02 h already where r * sum e is 0.01-0.1 h; rows without any
+#: saddle (convex bump tops) up to 0.012 h; the spheres have no saddle at all.
+SADDLE_BOUND = 0.002
+
+
+def redo_saddle_rows(vertices, faces, sources, radii, csr, excess, *, workers=1, fork_safe=False):
+    """Recompute exactly the rows whose saddles may put DGPC off by more than :data:`SADDLE_BOUND` h.
+
+    Parameters
+    ----------
+    vertices, faces, sources, radii : checked arrays, as in :func:`exact_truncated_balls`
+    csr : tuple of (S+1,) int64, (nnz,) int32, (nnz,) float64
+        The approximate balls (indptr, indices, distances).
+    excess : (V,) float64
+        Angle sum minus 2 pi of every vertex (0 where undefined; only the positive part counts).
+
+    Returns
+    -------
+    (indptr, indices, distances, rows)
+        The CSR with those rows replaced, and the rows (int64) that were recomputed.
+    """
+    indptr, indices, distances = csr
+    if not len(faces):
+        return indptr, indices, distances, np.zeros(0, dtype=np.int64)
+    e = vertices[faces] - vertices[np.roll(faces, 1, axis=1)]
+    h = float(np.sqrt((e**2).sum(axis=2)).mean())
+    total = np.r_[0.0, np.cumsum(np.maximum(excess, 0.0)[indices])]
+    bound = radii * (total[indptr[1:]] - total[indptr[:-1]])
+    rows = np.flatnonzero(bound > SADDLE_BOUND * h)
+    if not len(rows):
+        return indptr, indices, distances, rows
+    mesh = window_mesh(vertices, faces)
+    cap = max(1, _capacity(vertices, faces, float(radii[rows].max())))
+    idx, dist = balls_for_rows(mesh, len(vertices), sources, radii, rows, cap, workers=workers, fork_safe=fork_safe)
+    sizes = np.diff(indptr)
+    redo = np.zeros(len(sizes), dtype=bool)
+    redo[rows] = True
+    new_sizes = sizes.copy()
+    new_sizes[rows] = [len(x) for x in idx]
+    new_ptr = np.zeros_like(indptr)
+    np.cumsum(new_sizes, out=new_ptr[1:])
+    out_i = np.empty(int(new_ptr[-1]), dtype=np.int32)
+    out_d = np.empty(len(out_i))
+    row_of = np.repeat(np.arange(len(sizes)), sizes)
+    keep = ~redo[row_of]
+    at = new_ptr[row_of[keep]] + (np.flatnonzero(keep) - indptr[row_of[keep]])
+    out_i[at], out_d[at] = indices[keep], distances[keep]
+    at = np.repeat(new_ptr[rows], new_sizes[rows]) + (
+        np.arange(new_sizes[rows].sum()) - np.repeat(np.r_[0, np.cumsum(new_sizes[rows])[:-1]], new_sizes[rows])
+    )
+    out_i[at], out_d[at] = np.concatenate(idx), np.concatenate(dist)
+    return new_ptr, out_i, out_d, rows
