@@ -114,7 +114,7 @@ def test_non_manifold_hinge_is_unfolded_onto_every_sheet():
 
 def test_pseudo_sources_are_saddles_boundaries_and_non_manifold_vertices():
     v, f, idx = steep_graph(20)
-    rec, tw_ptr, tw_idx, vo_ptr, vo_he, pseudo = window_mesh(v, f.astype(np.int64))
+    rec, tw_ptr, tw_idx, vo_ptr, vo_he, pseudo, phi, fan_total = window_mesh(v, f.astype(np.int64))
     border = np.zeros(idx.shape, dtype=bool)
     border[[0, -1], :] = border[:, [0, -1]] = True
     assert pseudo[idx[border]].all()

@@ -51,6 +51,33 @@ def fill_records(faces, vertices, twin_count, twin_first, rec):
             rec[h, 7] = 0.0
 
 
+# Margin (rad) of the cone of continuations at a pseudo-source: rounding only (the cone's
+# edges, at exactly pi, are the straight lines past p, which the windows beside p carry anyway).
+_CONE_MARGIN = 1e-7
+
+
+@njit(cache=True, inline="always")
+def _fan_to_edge(g, f_u, f_w, at_u, big, ix, iy):
+    """Where the direction of fan angle g from p (at I = (ix, iy)) meets the edge y = 0.
+
+    The edge runs from (0, 0) to (big, 0) in the twin's frame, u at its start when ``at_u``;
+    f_u, f_w: the fan angles at p of its directions towards u and w.
+    """
+    alpha = abs(f_w - f_u)
+    if not alpha > 0.0:
+        return 0.0 if at_u else big
+    tau = min(max(abs(g - f_u), 0.0), alpha)
+    ux, wx = (0.0, big) if at_u else (big, 0.0)
+    eu_x, eu_y = ux - ix, -iy
+    ew_x, ew_y = wx - ix, -iy
+    nu, nw_ = _hy(eu_x, eu_y), _hy(ew_x, ew_y)
+    a, b = math.sin(alpha - tau) / nu, math.sin(tau) / nw_
+    dx, dy = a * eu_x + b * ew_x, a * eu_y + b * ew_y
+    if not dy > 0.0:
+        return ux
+    return min(max(ix + dx * (-iy / dy), 0.0), big)
+
+
 @njit(cache=True, inline="always")
 def _hy(a, b):
     return math.sqrt(a * a + b * b)
@@ -112,14 +139,15 @@ def _grow_windows(w_he, w_g):
 
 
 @njit(cache=True, parallel=True)
-def exact_ball(mesh, src, radius, dist, done, best_he, best_x, touched):
+def exact_ball(mesh, src, radius, dist, done, best_he, best_x, back, touched):
     """Exact distances from ``src`` to every vertex within ``radius`` (polyhedral geodesics).
 
     ``dist`` (V,) comes in all inf, ``done`` all False; on return dist holds the distances of
-    the vertices ``touched[:nt]`` (some beyond ``radius``), which the caller resets. Returns
+    the vertices ``touched[:nt]`` (some beyond ``radius``), which the caller resets. ``back``:
+    the fan angle at each reached vertex of the direction its best path arrives from. Returns
     (nt, windows created).
     """
-    rec, tw_ptr, tw_idx, vo_ptr, vo_he, pseudo = mesh
+    rec, tw_ptr, tw_idx, vo_ptr, vo_he, pseudo, phi, total = mesh
     cap = 1024
     w_he = np.empty(cap, np.int64)
     w_g = np.empty((cap, 5))  # b0, b1, ix, iy, sigma
@@ -147,9 +175,18 @@ def exact_ball(mesh, src, radius, dist, done, best_he, best_x, touched):
                 continue
             done[p] = True
             sig = dist[p]
+            # a shortest path through p turns by at least pi on both sides: it goes on only
+            # into the cone of fan angles back + pi .. back + total - pi (the excess of a
+            # saddle wide), so only the directions in it get windows (all of them at the
+            # source, and at boundary and non-manifold vertices, whose fans are not closed)
+            tot = total[p]
+            cone = p != src and tot > 0.0
+            c_lo = back[p] + math.pi - _CONE_MARGIN
+            c_hi = back[p] + tot - math.pi + _CONE_MARGIN
             for q in range(vo_ptr[p], vo_ptr[p + 1]):
                 h = vo_he[q]
                 base = h - h % 3
+                fa, i = h // 3, h % 3
                 u, w = int(rec[h, H_U]), int(rec[h, H_W])
                 l_pu = rec[base + (h + 2) % 3, H_LEN]  # the halfedge p -> u
                 l_wp = rec[base + (h + 1) % 3, H_LEN]  # w -> p
@@ -162,6 +199,8 @@ def exact_ball(mesh, src, radius, dist, done, best_he, best_x, touched):
                             nt += 1
                         dist[x] = val
                         best_he[x] = -1
+                        # it arrives along the edge from p (corner i: edges to i + 1, i + 2)
+                        back[x] = phi[fa, i, 1] if side == 0 else phi[fa, (i + 1) % 3, 0]
                         if pseudo[x] and val <= radius:
                             if n >= hk.shape[0]:
                                 hk, hid = _grow_heap(hk, hid)
@@ -170,25 +209,41 @@ def exact_ball(mesh, src, radius, dist, done, best_he, best_x, touched):
                 big = rec[h, H_LEN]
                 if not big > 0.0 or rec[h, H_TWIN] == NO_TWIN:
                     continue
+                pc = (i + 2) % 3  # p's corner: its edges to u (phi[.., 0]) and to w ([.., 1])
+                f_u, f_w = phi[fa, pc, 0], phi[fa, pc, 1]
                 tw = int(rec[h, H_TWIN])
                 lo, hi = (tw, tw + 1) if tw >= 0 else (tw_ptr[h], tw_ptr[h + 1])
                 for q2 in range(lo, hi):
                     t = q2 if tw >= 0 else tw_idx[q2]
-                    da, db = (l_pu, l_wp) if int(rec[t, H_U]) == u else (l_wp, l_pu)
+                    at_u = int(rec[t, H_U]) == u
+                    da, db = (l_pu, l_wp) if at_u else (l_wp, l_pu)
                     ix = (big * big + da * da - db * db) / (2.0 * big)
                     iy = -math.sqrt(max(da * da - ix * ix, 0.0))
-                    k2 = sig + (-iy if 0.0 <= ix <= big else min(_hy(ix, iy), _hy(big - ix, iy)))
-                    if k2 > radius:
-                        continue
-                    if nw >= w_he.shape[0]:
-                        w_he, w_g = _grow_windows(w_he, w_g)
-                    w_he[nw] = t
-                    w_g[nw, 0], w_g[nw, 1], w_g[nw, 2], w_g[nw, 3], w_g[nw, 4] = 0.0, big, ix, iy, sig
-                    if n >= hk.shape[0]:
-                        hk, hid = _grow_heap(hk, hid)
-                    _push(hk, hid, n, k2, nw)
-                    n += 1
-                    nw += 1
+                    for k in range(-1, 2):
+                        if cone:
+                            g0 = max(min(f_u, f_w), c_lo + k * tot)
+                            g1 = min(max(f_u, f_w), c_hi + k * tot)
+                            if not g1 >= g0:
+                                continue
+                            x0 = _fan_to_edge(g0, f_u, f_w, at_u, big, ix, iy)
+                            x1 = _fan_to_edge(g1, f_u, f_w, at_u, big, ix, iy)
+                            x0, x1 = min(x0, x1), max(x0, x1)
+                        elif k == 0:
+                            x0, x1 = 0.0, big
+                        else:
+                            continue
+                        k2 = sig + (-iy if x0 <= ix <= x1 else min(_hy(ix - x0, iy), _hy(ix - x1, iy)))
+                        if k2 > radius:
+                            continue
+                        if nw >= w_he.shape[0]:
+                            w_he, w_g = _grow_windows(w_he, w_g)
+                        w_he[nw] = t
+                        w_g[nw, 0], w_g[nw, 1], w_g[nw, 2], w_g[nw, 3], w_g[nw, 4] = x0, x1, ix, iy, sig
+                        if n >= hk.shape[0]:
+                            hk, hid = _grow_heap(hk, hid)
+                        _push(hk, hid, n, k2, nw)
+                        n += 1
+                        nw += 1
             continue
         # a window: propagate it through its face
         h = w_he[ident]
@@ -220,6 +275,11 @@ def exact_ball(mesh, src, radius, dist, done, best_he, best_x, touched):
             dist[c] = val
             best_he[c] = h
             best_x[c] = xc
+            # the fan angle of c -> I: from c -> u by the angle between them, towards c -> w
+            ci = (h % 3 + 2) % 3
+            tau = math.atan2(abs(cx * (iy - cy) - cy * (ix - cx)), -cx * (ix - cx) - cy * (iy - cy))
+            f_cu, f_cw = phi[h // 3, ci, 0], phi[h // 3, ci, 1]
+            back[c] = f_cu + tau if f_cw >= f_cu else f_cu - tau
             if pseudo[c] and val <= radius:
                 if n >= hk.shape[0]:
                     hk, hid = _grow_heap(hk, hid)
@@ -305,12 +365,12 @@ def exact_ball(mesh, src, radius, dist, done, best_he, best_x, touched):
 @njit(cache=True)
 def _worker_rows(mesh, sources, radii, rows, cap, scratch, w, out_idx, out_d, sizes):
     """Rows ``rows[w], rows[w + workers], ...`` into their slots of the slab, from clean scratch."""
-    dist, done, best_he, best_x, touched = scratch
+    dist, done, best_he, best_x, back, touched = scratch
     nw_ = dist.shape[0]
     for q in range(w, rows.shape[0], nw_):
         i = rows[q]
         lo = q * cap
-        nt, _ = exact_ball(mesh, sources[i], radii[i], dist[w], done[w], best_he[w], best_x[w], touched[w])
+        nt, _ = exact_ball(mesh, sources[i], radii[i], dist[w], done[w], best_he[w], best_x[w], back[w], touched[w])
         m = 0
         for t in range(nt):
             v = touched[w, t]

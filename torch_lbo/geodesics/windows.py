@@ -41,7 +41,8 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
-from ._window_kernels import balls_block, balls_block_serial, fill_records
+from ._dgpc_fans import _fan_angles
+from ._window_kernels import H_LEN, balls_block, balls_block_serial, fill_records
 from .ball_inputs import check_ball_inputs
 
 __all__ = ["exact_geodesic_matrix", "exact_truncated_balls", "window_mesh"]
@@ -107,7 +108,26 @@ def window_mesh(vertices: np.ndarray, faces: np.ndarray):
     special[start[odd]] = True
     special[end[odd]] = True
     pseudo = special | (total > 2.0 * np.pi + _SADDLE_MARGIN)
-    return rec, tw_ptr, tw_idx, vo_ptr, vo_he, pseudo
+    # fan angles of every corner's two edges and each vertex's fan total (> 0: closed fan)
+    face_len = rec[:, H_LEN].reshape(nf, 3)[:, [1, 2, 0]]  # opposite corners 0, 1, 2
+    phi = np.zeros((nf, 3, 2))
+    fan_total = np.zeros(nv)
+    _fan_angles(
+        faces,
+        np.ascontiguousarray(face_len),
+        vo_ptr_corners(faces, nv),
+        np.argsort(start, kind="stable"),
+        phi,
+        fan_total,
+    )
+    return rec, tw_ptr, tw_idx, vo_ptr, vo_he, pseudo, phi, fan_total
+
+
+def vo_ptr_corners(faces, nv):
+    """CSR pointer of the corners (face * 3 + corner) grouped by vertex."""
+    ptr = np.zeros(nv + 1, dtype=np.int64)
+    np.cumsum(np.bincount(faces.ravel(), minlength=nv), out=ptr[1:])
+    return ptr
 
 
 def _capacity(vertices, faces, radius):
@@ -135,6 +155,7 @@ def balls_for_rows(mesh, nv, sources, radii, rows, cap, *, workers=1, fork_safe=
         np.full((workers, nv), np.inf),
         np.zeros((workers, nv), dtype=np.bool_),
         np.full((workers, nv), -1, dtype=np.int64),
+        np.zeros((workers, nv)),
         np.zeros((workers, nv)),
         np.zeros((workers, nv), dtype=np.int64),
     )
