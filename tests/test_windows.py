@@ -208,3 +208,32 @@ def test_distance_matrix_and_bad_inputs(random_flat):
         exact_truncated_balls(v, f, [0, 1], [0.1, -1.0])
     with pytest.raises(ValueError, match="threads"):
         exact_truncated_balls(v, f, [0], 0.1, threads=0)
+
+
+def test_windows_backend_gives_eq14_the_exact_backends_operator():
+    from torch_lbo import mean_curvature_normal
+    from torch_lbo.experiments import (
+        SURFACES,
+        TABLE1_INTERVALS,
+        graph_vertices,
+        grid_points,
+        regular_grid,
+        table1_points,
+    )
+    from torch_lbo.geodesics import BACKENDS, truncated_distances
+
+    assert "windows" in BACKENDS
+    uv, faces = regular_grid(TABLE1_INTERVALS[1])
+    rows = grid_points(uv, table1_points())
+    v = graph_vertices(SURFACES["F6"], uv)
+    balls = {
+        g: truncated_distances(v, faces, rows, np.full(len(rows), 0.3), g, workers=2) for g in ("exact", "windows")
+    }
+    assert np.array_equal(balls["exact"].indptr, balls["windows"].indptr)
+    assert np.array_equal(balls["exact"].indices, balls["windows"].indices)
+    np.testing.assert_allclose(balls["windows"].distances, balls["exact"].distances, rtol=0, atol=1e-10)
+    hn = {
+        g: mean_curvature_normal(v, faces, preset="regular", scale=1.0, rows=rows, geodesic=g).numpy()
+        for g in ("exact", "windows")
+    }
+    np.testing.assert_allclose(hn["windows"], hn["exact"], rtol=1e-8, atol=1e-8)

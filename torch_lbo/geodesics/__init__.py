@@ -12,7 +12,11 @@ Backends (the registry :data:`BACKENDS`, one class each in :mod:`.backends`):
     Chord length ||p - x|| by KD-tree.
 ``"dgpc"``
     Compiled DGPC-style propagation (Numba) on the whole mesh: approximate geodesics, a small
-    fraction of an edge off the exact ones, one task for all sources (docs/geodesics-dgpc.md).
+    fraction of an edge off the exact ones, one task for all sources (docs/geodesics-dgpc.md);
+    rows whose saddles may put it off are recomputed exactly (``"windows"``).
+``"windows"``
+    Compiled exact window propagation (Chen & Han with Xin & Wang's filters) on the whole
+    mesh: the distances of ``"exact"`` to rounding, without patches (:mod:`.windows`).
 
 Every backend returns the ball of each source as one CSR row (:class:`TruncatedBalls`: source
 included at distance 0, columns sorted) and never crosses between connected components.
@@ -29,16 +33,19 @@ from .backends import BACKENDS, BallBackend, register_backend
 from .balls import TruncatedBalls
 from .colouring import colour_sources
 from .dgpc import geodesic_distance_matrix
-from .dgpc_backend import DGPCBalls
+from .dgpc_backend import DGPCBalls, WindowBalls
 from .parallel import all_balls, default_workers
+from .windows import exact_geodesic_matrix
 
 __all__ = [
     "BACKENDS",
     "BallBackend",
     "DGPCBalls",
     "TruncatedBalls",
+    "WindowBalls",
     "colour_sources",
     "default_workers",
+    "exact_geodesic_matrix",
     "geodesic_distance_matrix",
     "register_backend",
     "truncated_distances",
