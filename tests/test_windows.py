@@ -180,21 +180,39 @@ def test_truncated_balls_recomputes_exactly_the_rows_with_saddles():
         assert np.array_equal(x, y)
 
 
-def test_redo_saddle_rows_splices_only_the_flagged_rows(random_flat):
+def test_saddle_rows_bound_the_excess_in_the_euclidean_ball(random_flat):
     v, f = random_flat
-    csr = truncated_balls(v, f, np.arange(50), 0.2, exact_saddle_rows=False)
-    excess = np.zeros(len(v))
-    excess[[3, 400]] = 1.0  # pretend two vertices are strong saddles
-    indptr, indices, distances, rows = windows.redo_saddle_rows(
-        v, f.astype(np.int64), np.arange(50), np.full(50, 0.2), csr, excess
-    )
-    flagged = [i for i in range(50) if np.isin([3, 400], rows_of(*csr, i)[0]).any()]
-    assert list(rows) == flagged and len(flagged) > 0
-    exact = exact_truncated_balls(v, f, np.arange(50), 0.2)
-    for i in range(50):
-        got = rows_of(indptr, indices, distances, i)
-        want = rows_of(*(exact if i in flagged else csr), i)
+    rng = np.random.default_rng(3)
+    excess = np.where(rng.uniform(size=len(v)) < 0.05, rng.uniform(0, 1e-3, len(v)), -1e-3)
+    sources, radii = np.arange(0, len(v), 3), rng.uniform(0.05, 0.3, (len(v) + 2) // 3)
+    h = mean_edge(v, f)
+    got = windows.saddle_rows(v, sources, radii, excess, h)
+    bound = [
+        radii[i] * excess[(np.linalg.norm(v - v[s], axis=1) <= radii[i]) & (excess > 0)].sum()
+        for i, s in enumerate(sources)
+    ]
+    want = np.flatnonzero(np.array(bound) > windows.SADDLE_BOUND * h)
+    assert np.array_equal(got, want) and 0 < len(want) < len(sources)
+    assert len(windows.saddle_rows(v, sources, radii, np.minimum(excess, 0.0), h)) == 0
+
+
+def test_truncated_balls_merges_exact_and_dgpc_rows_in_order(random_flat, monkeypatch):
+    from torch_lbo.geodesics import dgpc
+
+    v, f = random_flat
+    sources = np.arange(60)
+    chosen = np.array([0, 7, 8, 30, 59])
+    monkeypatch.setattr(dgpc, "saddle_rows", lambda *a: chosen)
+    mixed = truncated_balls(v, f, sources, 0.2)
+    exact = exact_truncated_balls(v, f, sources, 0.2)
+    alone = truncated_balls(v, f, sources, 0.2, exact_saddle_rows=False)
+    for i in range(60):
+        got = rows_of(*mixed, i)
+        want = rows_of(*(exact if i in chosen else alone), i)
         assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]), i
+    monkeypatch.setattr(dgpc, "saddle_rows", lambda *a: sources)  # every row exact
+    for x, y in zip(truncated_balls(v, f, sources, 0.2), exact, strict=True):
+        assert np.array_equal(x, y)
 
 
 def test_distance_matrix_and_bad_inputs(random_flat):

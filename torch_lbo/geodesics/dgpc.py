@@ -84,7 +84,7 @@ import scipy.sparse as sp
 from ._dgpc_fans import _fill_wedges, fan_columns
 from ._dgpc_kernels import _balls_block, _balls_block_serial, _compact
 from .ball_inputs import check_ball_inputs as _check_inputs
-from .windows import ThreadCount, redo_saddle_rows
+from .windows import ThreadCount, balls_for_rows, merge_rows, saddle_rows, window_mesh
 
 __all__ = ["geodesic_distance_matrix", "truncated_balls"]
 
@@ -253,6 +253,13 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=
     mesh = (w_ptr, w_bc, w_geo, _corners(faces, face_len, nv), label, internal, w_fan, vfan)
     margin = _MARGIN_EDGES * float(face_len.mean()) if len(faces) else 0.0
     cap = max(1, _capacity_guess(vertices, face_2a, float(radii.max())))
+    # the rows that saddles may put off go to the exact windows, the others to DGPC
+    exact_rows = np.zeros(0, dtype=np.int64)
+    if exact_saddle_rows and len(faces):
+        excess = np.where(vfan[:, 0] > 0.0, vfan[:, 0] - 2.0 * np.pi, 0.0)[internal]
+        exact_rows = saddle_rows(caller[0], caller[2], radii, excess, float(face_len.mean()))
+    dgpc_rows = np.setdiff1d(np.arange(ns), exact_rows)
+    all_radii, sources, radii, ns = radii, sources[dgpc_rows], radii[dgpc_rows], len(dgpc_rows)
     # per-worker scratch, clean between rows: distance, state, heap position, heap keys, heap
     # vertices, touched list, pseudo-source, its offset, and per vertex
     # (fan angle, cos, sin) towards its source, then what sets them at the pop (see _one_ball)
@@ -316,16 +323,19 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=
         finally:
             if block is _balls_block and threads is not None:
                 numba.set_num_threads(previous)
+    indptr = np.zeros(ns + 1, dtype=np.int64)
     np.cumsum(sizes_all, out=indptr[1:])
-    indices = np.concatenate(parts_idx) if len(parts_idx) > 1 else parts_idx[0]
-    distances = np.concatenate(parts_d) if len(parts_d) > 1 else parts_d[0]
-    if exact_saddle_rows:
-        excess = np.where(vfan[:, 0] > 0.0, vfan[:, 0] - 2.0 * np.pi, 0.0)[internal]
-        with ThreadCount(threads, fork_safe):
-            indptr, indices, distances, _ = redo_saddle_rows(
-                *caller, radii, (indptr, indices, distances), excess, workers=workers, fork_safe=fork_safe
-            )
-    return indptr, indices, distances
+    indices = np.concatenate(parts_idx) if parts_idx else np.zeros(0, np.int32)
+    distances = np.concatenate(parts_d) if parts_d else np.zeros(0)
+    if not len(exact_rows):
+        return indptr, indices, distances
+    with ThreadCount(threads, fork_safe):
+        w_mesh = window_mesh(caller[0], caller[1])
+        cap = max(1, _capacity_guess(vertices, face_2a, float(all_radii[exact_rows].max())))
+        idx, dist = balls_for_rows(
+            w_mesh, nv, caller[2], all_radii, exact_rows, cap, workers=workers, fork_safe=fork_safe
+        )
+    return merge_rows(len(all_radii), dgpc_rows, (indptr, indices, distances), exact_rows, idx, dist)
 
 
 def geodesic_distance_matrix(vertices, faces, radius, *, sources=None, threads=None):

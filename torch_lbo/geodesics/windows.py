@@ -40,6 +40,7 @@ import warnings
 import numba
 import numpy as np
 import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
 from ._dgpc_fans import _fan_angles
 from ._window_kernels import H_LEN, balls_block, balls_block_serial, fill_records
@@ -258,8 +259,8 @@ class ThreadCount:
 
 
 #: Bound, in mean edge lengths h, on the error that saddles may cause a DGPC row: rows with
-#: r * (sum of the positive angle excesses of the vertices of their ball) > SADDLE_BOUND * h are
-#: recomputed exactly by :func:`torch_lbo.geodesics.dgpc.truncated_balls`. A saddle of excess e
+#: r * (sum of the positive angle excesses of the vertices within r) > SADDLE_BOUND * h are
+#: computed exactly instead by :func:`torch_lbo.geodesics.dgpc.truncated_balls` (:func:`saddle_rows`). A saddle of excess e
 #: turns the images of the source on its two sides by e, so one source per vertex is off by up
 #: to ~e r behind it, and the turns add up. Measured on the steep graph (docs/geodesics-dgpc.md):
 #: DGPC errors up to 0.033 h, 0.02 h already where r * sum e is 0.01-0.1 h; rows without any
@@ -267,50 +268,58 @@ class ThreadCount:
 SADDLE_BOUND = 0.002
 
 
-def redo_saddle_rows(vertices, faces, sources, radii, csr, excess, *, workers=1, fork_safe=False):
-    """Recompute exactly the rows whose saddles may put DGPC off by more than :data:`SADDLE_BOUND` h.
+def saddle_rows(vertices, sources, radii, excess, h):
+    """The rows whose saddles may put DGPC off by more than :data:`SADDLE_BOUND` h.
+
+    The bound of a row is r times the sum of the positive angle excesses of the vertices within
+    *Euclidean* distance r of its source: a superset of its geodesic ball, so a row left out is
+    certainly within the bound (a row taken may be one whose geodesic ball has fewer saddles).
 
     Parameters
     ----------
-    vertices, faces, sources, radii : checked arrays, as in :func:`exact_truncated_balls`
-    csr : tuple of (S+1,) int64, (nnz,) int32, (nnz,) float64
-        The approximate balls (indptr, indices, distances).
+    vertices : (V, 3) float64
+    sources : (S,) int64
+    radii : (S,) float64
     excess : (V,) float64
         Angle sum minus 2 pi of every vertex (0 where undefined; only the positive part counts).
+    h : float
+        Mean edge length.
 
     Returns
     -------
-    (indptr, indices, distances, rows)
-        The CSR with those rows replaced, and the rows (int64) that were recomputed.
+    (R,) int64, increasing
     """
-    indptr, indices, distances = csr
-    if not len(faces):
-        return indptr, indices, distances, np.zeros(0, dtype=np.int64)
-    e = vertices[faces] - vertices[np.roll(faces, 1, axis=1)]
-    h = float(np.sqrt((e**2).sum(axis=2)).mean())
-    total = np.r_[0.0, np.cumsum(np.maximum(excess, 0.0)[indices])]
-    bound = radii * (total[indptr[1:]] - total[indptr[:-1]])
-    rows = np.flatnonzero(bound > SADDLE_BOUND * h)
-    if not len(rows):
-        return indptr, indices, distances, rows
-    mesh = window_mesh(vertices, faces)
-    cap = max(1, _capacity(vertices, faces, float(radii[rows].max())))
-    idx, dist = balls_for_rows(mesh, len(vertices), sources, radii, rows, cap, workers=workers, fork_safe=fork_safe)
-    sizes = np.diff(indptr)
-    redo = np.zeros(len(sizes), dtype=bool)
-    redo[rows] = True
-    new_sizes = sizes.copy()
-    new_sizes[rows] = [len(x) for x in idx]
-    new_ptr = np.zeros_like(indptr)
-    np.cumsum(new_sizes, out=new_ptr[1:])
-    out_i = np.empty(int(new_ptr[-1]), dtype=np.int32)
-    out_d = np.empty(len(out_i))
-    row_of = np.repeat(np.arange(len(sizes)), sizes)
-    keep = ~redo[row_of]
-    at = new_ptr[row_of[keep]] + (np.flatnonzero(keep) - indptr[row_of[keep]])
-    out_i[at], out_d[at] = indices[keep], distances[keep]
-    at = np.repeat(new_ptr[rows], new_sizes[rows]) + (
-        np.arange(new_sizes[rows].sum()) - np.repeat(np.r_[0, np.cumsum(new_sizes[rows])[:-1]], new_sizes[rows])
-    )
-    out_i[at], out_d[at] = np.concatenate(idx), np.concatenate(dist)
-    return new_ptr, out_i, out_d, rows
+    saddle = np.flatnonzero(excess > 0.0)
+    if not len(saddle) or not len(sources):
+        return np.zeros(0, dtype=np.int64)
+    near = cKDTree(vertices[saddle]).query_ball_point(vertices[sources], radii, return_sorted=False)
+    counts = np.fromiter((len(x) for x in near), dtype=np.int64, count=len(near))
+    flat = np.fromiter((i for x in near for i in x), dtype=np.int64, count=int(counts.sum()))
+    total = np.r_[0.0, np.cumsum(excess[saddle][flat])]
+    ends = np.cumsum(counts)
+    bound = radii * (total[ends] - total[ends - counts])
+    return np.flatnonzero(bound > SADDLE_BOUND * h).astype(np.int64)
+
+
+def merge_rows(ns, rows_a, csr_a, rows_b, idx_b, dist_b):
+    """One CSR of ``ns`` rows from the rows ``rows_a`` (a CSR) and ``rows_b`` (lists), in row order."""
+    ptr_a, ind_a, dist_a = csr_a
+    sizes = np.zeros(ns, dtype=np.int64)
+    sizes[rows_a] = np.diff(ptr_a)
+    sizes[rows_b] = [len(x) for x in idx_b]
+    indptr = np.zeros(ns + 1, dtype=np.int64)
+    np.cumsum(sizes, out=indptr[1:])
+    indices = np.empty(int(indptr[-1]), dtype=np.int32)
+    distances = np.empty(len(indices))
+    for rows, ind, dist, ptr in (
+        (rows_a, ind_a, dist_a, ptr_a),
+        (rows_b, *(np.concatenate(x) if len(x) else np.zeros(0) for x in (idx_b, dist_b)), None),
+    ):
+        if not len(rows):
+            continue
+        if ptr is None:
+            ptr = np.r_[0, np.cumsum(sizes[rows])]
+        within = np.arange(int(ptr[-1])) - np.repeat(ptr[:-1], sizes[rows])
+        at = np.repeat(indptr[rows], sizes[rows]) + within
+        indices[at], distances[at] = ind, dist
+    return indptr, indices, distances
