@@ -56,7 +56,7 @@ def fill_records(faces, vertices, twin_count, twin_first, rec):
 _CONE_MARGIN = 1e-7
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _fan_to_edge(g, f_u, f_w, at_u, big, ix, iy):
     """Where the direction of fan angle g from p (at I = (ix, iy)) meets the edge y = 0.
 
@@ -78,12 +78,12 @@ def _fan_to_edge(g, f_u, f_w, at_u, big, ix, iy):
     return min(max(ix + dx * (-iy / dy), 0.0), big)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _hy(a, b):
     return math.sqrt(a * a + b * b)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _push(hk, hid, n, key, ident):
     """Push (key, ident) on the binary min-heap of n entries (capacity checked by the caller)."""
     p = n
@@ -98,7 +98,7 @@ def _push(hk, hid, n, key, ident):
     hid[p] = ident
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _pop(hk, hid, n):
     """Remove the root of the heap of n >= 1 entries (the caller decrements n)."""
     n -= 1
@@ -138,7 +138,7 @@ def _grow_windows(w_he, w_g):
     return w_he2, w_g2
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def exact_ball(mesh, src, radius, dist, done, best_he, best_x, back, touched):
     """Exact distances from ``src`` to every vertex within ``radius`` (polyhedral geodesics).
 
