@@ -139,6 +139,31 @@ def _grow_windows(w_he, w_g):
 
 
 @njit(cache=True)
+def _add_window(w_he, w_g, hk, hid, n, nw, t, x0, x1, ix, iy, sig, key):
+    """Store window ``nw`` (halfedge t, interval, image, sigma) and push it with its key.
+
+    Returns the arrays, grown when full; the caller counts ``n`` and ``nw`` up by one.
+    """
+    if nw >= w_he.shape[0]:
+        w_he, w_g = _grow_windows(w_he, w_g)
+    if n >= hk.shape[0]:
+        hk, hid = _grow_heap(hk, hid)
+    w_he[nw] = t
+    w_g[nw, 0], w_g[nw, 1], w_g[nw, 2], w_g[nw, 3], w_g[nw, 4] = x0, x1, ix, iy, sig
+    _push(hk, hid, n, key, nw)
+    return w_he, w_g, hk, hid
+
+
+@njit(cache=True)
+def _add_source(hk, hid, n, key, vertex):
+    """Push the pseudo-source event of ``vertex`` at its distance; returns the (grown) heap."""
+    if n >= hk.shape[0]:
+        hk, hid = _grow_heap(hk, hid)
+    _push(hk, hid, n, key, -1 - vertex)
+    return hk, hid
+
+
+@njit(cache=True)
 def exact_ball(mesh, src, radius, dist, done, best_he, best_x, back, touched):
     """Exact distances from ``src`` to every vertex within ``radius`` (polyhedral geodesics).
 
@@ -202,9 +227,7 @@ def exact_ball(mesh, src, radius, dist, done, best_he, best_x, back, touched):
                         # it arrives along the edge from p (corner i: edges to i + 1, i + 2)
                         back[x] = phi[fa, i, 1] if side == 0 else phi[fa, (i + 1) % 3, 0]
                         if pseudo[x] and val <= radius:
-                            if n >= hk.shape[0]:
-                                hk, hid = _grow_heap(hk, hid)
-                            _push(hk, hid, n, val, -1 - x)
+                            hk, hid = _add_source(hk, hid, n, val, x)
                             n += 1
                 big = rec[h, H_LEN]
                 if not big > 0.0 or rec[h, H_TWIN] == NO_TWIN:
@@ -235,13 +258,7 @@ def exact_ball(mesh, src, radius, dist, done, best_he, best_x, back, touched):
                         k2 = sig + (-iy if x0 <= ix <= x1 else min(_hy(ix - x0, iy), _hy(ix - x1, iy)))
                         if k2 > radius:
                             continue
-                        if nw >= w_he.shape[0]:
-                            w_he, w_g = _grow_windows(w_he, w_g)
-                        w_he[nw] = t
-                        w_g[nw, 0], w_g[nw, 1], w_g[nw, 2], w_g[nw, 3], w_g[nw, 4] = x0, x1, ix, iy, sig
-                        if n >= hk.shape[0]:
-                            hk, hid = _grow_heap(hk, hid)
-                        _push(hk, hid, n, k2, nw)
+                        w_he, w_g, hk, hid = _add_window(w_he, w_g, hk, hid, n, nw, t, x0, x1, ix, iy, sig, k2)
                         n += 1
                         nw += 1
             continue
@@ -281,9 +298,7 @@ def exact_ball(mesh, src, radius, dist, done, best_he, best_x, back, touched):
             f_cu, f_cw = phi[h // 3, ci, 0], phi[h // 3, ci, 1]
             back[c] = f_cu + tau if f_cw >= f_cu else f_cu - tau
             if pseudo[c] and val <= radius:
-                if n >= hk.shape[0]:
-                    hk, hid = _grow_heap(hk, hid)
-                _push(hk, hid, n, val, -1 - c)
+                hk, hid = _add_source(hk, hid, n, val, c)
                 n += 1
         elif val > dist[c] + tol and best_he[c] == h:
             # one angle, one split (Xin & Wang): c's best path so far is the segment from x* on
@@ -350,13 +365,7 @@ def exact_ball(mesh, src, radius, dist, done, best_he, best_x, back, touched):
                     continue
                 if dist[s1] + (lt - t0) < sig + _hy(t0 - jx, jy) - tol:
                     continue
-                if nw >= w_he.shape[0]:
-                    w_he, w_g = _grow_windows(w_he, w_g)
-                w_he[nw] = t
-                w_g[nw, 0], w_g[nw, 1], w_g[nw, 2], w_g[nw, 3], w_g[nw, 4] = t0, t1, jx, jy, sig
-                if n >= hk.shape[0]:
-                    hk, hid = _grow_heap(hk, hid)
-                _push(hk, hid, n, k2, nw)
+                w_he, w_g, hk, hid = _add_window(w_he, w_g, hk, hid, n, nw, t, t0, t1, jx, jy, sig, k2)
                 n += 1
                 nw += 1
     return nt, nw
