@@ -180,7 +180,7 @@ def test_truncated_balls_recomputes_exactly_the_rows_with_saddles():
         assert np.array_equal(x, y)
 
 
-def test_saddle_rows_bound_the_excess_in_the_euclidean_ball(random_flat):
+def test_saddle_rows_bound_the_excess_in_the_euclidean_ball(random_flat, monkeypatch):
     v, f = random_flat
     rng = np.random.default_rng(3)
     excess = np.where(rng.uniform(size=len(v)) < 0.05, rng.uniform(0, 1e-3, len(v)), -1e-3)
@@ -194,6 +194,8 @@ def test_saddle_rows_bound_the_excess_in_the_euclidean_ball(random_flat):
     want = np.flatnonzero(np.array(bound) > windows.SADDLE_BOUND * h)
     assert np.array_equal(got, want) and 0 < len(want) < len(sources)
     assert len(windows.saddle_rows(v, sources, radii, np.minimum(excess, 0.0), h)) == 0
+    monkeypatch.setattr(windows, "_SADDLE_CHUNK", 7)  # chunks of the query: same rows
+    assert np.array_equal(windows.saddle_rows(v, sources, radii, excess, h), want)
 
 
 def test_truncated_balls_merges_exact_and_dgpc_rows_in_order(random_flat, monkeypatch):

@@ -51,6 +51,8 @@ __all__ = ["exact_geodesic_matrix", "exact_truncated_balls", "window_mesh"]
 # Angle sum above which an interior vertex is a saddle (a pseudo-source). Above 2 pi by a
 # rounding margin: the vertices of a flat region (sum 2 pi to ~1e-15) need none.
 _SADDLE_MARGIN = 1e-9
+# Sources per KD-tree query of :func:`saddle_rows`
+_SADDLE_CHUNK = 4096
 # Rows per slab (entries per slab bounded as in dgpc)
 _SLAB_ENTRIES = 1 << 21
 
@@ -292,12 +294,17 @@ def saddle_rows(vertices, sources, radii, excess, h):
     saddle = np.flatnonzero(excess > 0.0)
     if not len(saddle) or not len(sources):
         return np.zeros(0, dtype=np.int64)
-    near = cKDTree(vertices[saddle]).query_ball_point(vertices[sources], radii, return_sorted=False)
-    counts = np.fromiter((len(x) for x in near), dtype=np.int64, count=len(near))
-    flat = np.fromiter((i for x in near for i in x), dtype=np.int64, count=int(counts.sum()))
-    total = np.r_[0.0, np.cumsum(excess[saddle][flat])]
-    ends = np.cumsum(counts)
-    bound = radii * (total[ends] - total[ends - counts])
+    tree, weight = cKDTree(vertices[saddle]), excess[saddle]
+    bound = np.empty(len(sources))
+    # in chunks: the neighbour lists are Python lists (a scan has saddles everywhere)
+    for lo in range(0, len(sources), _SADDLE_CHUNK):
+        part = slice(lo, lo + _SADDLE_CHUNK)
+        near = tree.query_ball_point(vertices[sources[part]], radii[part], return_sorted=False)
+        counts = np.fromiter((len(x) for x in near), dtype=np.int64, count=len(near))
+        flat = np.fromiter((i for x in near for i in x), dtype=np.int64, count=int(counts.sum()))
+        total = np.r_[0.0, np.cumsum(weight[flat])]
+        ends = np.cumsum(counts)
+        bound[part] = radii[part] * (total[ends] - total[ends - counts])
     return np.flatnonzero(bound > SADDLE_BOUND * h).astype(np.int64)
 
 
