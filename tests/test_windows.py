@@ -230,6 +230,13 @@ def test_distance_matrix_and_bad_inputs(random_flat):
         exact_truncated_balls(v, f, [0], 0.1, threads=0)
 
 
+def test_balls_too_large_for_memory_are_refused_before_any_work(random_flat, monkeypatch):
+    v, f = random_flat
+    monkeypatch.setattr(windows, "available_memory", lambda: 10_000)
+    with pytest.raises(MemoryError, match="exact_saddle_rows=False"):
+        exact_truncated_balls(v, f, [0, 1], 5.0)
+
+
 def test_windows_backend_gives_eq14_the_exact_backends_operator():
     from torch_lbo import mean_curvature_normal
     from torch_lbo.experiments import (

@@ -42,6 +42,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
+from ..memory import available_memory
 from ._dgpc_fans import _fan_angles
 from ._window_kernels import H_LEN, balls_block, balls_block_serial, fill_records
 from .ball_inputs import check_ball_inputs
@@ -51,6 +52,11 @@ __all__ = ["exact_geodesic_matrix", "exact_truncated_balls", "window_mesh"]
 # Angle sum above which an interior vertex is a saddle (a pseudo-source). Above 2 pi by a
 # rounding margin: the vertices of a flat region (sum 2 pi to ~1e-15) need none.
 _SADDLE_MARGIN = 1e-9
+# Windows of one ball of m vertices: ~0.41-0.44 m^1.5 measured (ellipsoid, m = 112 .. 1,285,
+# the steep graph alike), taken as 0.6 m^1.5; bytes per window: 64 (record and heap entry),
+# twice that while the arrays grow by doubling.
+_WINDOWS_PER_BALL = 0.6
+_WINDOW_BYTES = 128
 # Sources per KD-tree query of :func:`saddle_rows`
 _SADDLE_CHUNK = 4096
 # Rows per slab (entries per slab bounded as in dgpc)
@@ -151,9 +157,17 @@ def _capacity(vertices, faces, radius):
 def balls_for_rows(mesh, nv, sources, radii, rows, cap, *, workers=1, fork_safe=False):
     """The exact balls of ``sources[rows]`` (internal: mesh from :func:`window_mesh`) as lists.
 
-    Returns (sizes (R,), indices list of (m,) int32, distances list of (m,) float64), in the order
-    of ``rows``.
+    Returns (indices list of (m,) int32, distances list of (m,) float64), in the order of
+    ``rows``. Raises ``MemoryError`` before any work when the windows of balls of ``cap``
+    vertices would not fit in the available memory (see :data:`_WINDOWS_PER_BALL`).
     """
+    need = workers * _WINDOW_BYTES * _WINDOWS_PER_BALL * float(cap) ** 1.5
+    if need > available_memory():
+        raise MemoryError(
+            f"exact window propagation for balls of ~{cap} vertices needs ~{need / 2**30:.1f} GiB of windows "
+            f"({workers} thread(s)), more than the {available_memory() / 2**30:.1f} GiB available: use smaller "
+            "radii, fewer threads, or truncated_balls(..., exact_saddle_rows=False) (DGPC alone)"
+        )
     scratch = (
         np.full((workers, nv), np.inf),
         np.zeros((workers, nv), dtype=np.bool_),
