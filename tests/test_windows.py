@@ -264,3 +264,37 @@ def test_windows_backend_gives_eq14_the_exact_backends_operator():
         for g in ("exact", "windows")
     }
     np.testing.assert_allclose(hn["windows"], hn["exact"], rtol=1e-8, atol=1e-8)
+
+
+_FORKED = {}
+
+
+def _forked_balls(sources, r):
+    return _FORKED["backend"].balls(sources, np.full(len(sources), r))
+
+
+@pytest.mark.parametrize("name", ["windows", "dgpc"])
+def test_backends_in_a_forked_process_on_saddles_are_bitwise_identical(name):
+    """The steep graph: "dgpc" sends most of its rows to the windows (the window kernels in a fork)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from torch_lbo.geodesics import BACKENDS
+
+    v, f, idx = steep_graph(30)
+    r = 6 * mean_edge(v, f)
+    sources = idx[5:25:3, 5:25:3].ravel()
+    backend = BACKENDS[name](v, f, np.zeros(len(v), np.int64))
+    here = backend.balls(sources, np.full(len(sources), r))  # the parent uses the threading layer first
+    _FORKED["backend"] = backend
+    with ProcessPoolExecutor(1, mp_context=mp.get_context("fork")) as pool:
+        there = pool.submit(_forked_balls, sources, r).result()  # serial kernels: no OpenMP abort
+    _FORKED.clear()
+    exact = exact_truncated_balls(v, f, sources, r)
+    exact_rows = 0
+    for i, ((c1, d1), (c2, d2)) in enumerate(zip(here, there, strict=True)):
+        assert np.array_equal(c1, c2) and np.array_equal(d1, d2)
+        same = np.array_equal(c1, rows_of(*exact, i)[0]) and np.array_equal(d1, rows_of(*exact, i)[1])
+        assert same or name == "dgpc"  # (a row of a bump top without saddles stays with DGPC)
+        exact_rows += same
+    assert exact_rows > len(sources) // 2

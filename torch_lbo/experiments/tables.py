@@ -49,6 +49,12 @@ METHODS: dict[str, Method] = {
             v, f, preset=preset, scale=1.0, rows=rows, geodesic="dgpc", progress=False
         ),
     ),
+    "ours-windows": Method(
+        "eq. (14) as 'ours' with compiled exact window geodesics (geodesic='windows', docs/geodesics-dgpc.md)",
+        lambda v, f, rows, preset: LocalizedLBO(
+            v, f, preset=preset, scale=1.0, rows=rows, geodesic="windows", progress=False
+        ),
+    ),
     "cotan": Method(
         "cotangent scheme, mixed Voronoi mass (Meyer et al. 2003), no edge flips",
         lambda v, f, rows, preset: CotanLaplacian(v, f, rows=rows),
