@@ -298,3 +298,21 @@ def test_backends_in_a_forked_process_on_saddles_are_bitwise_identical(name):
         assert same or name == "dgpc"  # (a row of a bump top without saddles stays with DGPC)
         exact_rows += same
     assert exact_rows > len(sources) // 2
+
+
+def test_nearly_flat_grid_with_tiny_saddles_is_covered_along_its_diagonal():
+    """The corner (-1, -1) of the paper's F5 = exp(-81/16 (u^2 + v^2)) at Table 1's mesh 4.
+
+    Its saddles have excesses of 6e-11 - 1e-10 rad, and the straight geodesics along the grid
+    diagonal run exactly through them, in the sliver between the windows of their two sides.
+    With saddles only above 1e-9 rad (the first margin) 14 diagonal vertices went unreached and
+    others were up to 4 h long; F5's Table 1 cell at mesh 4 came out 0.5645 instead of 0.4068.
+    """
+    import pygeodesic.geodesic as pg
+
+    step = 6.0 / 960
+    v, f = grid(51, -1.0 - 25 * step, -1.0 + 25 * step)
+    v[:, 2] = np.exp(-81.0 / 16.0 * (v[:, 0] ** 2 + v[:, 1] ** 2))
+    s = 25 * 51 + 25
+    ref = pg.PyGeodesicAlgorithmExact(v, f.astype(np.int32)).geodesicDistances(np.array([s], np.int32), None)[0]
+    assert_exact_balls(v, f, np.array([s]), 0.1, [ref], 1e-9 * mean_edge(v, f))

@@ -81,9 +81,12 @@ class LocalizedLBO(SparseOperator):
         t = scale^2 beta (d/scale)^gamma. ``1.0`` is the paper's convention (its tables use it).
         ``"auto"`` uses sqrt(area / 4 pi) (:func:`torch_lbo.parameters.reference_length`), so that
         scaling the mesh by s scales L by exactly 1/s^2 and Lx by 1/s.
-    geodesic : {"exact", "heat", "euclidean"}
-        How d(p, x) is computed (:mod:`torch_lbo.geodesics`). ``"exact"`` polyhedral geodesics
-        are the default and the only backend with which the operator converges.
+    geodesic : {"windows", "exact", "dgpc", "heat", "euclidean"}
+        How d(p, x) is computed (:mod:`torch_lbo.geodesics`). ``"exact"`` (the default: the
+        paper's tables to every printed digit) and ``"windows"`` are exact polyhedral geodesics
+        (pygeodesic's MMP on patches; compiled window propagation, the same Table 1 values and
+        1.5-2.3x faster), ``"dgpc"`` near-exact and faster; with ``"heat"`` the operator does
+        not converge (docs/geodesics.md).
     rows : (R,) integer array, optional
         Build only these rows: the operator is (R, V) and costs only those rows' work.
     dtype : torch.dtype

@@ -282,8 +282,9 @@ def exact_ball(mesh, src, radius, dist, done, best_he, best_x, back, touched):
             continue  # (I on the line of a degenerate face's edge)
         # where the line from I through c crosses the edge (a degenerate face, cy = 0: at c)
         xc = ix + (cx - ix) * (-iy) / (cy - iy)
-        eps = 1e-10 * L
         val = sig + _hy(cx - ix, cy - iy)
+        # angular tolerance 1e-10 (of the distance from I), for the lines through vertices
+        eps = 1e-10 * (L + val - sig)
         clip_lo, clip_hi = -np.inf, np.inf
         if b0 - eps <= xc <= b1 + eps and val < dist[c]:
             if dist[c] == np.inf:

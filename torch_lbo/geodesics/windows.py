@@ -49,9 +49,13 @@ from .ball_inputs import check_ball_inputs
 
 __all__ = ["exact_geodesic_matrix", "exact_truncated_balls", "window_mesh"]
 
-# Angle sum above which an interior vertex is a saddle (a pseudo-source). Above 2 pi by a
-# rounding margin: the vertices of a flat region (sum 2 pi to ~1e-15) need none.
-_SADDLE_MARGIN = 1e-9
+# Angle sum above which an interior vertex is a saddle (a pseudo-source): 2 pi plus the
+# rounding of the angle sums (up to 9e-13 measured on a flat random Delaunay disc, 1e-15 on
+# grids), so flat regions have none. A saddle below it leaves a gap of at most 1e-12 of the
+# distance between the windows of its two sides, inside the kernel's angular tolerance 1e-10.
+# 1e-9 was too much: the nearly flat corners of the paper's F5 at mesh 4 have saddles of
+# 6e-11 - 1e-10 rad whose gaps lie exactly on the grid diagonal, whose vertices went unreached.
+_SADDLE_MARGIN = 1e-12
 # Windows of one ball of m vertices: ~0.41-0.44 m^1.5 measured (ellipsoid, m = 112 .. 1,285,
 # the steep graph alike), taken as 0.6 m^1.5; bytes per window: 64 (record and heap entry),
 # twice that while the arrays grow by doubling.
