@@ -74,17 +74,16 @@ few seconds, later processes load the cache (see docs/geodesics-dgpc.md for the 
 
 from __future__ import annotations
 
-import numbers
-import warnings
-
-import numba
 import numpy as np
 import scipy.sparse as sp
 
 from ._dgpc_fans import _fill_wedges, fan_columns
 from ._dgpc_kernels import _balls_block, _balls_block_serial, _compact
-from .ball_inputs import check_ball_inputs as _check_inputs
-from .windows import ThreadCount, balls_for_rows, merge_rows, saddle_rows, window_mesh
+from .ball_common import ThreadCount, worker_count
+from .ball_common import ball_capacity as _capacity_guess
+from .ball_common import check_ball_inputs as _check_inputs
+from .ball_common import face_geometry as _face_geometry
+from .windows import balls_for_rows, merge_rows, saddle_rows, window_mesh
 
 __all__ = ["geodesic_distance_matrix", "truncated_balls"]
 
@@ -120,14 +119,6 @@ def _wedges(faces: np.ndarray, face_len: np.ndarray, face_2a: np.ndarray, nv: in
     w_ptr = np.zeros(nv + 1, dtype=np.int64)
     np.cumsum(np.bincount(flat, minlength=nv), out=w_ptr[1:])
     return w_ptr, w_bc, geo, order
-
-
-def _face_geometry(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(F, 3) float64 length of the edge opposite each corner, (F,) float64 twice the area."""
-    p = vertices[faces]
-    face_len = np.stack([np.linalg.norm(p[:, (c + 2) % 3] - p[:, (c + 1) % 3], axis=1) for c in range(3)], axis=1)
-    face_2a = np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
-    return np.ascontiguousarray(face_len), face_2a
 
 
 def _corners(faces: np.ndarray, face_len: np.ndarray, nv: int) -> np.ndarray:
@@ -174,14 +165,6 @@ def _locality_order(vertices: np.ndarray) -> np.ndarray:
         for axis in range(3):
             code |= ((q[:, axis] >> bit) & 1) << (3 * bit + axis)
     return np.argsort(code, kind="stable").astype(np.int32)
-
-
-def _capacity_guess(vertices, face_2a, radius: float) -> int:
-    """Expected vertices in a ball of this radius (flat-disc estimate), with margin."""
-    area = 0.5 * float(face_2a.sum())
-    per_vertex = area / max(len(vertices), 1)
-    est = np.pi * radius**2 / per_vertex if per_vertex > 0 else len(vertices)
-    return int(min(len(vertices), 1.5 * est + 32))
 
 
 def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=False, exact_saddle_rows=True):
@@ -231,16 +214,10 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=
     vertices, faces, sources, radii = _check_inputs(vertices, faces, sources, radii)
     caller = (vertices, faces, sources)
     nv, ns = vertices.shape[0], sources.shape[0]
-    if threads is not None:
-        if not isinstance(threads, numbers.Integral) or not 1 <= threads <= numba.config.NUMBA_NUM_THREADS:
-            raise ValueError(f"threads must be an integer in 1..{numba.config.NUMBA_NUM_THREADS}, got {threads!r}")
-        threads = int(threads)
-    indptr = np.zeros(ns + 1, dtype=np.int64)
+    workers = worker_count(threads, fork_safe)
     if ns == 0:
-        return indptr, np.zeros(0, np.int32), np.zeros(0, np.float64)
+        return np.zeros(1, dtype=np.int64), np.zeros(0, np.int32), np.zeros(0, np.float64)
 
-    previous = 1 if fork_safe else numba.get_num_threads()  # (not fork safe)
-    workers = 1 if fork_safe else (previous if threads is None else threads)
     # the kernel works in its own vertex order (nearby vertices nearby in memory)
     label = _locality_order(vertices)
     internal = np.empty(nv, dtype=np.int32)
@@ -264,77 +241,74 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=
     # vertices, touched list, pseudo-source, its offset, and per vertex
     # (fan angle, cos, sin) towards its source, then what sets them at the pop (see _one_ball)
     scratch = (
-        np.full((workers, nv), np.inf),
-        np.zeros((workers, nv), dtype=np.int8),
-        np.zeros((workers, nv), dtype=np.int32),
-        np.zeros((workers, nv), dtype=np.float64),
-        np.zeros((workers, nv), dtype=np.int32),
-        np.zeros((workers, nv), dtype=np.int32),
-        np.zeros((workers, nv), dtype=np.int32),
-        np.zeros((workers, nv), dtype=np.float64),
-        np.zeros((workers, nv, 8), dtype=np.float64),
+        None
+        if not ns
+        else (
+            np.full((workers, nv), np.inf),
+            np.zeros((workers, nv), dtype=np.int8),
+            np.zeros((workers, nv), dtype=np.int32),
+            np.zeros((workers, nv), dtype=np.float64),
+            np.zeros((workers, nv), dtype=np.int32),
+            np.zeros((workers, nv), dtype=np.int32),
+            np.zeros((workers, nv), dtype=np.int32),
+            np.zeros((workers, nv), dtype=np.float64),
+            np.zeros((workers, nv, 8), dtype=np.float64),
+        )
     )
 
     block = _balls_block_serial if fork_safe else _balls_block
     sizes_all = np.zeros(ns, dtype=np.int64)
     parts_idx, parts_d = [], []
     start = 0
-    with warnings.catch_warnings():
-        try:
-            # _one_ball is compiled with parallel=True for speed but has no parallel loop: silence
-            # Numba's warning about that on the first (compiling) call
-            warnings.simplefilter("ignore", numba.NumbaPerformanceWarning)
-            if block is _balls_block and threads is not None:
-                numba.set_num_threads(threads)
-            while start < ns:
-                stop = min(ns, start + max(4 * workers, _SLAB_ENTRIES // cap))
-                nb = stop - start
-                out_idx = np.empty(nb * cap, dtype=np.int32)
-                out_d = np.empty(nb * cap, dtype=np.float64)
-                sizes = np.zeros(nb, dtype=np.int64)
-                block(mesh, sources[start:stop], radii[start:stop], margin, cap, scratch, out_idx, out_d, sizes)
-                # balls that did not fit: rerun them alone at their now known size
-                over = np.flatnonzero(sizes > cap)
-                big = int(sizes[over].max()) if len(over) else 0
-                o_idx = np.empty(len(over) * big, dtype=np.int32)
-                o_d = np.empty(len(over) * big, dtype=np.float64)
-                if len(over):
-                    o_sizes = np.zeros(len(over), dtype=np.int64)
-                    block(
-                        mesh,
-                        sources[start:stop][over],
-                        radii[start:stop][over],
-                        margin,
-                        big,
-                        scratch,
-                        o_idx,
-                        o_d,
-                        o_sizes,
-                    )
-                    cap = max(cap, big)  # later blocks: room for balls this large
-                idx_blk = np.empty(int(sizes.sum()), dtype=np.int32)
-                d_blk = np.empty(len(idx_blk), dtype=np.float64)
-                _compact(sizes, out_idx.shape[0] // nb, out_idx, out_d, over, big, o_idx, o_d, idx_blk, d_blk)
-                del out_idx, out_d, o_idx, o_d
-                sizes_all[start:stop] = sizes
-                parts_idx.append(idx_blk)
-                parts_d.append(d_blk)
-                start = stop
-        finally:
-            if block is _balls_block and threads is not None:
-                numba.set_num_threads(previous)
+    # (Numba's thread count for this call; its warning about _one_ball's parallel=True silenced)
+    with ThreadCount(threads, fork_safe):
+        while start < ns:
+            stop = min(ns, start + max(4 * workers, _SLAB_ENTRIES // cap))
+            nb = stop - start
+            out_idx = np.empty(nb * cap, dtype=np.int32)
+            out_d = np.empty(nb * cap, dtype=np.float64)
+            sizes = np.zeros(nb, dtype=np.int64)
+            block(mesh, sources[start:stop], radii[start:stop], margin, cap, scratch, out_idx, out_d, sizes)
+            # balls that did not fit: rerun them alone at their now known size
+            over = np.flatnonzero(sizes > cap)
+            big = int(sizes[over].max()) if len(over) else 0
+            o_idx = np.empty(len(over) * big, dtype=np.int32)
+            o_d = np.empty(len(over) * big, dtype=np.float64)
+            if len(over):
+                o_sizes = np.zeros(len(over), dtype=np.int64)
+                block(
+                    mesh,
+                    sources[start:stop][over],
+                    radii[start:stop][over],
+                    margin,
+                    big,
+                    scratch,
+                    o_idx,
+                    o_d,
+                    o_sizes,
+                )
+                cap = max(cap, big)  # later blocks: room for balls this large
+            idx_blk = np.empty(int(sizes.sum()), dtype=np.int32)
+            d_blk = np.empty(len(idx_blk), dtype=np.float64)
+            _compact(sizes, out_idx.shape[0] // nb, out_idx, out_d, over, big, o_idx, o_d, idx_blk, d_blk)
+            del out_idx, out_d, o_idx, o_d
+            sizes_all[start:stop] = sizes
+            parts_idx.append(idx_blk)
+            parts_d.append(d_blk)
+            start = stop
+        idx, dist = [], []
+        if len(exact_rows):
+            w_mesh = window_mesh(caller[0], caller[1])
+            cap = max(1, _capacity_guess(vertices, face_2a, float(all_radii[exact_rows].max())))
+            idx, dist = balls_for_rows(
+                w_mesh, nv, caller[2], all_radii, exact_rows, cap, workers=workers, fork_safe=fork_safe
+            )
     indptr = np.zeros(ns + 1, dtype=np.int64)
     np.cumsum(sizes_all, out=indptr[1:])
     indices = np.concatenate(parts_idx) if parts_idx else np.zeros(0, np.int32)
     distances = np.concatenate(parts_d) if parts_d else np.zeros(0)
     if not len(exact_rows):
         return indptr, indices, distances
-    with ThreadCount(threads, fork_safe):
-        w_mesh = window_mesh(caller[0], caller[1])
-        cap = max(1, _capacity_guess(vertices, face_2a, float(all_radii[exact_rows].max())))
-        idx, dist = balls_for_rows(
-            w_mesh, nv, caller[2], all_radii, exact_rows, cap, workers=workers, fork_safe=fork_safe
-        )
     return merge_rows(len(all_radii), dgpc_rows, (indptr, indices, distances), exact_rows, idx, dist)
 
 

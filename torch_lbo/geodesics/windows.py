@@ -34,10 +34,6 @@ number of threads. Components never mix (windows only cross edges of faces). Deg
 
 from __future__ import annotations
 
-import numbers
-import warnings
-
-import numba
 import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
@@ -45,7 +41,8 @@ from scipy.spatial import cKDTree
 from ..memory import available_memory
 from ._dgpc_fans import _fan_angles
 from ._window_kernels import H_LEN, balls_block, balls_block_serial, fill_records
-from .ball_inputs import check_ball_inputs
+from .ball_common import ThreadCount, check_ball_inputs, face_geometry, worker_count
+from .ball_common import ball_capacity as _capacity
 
 __all__ = ["exact_geodesic_matrix", "exact_truncated_balls", "window_mesh"]
 
@@ -111,51 +108,16 @@ def window_mesh(vertices: np.ndarray, faces: np.ndarray):
     vo_he = np.argsort(far, kind="stable").astype(np.int64)
     vo_ptr = np.zeros(nv + 1, dtype=np.int64)
     np.cumsum(np.bincount(far, minlength=nv), out=vo_ptr[1:])
-    # pseudo-sources: saddles, boundary and non-manifold vertices
-    l_uw, cx, cy = rec[:, 0], rec[:, 1], rec[:, 2]
-    angle = np.arctan2(cy, cx)  # the corner angle at u of each halfedge's face
-    angle[l_uw == 0] = 0.0
-    total = np.bincount(start, weights=angle, minlength=nv)
-    special = np.zeros(nv, dtype=bool)
-    odd = twin_count != 1
-    special[start[odd]] = True
-    special[end[odd]] = True
-    pseudo = special | (total > 2.0 * np.pi + _SADDLE_MARGIN)
-    # fan angles of every corner's two edges and each vertex's fan total (> 0: closed fan)
+    # fan angles of every corner's two edges and each vertex's angle sum: > 0 for a closed fan,
+    # -1 open (a boundary vertex), 0 not one chain of faces (non-manifold); (vo_ptr counts the
+    # faces of every vertex: it points into the corners grouped by vertex too)
     face_len = rec[:, H_LEN].reshape(nf, 3)[:, [1, 2, 0]]  # opposite corners 0, 1, 2
     phi = np.zeros((nf, 3, 2))
     fan_total = np.zeros(nv)
-    _fan_angles(
-        faces,
-        np.ascontiguousarray(face_len),
-        vo_ptr_corners(faces, nv),
-        np.argsort(start, kind="stable"),
-        phi,
-        fan_total,
-    )
+    _fan_angles(faces, np.ascontiguousarray(face_len), vo_ptr, np.argsort(start, kind="stable"), phi, fan_total)
+    # pseudo-sources: saddles, boundary and non-manifold vertices
+    pseudo = (fan_total <= 0.0) | (fan_total > 2.0 * np.pi + _SADDLE_MARGIN)
     return rec, tw_ptr, tw_idx, vo_ptr, vo_he, pseudo, phi, fan_total
-
-
-def vo_ptr_corners(faces, nv):
-    """CSR pointer of the corners (face * 3 + corner) grouped by vertex."""
-    ptr = np.zeros(nv + 1, dtype=np.int64)
-    np.cumsum(np.bincount(faces.ravel(), minlength=nv), out=ptr[1:])
-    return ptr
-
-
-def _capacity(vertices, faces, radius):
-    if not len(faces):
-        return 1
-    a = (
-        0.5
-        * np.linalg.norm(
-            np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]]),
-            axis=1,
-        ).sum()
-    )
-    per = a / max(len(vertices), 1)
-    est = np.pi * radius**2 / per if per > 0 else len(vertices)
-    return int(min(len(vertices), 1.5 * est + 32))
 
 
 def balls_for_rows(mesh, nv, sources, radii, rows, cap, *, workers=1, fork_safe=False):
@@ -220,13 +182,13 @@ def exact_truncated_balls(vertices, faces, sources, radii, *, threads=None, fork
     are the exact polyhedral geodesic distances (to rounding, ~1e-12 of an edge).
     """
     vertices, faces, sources, radii = check_ball_inputs(vertices, faces, sources, radii)
-    workers = _workers(threads, fork_safe)
+    workers = worker_count(threads, fork_safe)
     nv, ns = len(vertices), len(sources)
     indptr = np.zeros(ns + 1, dtype=np.int64)
     if ns == 0:
         return indptr, np.zeros(0, np.int32), np.zeros(0)
     mesh = window_mesh(vertices, faces)
-    cap = max(1, _capacity(vertices, faces, float(radii.max())))
+    cap = max(1, _capacity(vertices, face_geometry(vertices, faces)[1], float(radii.max())))
     with ThreadCount(threads, fork_safe):
         idx, dist = balls_for_rows(mesh, nv, sources, radii, np.arange(ns), cap, workers=workers, fork_safe=fork_safe)
     np.cumsum([len(x) for x in idx], out=indptr[1:])
@@ -244,38 +206,6 @@ def exact_geodesic_matrix(vertices, faces, radius, *, sources=None, threads=None
         sources = np.arange(vertices.shape[0] if vertices.ndim == 2 else 0, dtype=np.int64)
     indptr, indices, distances = exact_truncated_balls(vertices, faces, sources, radius, threads=threads)
     return sp.csr_matrix((distances, indices, indptr), shape=(len(indptr) - 1, vertices.shape[0]))
-
-
-def _workers(threads, fork_safe):
-    if threads is not None and (
-        not isinstance(threads, numbers.Integral) or not 1 <= threads <= numba.config.NUMBA_NUM_THREADS
-    ):
-        raise ValueError(f"threads must be an integer in 1..{numba.config.NUMBA_NUM_THREADS}, got {threads!r}")
-    if fork_safe:
-        return 1
-    return numba.get_num_threads() if threads is None else int(threads)
-
-
-class ThreadCount:
-    """Context: Numba's thread count set to ``threads`` (if given) and restored; quiet warnings."""
-
-    def __init__(self, threads, fork_safe):
-        self.threads = None if fork_safe else threads
-
-    def __enter__(self):
-        self.previous = numba.get_num_threads()
-        self.warn = warnings.catch_warnings()
-        self.warn.__enter__()
-        warnings.simplefilter("ignore", numba.NumbaPerformanceWarning)
-        if self.threads is not None:
-            numba.set_num_threads(self.threads)
-        return self
-
-    def __exit__(self, *exc):
-        if self.threads is not None:
-            numba.set_num_threads(self.previous)
-        self.warn.__exit__(*exc)
-        return False
 
 
 #: Bound, in mean edge lengths h, on the error that saddles may cause a DGPC row: rows with
@@ -328,23 +258,18 @@ def saddle_rows(vertices, sources, radii, excess, h):
 
 def merge_rows(ns, rows_a, csr_a, rows_b, idx_b, dist_b):
     """One CSR of ``ns`` rows from the rows ``rows_a`` (a CSR) and ``rows_b`` (lists), in row order."""
-    ptr_a, ind_a, dist_a = csr_a
+    csr_b = (np.r_[0, np.cumsum([len(x) for x in idx_b])].astype(np.int64),) + tuple(
+        np.concatenate(x) if len(x) else np.zeros(0) for x in (idx_b, dist_b)
+    )
     sizes = np.zeros(ns, dtype=np.int64)
-    sizes[rows_a] = np.diff(ptr_a)
-    sizes[rows_b] = [len(x) for x in idx_b]
+    for rows, (ptr, _, _) in ((rows_a, csr_a), (rows_b, csr_b)):
+        sizes[rows] = np.diff(ptr)
     indptr = np.zeros(ns + 1, dtype=np.int64)
     np.cumsum(sizes, out=indptr[1:])
     indices = np.empty(int(indptr[-1]), dtype=np.int32)
     distances = np.empty(len(indices))
-    for rows, ind, dist, ptr in (
-        (rows_a, ind_a, dist_a, ptr_a),
-        (rows_b, *(np.concatenate(x) if len(x) else np.zeros(0) for x in (idx_b, dist_b)), None),
-    ):
-        if not len(rows):
-            continue
-        if ptr is None:
-            ptr = np.r_[0, np.cumsum(sizes[rows])]
-        within = np.arange(int(ptr[-1])) - np.repeat(ptr[:-1], sizes[rows])
-        at = np.repeat(indptr[rows], sizes[rows]) + within
+    for rows, (ptr, ind, dist) in ((rows_a, csr_a), (rows_b, csr_b)):
+        # entry j of row i goes to indptr[rows[i]] + j
+        at = np.repeat(indptr[rows] - ptr[:-1], sizes[rows]) + np.arange(int(ptr[-1]))
         indices[at], distances[at] = ind, dist
     return indptr, indices, distances

@@ -1,7 +1,12 @@
-"""Argument checks shared by the compiled ball kernels (:mod:`.dgpc`, :mod:`.windows`)."""
+"""What the compiled ball kernels (:mod:`.dgpc`, :mod:`.windows`) share: argument checks, face
+geometry, the expected ball size, and Numba's thread count."""
 
 from __future__ import annotations
 
+import numbers
+import warnings
+
+import numba
 import numpy as np
 
 
@@ -48,3 +53,55 @@ def check_ball_inputs(vertices, faces, sources, radii):
     if not (np.isfinite(radii).all() and (radii >= 0).all()):
         raise ValueError(f"radii (shape {radii.shape}) must be finite and >= 0")
     return vertices, faces, sources, radii
+
+
+def face_geometry(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(F, 3) float64 length of the edge opposite each corner, (F,) float64 twice the area."""
+    p = vertices[faces]
+    face_len = np.stack([np.linalg.norm(p[:, (c + 2) % 3] - p[:, (c + 1) % 3], axis=1) for c in range(3)], axis=1)
+    face_2a = np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    return np.ascontiguousarray(face_len), face_2a
+
+
+def ball_capacity(vertices, face_2a, radius: float) -> int:
+    """Expected vertices in a ball of this radius (flat-disc estimate), with margin."""
+    area = 0.5 * float(face_2a.sum())
+    per_vertex = area / max(len(vertices), 1)
+    est = np.pi * radius**2 / per_vertex if per_vertex > 0 else len(vertices)
+    return int(min(len(vertices), 1.5 * est + 32))
+
+
+def worker_count(threads, fork_safe: bool) -> int:
+    """The kernels' workers: ``threads`` checked (1..NUMBA_NUM_THREADS), Numba's count if None, 1
+    when ``fork_safe``."""
+    if threads is not None and (
+        not isinstance(threads, numbers.Integral) or not 1 <= threads <= numba.config.NUMBA_NUM_THREADS
+    ):
+        raise ValueError(f"threads must be an integer in 1..{numba.config.NUMBA_NUM_THREADS}, got {threads!r}")
+    if fork_safe:
+        return 1
+    return numba.get_num_threads() if threads is None else int(threads)
+
+
+class ThreadCount:
+    """Context: Numba's thread count set to ``threads`` (if given, and not ``fork_safe``: the forked
+    path never touches the threading layer) and restored; Numba's performance warnings silenced
+    (the row kernels are compiled with ``parallel=True`` for speed but have no parallel loop)."""
+
+    def __init__(self, threads, fork_safe):
+        self.threads = None if fork_safe else threads
+
+    def __enter__(self):
+        self.previous = numba.get_num_threads()
+        self.warn = warnings.catch_warnings()
+        self.warn.__enter__()
+        warnings.simplefilter("ignore", numba.NumbaPerformanceWarning)
+        if self.threads is not None:
+            numba.set_num_threads(self.threads)
+        return self
+
+    def __exit__(self, *exc):
+        if self.threads is not None:
+            numba.set_num_threads(self.previous)
+        self.warn.__exit__(*exc)
+        return False
