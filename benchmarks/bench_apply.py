@@ -5,7 +5,7 @@ near the diagonal, so that neighbouring rows touch neighbouring features):
 
 - ``coo``: ``torch.sparse.mm`` on the coalesced COO matrix (what ``SparseOperator`` uses off the CPU);
 - ``csr-autograd``: ``torch.mm`` on an int32 CSR matrix, backward left to autograd;
-- ``csrpair``: :func:`torch_lbo.sparse_apply.csr_matmul`, backward through the stored transpose
+- ``csrpair``: :func:`torch_lbo.storage.sparse_apply.csr_matmul`, backward through the stored transpose
   (what ``SparseOperator`` uses on the CPU).
 
 and puts them next to a memory-bandwidth floor measured in the same run: the time to stream the
@@ -30,7 +30,7 @@ from functools import partial
 import torch
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-from torch_lbo.sparse_apply import CSRPair, _transpose_csr, csr_matmul
+from torch_lbo.storage.sparse_apply import CSRPair, _transpose_csr, csr_matmul
 
 warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta state")
 

@@ -5,7 +5,7 @@
 
 On an icosphere (subdivision 7: 163,842 vertices) builds the default operator (the local fit,
 28 entries per row) and robust-laplacian's cotangent matrix M^-1 L (7 entries per row), the
-latter as the same int32 CSR pair with the same :func:`torch_lbo.sparse_apply.csr_matmul`, and
+latter as the same int32 CSR pair with the same :func:`torch_lbo.storage.sparse_apply.csr_matmul`, and
 times ``y = op(x); y.sum().backward()`` on (V, C) features: median of ``--repeats`` after a
 warm-up (the first backward builds the stored transpose). Prints the ratio.
 """
@@ -22,7 +22,7 @@ import torch
 import trimesh
 
 from torch_lbo import LocalizedLBO
-from torch_lbo.sparse_apply import CSRPair, csr_matmul, csr_tensor
+from torch_lbo.storage.sparse_apply import CSRPair, csr_matmul, csr_tensor
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 

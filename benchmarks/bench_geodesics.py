@@ -43,7 +43,7 @@ from scipy.spatial import ConvexHull, cKDTree
 
 from torch_lbo.geodesics.dgpc import truncated_balls
 from torch_lbo.geodesics.windows import exact_truncated_balls
-from torch_lbo.geometry import unique_edges
+from torch_lbo.mesh.geometry import unique_edges
 
 
 def icosphere(sub: int) -> tuple[np.ndarray, np.ndarray]:

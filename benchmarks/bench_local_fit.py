@@ -1,4 +1,4 @@
-"""Accuracy and build time of the GMLS operator of torch_lbo.local_fit (issue #12).
+"""Accuracy and build time of the GMLS operator of torch_lbo.fit.rows (issue #12).
 
 Max relative error of the mean curvature H over every vertex (H = |L x| / 2 signed by the normal,
 exact 1/R) on jittered icospheres, random-point spheres and an open spherical cap, against
@@ -18,8 +18,8 @@ import scipy.sparse as sp
 import trimesh
 
 from torch_lbo.experiments import jittered_icosphere, random_sphere
-from torch_lbo.geometry import boundary_vertices, vertex_normals
-from torch_lbo.local_fit import fit_operator
+from torch_lbo.fit.rows import fit_operator
+from torch_lbo.mesh.geometry import boundary_vertices, vertex_normals
 
 
 def spherical_cap(sub, max_polar_deg=65.0, seed=0):

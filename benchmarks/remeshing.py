@@ -53,7 +53,7 @@ from scipy.spatial.transform import Rotation
 import torch_lbo
 from torch_lbo.baselines import CotanLaplacian
 from torch_lbo.nn import DiffusionBlock, pack_features, pack_operators
-from torch_lbo.storage import SparseOperator
+from torch_lbo.storage.operator import SparseOperator
 
 MESHINGS = ("regular", "jittered", "random", "anisotropic")
 OPERATORS = ("none", "cotan", "robust", "eq14", "default")

@@ -21,7 +21,7 @@ import trimesh
 
 from torch_lbo import LocalizedLBO, mean_curvature
 from torch_lbo.baselines import CotanLaplacian
-from torch_lbo.geometry import vertex_normals
+from torch_lbo.mesh.geometry import vertex_normals
 
 
 def jittered_sphere(sub: int, jitter: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -28,7 +28,7 @@ from torch_lbo.experiments import (
     paper_mesh,
     paper_table_errors,
 )
-from torch_lbo.local_fit import fit_operator
+from torch_lbo.fit.rows import fit_operator
 
 METHODS = ("default", "ours", "cotan")
 #: "ours" at Table 2's mesh-1 points only (a subset of all points: a lower bound of "ours").

@@ -86,7 +86,7 @@ def test_modules_stay_small(path):
 
 
 def test_the_kernel_of_eq14_is_written_once():
-    """exp(-d^2 / 4t) appears in torch_lbo/kernel.py only; everything else calls heat_kernel."""
+    """exp(-d^2 / 4t) appears in torch_lbo/eq14/kernel.py only; everything else calls heat_kernel."""
     homes = [
         p.name
         for p in PACKAGE.rglob("*.py")

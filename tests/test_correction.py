@@ -8,7 +8,8 @@ import torch
 import trimesh
 
 from torch_lbo import LocalizedLBO, mean_curvature
-from torch_lbo.correction import correct_weights, monomial_exponents, tangent_frames
+from torch_lbo.eq14.moments import DEGREES, correct_weights, tangent_frames
+from torch_lbo.mesh.geometry import monomial_exponents
 from torch_lbo.experiments import SURFACES, graph_vertices, regular_grid, unstructured_grid
 
 
@@ -26,7 +27,7 @@ def test_exact_on_the_monomials_it_claims_on_a_plane(kind):
     op = LocalizedLBO(v, faces, rows=rows, scale=1.0, correction=kind)
     assert (op.correction_level == 0).all()
     i, j, w = _rows_data(op, v, rows)
-    for a, b in monomial_exponents(kind):
+    for a, b in monomial_exponents(DEGREES[kind], constant=False):
         target = 2.0 if (a, b) in ((2, 0), (0, 2)) else 0.0
         for k, x in enumerate(rows):
             sel = i == k
@@ -44,10 +45,10 @@ def test_exact_in_its_own_frame_on_a_curved_surface():
     uv, faces = regular_grid(40, -1, 1)
     v = graph_vertices(SURFACES["F6"], uv * 0.3)
     rows = np.flatnonzero((np.abs(uv) < 0.4).all(1))[::7]
-    from torch_lbo.assembly import assemble
+    from torch_lbo.eq14.assembly import assemble
+    from torch_lbo.eq14.parameters import resolve_parameters
     from torch_lbo.geodesics import truncated_distances
-    from torch_lbo.geometry import one_ring_areas, vertex_normals
-    from torch_lbo.parameters import resolve_parameters
+    from torch_lbo.mesh.geometry import one_ring_areas, vertex_normals
 
     p = resolve_parameters(v, faces, rows, preset="regular", scale=1.0, law_factor=0.5, radius_in_sqrt_t=6.0)
     balls = truncated_distances(v, faces, rows, p.r)
@@ -65,7 +66,7 @@ def test_exact_in_its_own_frame_on_a_curved_surface():
     for k in np.flatnonzero(level == 0):
         sl = slice(ptr[k], ptr[k + 1])
         u, vv = rel[sl] @ e1[k], rel[sl] @ e2[k]
-        for a, b in monomial_exponents("quartic"):
+        for a, b in monomial_exponents(4, constant=False):
             target = 2.0 if (a, b) in ((2, 0), (0, 2)) else 0.0
             val = (w2[sl] * u**a * vv**b).sum()
             scale = (np.abs(w2[sl]) * np.abs(u) ** a * np.abs(vv) ** b).sum()
@@ -76,7 +77,7 @@ def test_fallback_is_triggered_and_reported(caplog):
     m = trimesh.creation.icosphere(subdivisions=3)
     e = m.edges_unique_length.mean()
     # r of 1.2 edges: ~6 neighbours, fewer than the 14 quartic monomials
-    with caplog.at_level(logging.INFO, logger="torch_lbo.correction"):
+    with caplog.at_level(logging.INFO, logger="torch_lbo.eq14.moments"):
         op = LocalizedLBO(m.vertices, m.faces, correction="quartic", r=1.2 * e)
     assert (op.correction_level == 1).all()
     assert "fell back to quadratic" in caplog.text

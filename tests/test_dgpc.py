@@ -10,7 +10,7 @@ from scipy.spatial import Delaunay
 
 from torch_lbo.geodesics import dgpc
 from torch_lbo.geodesics.dgpc import geodesic_distance_matrix, truncated_balls
-from torch_lbo.geometry import unique_edges
+from torch_lbo.mesh.geometry import unique_edges
 
 
 def mean_edge(v, f):

@@ -12,7 +12,7 @@ from torch_lbo.experiments import (
     regular_grid,
     unstructured_grid,
 )
-from torch_lbo.geometry import unique_edges
+from torch_lbo.mesh.geometry import unique_edges
 
 
 def _signed_areas(uv, f):

@@ -1,4 +1,4 @@
-"""Tests of the curvature scale of the unresolved local-fit rows (torch_lbo.fit_scale)."""
+"""Tests of the curvature scale of the unresolved local-fit rows (torch_lbo.fit.scale)."""
 
 from pathlib import Path
 
@@ -8,8 +8,8 @@ import torch
 import trimesh
 
 from torch_lbo import LocalizedLBO, load_mesh
-from torch_lbo.fit_scale import _crossing, _farthest_points
-from torch_lbo.local_fit import fit_operator
+from torch_lbo.fit.rows import fit_operator
+from torch_lbo.fit.scale import _crossing, _farthest_points
 
 BUNNY = Path(__file__).parent / "data" / "bunny_small.ply"
 

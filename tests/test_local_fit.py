@@ -1,4 +1,4 @@
-"""Tests of the GMLS Laplace-Beltrami operator of torch_lbo.local_fit (fast: small meshes only)."""
+"""Tests of the GMLS Laplace-Beltrami operator of torch_lbo.fit.rows (fast: small meshes only)."""
 
 import numpy as np
 import pytest
@@ -7,8 +7,9 @@ import trimesh
 from scipy.spatial import Delaunay
 
 from torch_lbo.experiments import jittered_icosphere
-from torch_lbo.geometry import boundary_vertices
-from torch_lbo.local_fit import fit_operator, monomial_exponents, surface_neighbours
+from torch_lbo.fit.rows import fit_operator, surface_neighbours
+from torch_lbo.mesh.geometry import monomial_exponents
+from torch_lbo.mesh.geometry import boundary_vertices
 
 
 def _matrix(vertices, faces, **kw):
@@ -72,7 +73,7 @@ def test_plane_exact_on_monomials_interior_and_boundary(order):
 def test_boundary_rows_converge_like_the_interior_on_a_cap():
     # cap of the unit sphere (polar angle < 65 deg): with order 4 on the one-sided boundary rows
     # the boundary error is ~4x the interior's and grows with refinement (h^3 against h^4)
-    from torch_lbo.geometry import boundary_vertices as bv
+    from torch_lbo.mesh.geometry import boundary_vertices as bv
 
     v, f = jittered_icosphere(5)
     inside = v[:, 2] > np.cos(np.radians(65.0))

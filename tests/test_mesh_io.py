@@ -91,7 +91,7 @@ def test_scanned_bunny_against_cotan():
     from scipy.stats import spearmanr
 
     from torch_lbo.baselines import CotanLaplacian
-    from torch_lbo.geometry import vertex_normals
+    from torch_lbo.mesh.geometry import vertex_normals
 
     v, f = load_mesh(DATA / "bunny_small.ply")
     assert v.shape == (1241, 3)

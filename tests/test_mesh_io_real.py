@@ -7,7 +7,7 @@ import torch
 import trimesh
 
 from torch_lbo import LocalizedLBO, load_mesh, mean_curvature
-from torch_lbo.mesh_checks import check_manifold_edges, check_mesh, check_orientation
+from torch_lbo.mesh.checks import check_manifold_edges, check_mesh, check_orientation
 
 
 def write_obj(path, v, f, *, textured=False):

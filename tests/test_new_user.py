@@ -9,7 +9,7 @@ import torch
 import trimesh
 
 from torch_lbo import load_mesh
-from torch_lbo.mesh_checks import check_manifold_edges, check_mesh, check_orientation, mesh_arrays
+from torch_lbo.mesh.checks import check_manifold_edges, check_mesh, check_orientation, mesh_arrays
 
 
 def obj_text(verts, faces, *, textured=True):

@@ -10,7 +10,7 @@ import trimesh
 
 from torch_lbo import LocalizedLBO
 from torch_lbo.cache import cached_operator
-from torch_lbo.persistence import cache_key
+from torch_lbo.storage.persistence import cache_key
 
 
 @pytest.fixture(scope="module")

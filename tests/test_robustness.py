@@ -89,7 +89,7 @@ def test_memory_guard_refuses_before_the_work():
 
 _PEAK_CHILD = """
 import sys, numpy as np, torch, trimesh
-import torch_lbo.assembly as assembly
+import torch_lbo.eq14.assembly as assembly
 from torch_lbo import LocalizedLBO
 assembly._ASSEMBLY_ENTRIES = 1 << 16  # small blocks: the O(nnz) arrays are what is measured
 m = trimesh.creation.icosphere(subdivisions=5)

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from torch_lbo.sparse_apply import CSRPair, _CSRMatmul, csr_matmul
+from torch_lbo.storage.sparse_apply import CSRPair, _CSRMatmul, csr_matmul
 
 # torch warns once per process that sparse CSR support is beta; not the subject of these tests.
 pytestmark = pytest.mark.filterwarnings("ignore:Sparse CSR tensor support is in beta state")

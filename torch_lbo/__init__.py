@@ -2,7 +2,8 @@
 
 The default operator is a local polynomial fit (GMLS) on surface neighbours; the paper's operator,
 eq. (14) of X. Li, G. Xu, Y. J. Zhang, "Localized discrete Laplace-Beltrami operator over
-triangular mesh", Computer Aided Geometric Design 39 (2015) 67-82, is ``correction=None``.
+triangular mesh", Computer Aided Geometric Design 39 (2015) 67-82, is ``method="eq14"``; every
+method is a record of :data:`METHODS`.
 
 Names are imported on first use (PEP 562), so that ``import torch_lbo.cli`` and
 ``torch-lbo --help`` do not pay for importing torch.
@@ -17,11 +18,14 @@ from ._version import __version__
 
 # public name -> the module that defines it
 _EXPORTS = {
-    "PRESETS": ".parameters",
-    "LoadedMesh": ".mesh_io",
+    "METHODS": ".methods",
+    "BuildOptions": ".methods",
+    "OperatorTooLarge": ".memory",
+    "PRESETS": ".eq14.parameters",
+    "LoadedMesh": ".mesh.loading",
     "LocalizedLBO": ".module",
     "diffusion_operator": ".module",
-    "load_mesh": ".mesh_io",
+    "load_mesh": ".mesh.loading",
     "localized_lbo": ".module",
     "mean_curvature": ".curvature",
     "mean_curvature_normal": ".curvature",
@@ -29,9 +33,12 @@ _EXPORTS = {
 _SUBMODULES = ("spectral",)
 
 __all__ = [
+    "METHODS",
     "PRESETS",
+    "BuildOptions",
     "LoadedMesh",
     "LocalizedLBO",
+    "OperatorTooLarge",
     "__version__",
     "diffusion_operator",
     "load_mesh",

@@ -20,12 +20,12 @@ import numpy as np
 import torch
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
-from .kernel import close_rows, heat_kernel
-from .mesh_checks import check_mesh, check_rows, mesh_arrays
+from .eq14.kernel import close_rows, heat_kernel
+from .eq14.parameters import resolve_parameters
+from .mesh.checks import check_mesh, check_rows, mesh_arrays
 from .module import LocalizedLBO
-from .parameters import resolve_parameters
 from .progress import progress_bar
-from .storage import SparseOperator
+from .storage.operator import SparseOperator
 
 __all__ = ["CotanLaplacian", "MeshLaplacian", "PCDLaplacian", "cotan_weights", "mixed_voronoi_areas"]
 

@@ -10,9 +10,19 @@ from pathlib import Path
 
 import numpy as np
 
+from .methods import DEFAULT_METHOD, METHODS
 from .plotting import picture_path, pyplot
 
 log = logging.getLogger("torch_lbo")
+
+# The deprecated ``--correction`` values and the methods they name.
+_CORRECTION_CHOICES = {
+    "auto": "fit",
+    "gmls": "fit",
+    "none": "eq14",
+    "quadratic": "eq14-quadratic",
+    "quartic": "eq14-quartic",
+}
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -25,14 +35,16 @@ def _demo(args: argparse.Namespace) -> int:
     mesh = trimesh.creation.icosphere(subdivisions=args.subdivisions, radius=radius)
     v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
     print(f"torch-lbo demo: icosphere of radius {radius:g}, {len(v)} vertices, {len(f)} faces")
-    operators = (
-        {"default": {}} if args.correction == "auto" else {args.correction or "eq14": {"correction": args.correction}}
-    )
-    if args.compare_paper and args.correction != "none":
-        operators["paper eq. (14)"] = {"correction": None, "preset": args.preset, "geodesic": args.geodesic}
-    if args.correction is None:
-        operators = {"paper eq. (14)": {"correction": None, "preset": args.preset, "geodesic": args.geodesic}}
-    if any(options.get("correction", "auto") in ("auto", "gmls") for options in operators.values()):
+    method = args.method
+    if args.correction is not None:  # the deprecated spelling
+        method = _CORRECTION_CHOICES[args.correction]
+        print(f"--correction is deprecated: use --method {method}", file=sys.stderr)
+    kernel = {"preset": args.preset, "geodesic": args.geodesic}
+    name = "default (fit)" if method == DEFAULT_METHOD else method
+    operators = {name: {"method": method, **(kernel if "geodesic" in METHODS[method].options else {})}}
+    if args.compare_paper and method != "eq14":
+        operators["paper eq. (14)"] = {"method": "eq14", **kernel}
+    if any(options["method"] == "fit" for options in operators.values()):
         # the local fit's numba kernels compile on their first call (cached on disk after it):
         # timed apart, so the build time below is the build's
         start = time.perf_counter()
@@ -113,8 +125,8 @@ def _paper_tables(args: argparse.Namespace) -> int:
 
 
 def _fit_parameters(args: argparse.Namespace) -> int:
+    from .eq14.parameters import PRESETS
     from .experiments import fit_time_law, paper_t_grid
-    from .parameters import PRESETS
 
     grid = paper_t_grid() if args.grid == "paper" else None
     for mesh_type in args.mesh_types:
@@ -136,10 +148,6 @@ def _atomic_write(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
-def _choice(value: str) -> str | None:
-    return None if value == "none" else value
-
-
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The CLI's parser; a subcommand's options (and the registries behind their choices, which
     import torch) are only filled in for ``command``, so that ``torch-lbo --help`` stays fast."""
@@ -152,21 +160,18 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     tables = sub.add_parser("paper-tables", help="reproduce the paper's Tables 1 and 2 (paper values beside ours)")
     fit = sub.add_parser("fit-parameters", help="the Section 5 fitting of t = beta d^gamma on B0-B2")
     if command == "demo":
-        from .build import OPERATORS
+        from .eq14.parameters import PRESETS
         from .geodesics import BACKENDS
-        from .parameters import PRESETS
 
-        names = ["auto"] + ["none" if k is None else k for k in OPERATORS]
         demo.add_argument("--subdivisions", type=int, default=4, help="icosphere subdivisions (4: 2,562 vertices)")
         demo.add_argument("--radius", type=float, default=1.0, help="sphere radius (the exact H is 1/radius)")
         demo.add_argument(
-            "--correction",
-            type=_choice,
-            default="auto",
-            choices=[_choice(n) for n in names],
-            metavar="{" + ",".join(names) + "}",
-            help="the operator: 'auto' the default (local fit), 'none' the paper's eq. (14), ...",
+            "--method",
+            default=DEFAULT_METHOD,
+            choices=list(METHODS),
+            help="the operator: " + "; ".join(f"{k}: {m.description}" for k, m in METHODS.items()),
         )
+        demo.add_argument("--correction", choices=list(_CORRECTION_CHOICES), default=None, help=argparse.SUPPRESS)
         demo.add_argument(
             "--no-compare",
             dest="compare_paper",
@@ -181,7 +186,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
             help="picture of the errors (default: torch_lbo_demo.png in the temp folder; '' for none)",
         )
     elif command == "paper-tables":
-        from .experiments import METHODS, SURFACES
+        from .experiments import METHODS as TABLE_METHODS
+        from .experiments import SURFACES
 
         tables.add_argument("--table", type=int, default=0, choices=[1, 2], help="one table (default: both)")
         tables.add_argument("--levels", type=int, nargs="+", default=[1, 2, 3, 4, 5], choices=[1, 2, 3, 4, 5])
@@ -189,8 +195,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
             "--methods",
             nargs="+",
             default=["ours", "cotan", "mesh", "pcd"],
-            choices=list(METHODS),
-            help="; ".join(f"{k}: {m.description}" for k, m in METHODS.items()),
+            choices=list(TABLE_METHODS),
+            help="; ".join(f"{k}: {m.description}" for k, m in TABLE_METHODS.items()),
         )
         tables.add_argument("--surfaces", nargs="+", default=list(SURFACES), choices=list(SURFACES))
         tables.add_argument(
@@ -201,7 +207,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         )
         tables.add_argument("--out", default="", help="directory for tableN.md and the log-log plots")
     elif command == "fit-parameters":
-        from .parameters import PRESETS
+        from .eq14.parameters import PRESETS
 
         fit.add_argument("--mesh-types", nargs="+", default=list(PRESETS), choices=list(PRESETS))
         fit.add_argument("--levels", type=int, default=4)

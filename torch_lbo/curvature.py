@@ -12,8 +12,8 @@ from typing import Any
 
 import torch
 
-from .geometry import vertex_normals
-from .mesh_checks import check_mesh, check_orientation, mesh_arrays
+from .mesh.checks import check_mesh, check_orientation, mesh_arrays
+from .mesh.geometry import vertex_normals
 from .module import LocalizedLBO
 
 __all__ = ["mean_curvature", "mean_curvature_normal"]

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from .cache import cache_path, cached_operator
-from .mesh_io import load_mesh
+from .mesh.loading import load_mesh
 from .progress import progress_bar
 
 __all__ = ["mesh_files", "precompute_operators"]

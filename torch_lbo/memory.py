@@ -14,25 +14,15 @@ import os
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .methods import METHODS
+
 __all__ = [
-    "BYTES_PER_ENTRY",
     "OperatorTooLarge",
     "available_memory",
     "check_build_memory",
     "estimate_entries",
     "release_freed_memory",
 ]
-
-#: Peak bytes per stored entry during a build, by variant, with some room over the peaks measured
-#: by ``benchmarks/bench_memory.py`` on a 40,962-vertex sphere (float64): eq. (14) 13.4 (streamed
-#: into its CSR, 12 at rest), symmetric 56-61 (W as COO plus the CSR of M^-1 W; applied to the
-#: estimate's bound of twice the rows' entries), quartic-corrected 19.2 (blocks of rows).
-BYTES_PER_ENTRY = {"plain": 16, "symmetric": 64, "corrected": 24, "fit": 56}
-# "fit" (the local-fit default, entries = rows x k): peak of the building process measured by
-# ``bench_memory.py --variant fit fit-order2`` (workers 2): 33.9 / 29.2 B/entry (order 4, float64 /
-# float32) and 40.3 / 44.3 (order 2, half the entries per row for the same O(V) arrays) on the
-# 163,842-vertex icosphere, 36.0 on the 1,000,000-vertex torus (0.94 GiB); 56 leaves 25% over the
-# largest. The forked workers' own temporaries are bounded by their 4096-row chunks (not counted).
 
 # Rows sampled for the estimate: enough for a few percent accuracy on the mean ball size.
 _SAMPLE_ROWS = 256
@@ -92,19 +82,19 @@ def estimate_entries(vertices: np.ndarray, rows: np.ndarray, radii: np.ndarray, 
     return float(np.mean(counts)) * len(rows) * (2.0 if symmetric else 1.0)
 
 
-def check_build_memory(entries: float, max_memory: float | None, variant: str = "plain") -> None:
+def check_build_memory(entries: float, max_memory: float | None, method: str = "eq14") -> None:
     """Raise :class:`OperatorTooLarge` when ``entries`` would need more than ``max_memory`` bytes.
 
-    ``max_memory=None`` allows 80% of the memory available now; ``variant`` is a key of
-    :data:`BYTES_PER_ENTRY`.
+    ``max_memory=None`` allows 80% of the memory available now; the bytes per entry are the
+    ``bytes_per_entry`` of ``method``'s record in :data:`torch_lbo.METHODS`.
     """
     limit = 0.8 * available_memory() if max_memory is None else float(max_memory)
-    need = entries * BYTES_PER_ENTRY[variant]
+    need = entries * METHODS[method].bytes_per_entry
     if need > limit:
         raise OperatorTooLarge(
             f"the operator would store ~{entries:.3g} entries and need ~{need / 2**30:.1f} GiB at its peak, "
             f"more than `max_memory` = {limit / 2**30:.1f} GiB. Knobs: build only the rows you need (`rows=`), "
             "a smaller ball (`r=`, or a larger `eta`), a narrower kernel (`preset='regular'` on lattices, "
-            "`t=`), or the moment-corrected operator (`correction='quartic'`, balls ~5x smaller); "
+            "`t=`), or the moment-corrected operator (`method='eq14-quartic'`, balls ~5x smaller); "
             "or raise `max_memory` if the memory is really there"
         )

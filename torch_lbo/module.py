@@ -8,41 +8,46 @@ same operator back without building anything.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from .build import BuiltOperator, build_operator
-from .persistence import read_state, write_state
-from .sparse_apply import csr_tensor
-from .storage import SparseOperator
+from .build import ATTRIBUTES, BuiltOperator, build_operator
+from .methods import (
+    METHODS,
+    BuildOptions,
+    correction_of,
+    level_from_row_order,
+    row_order_from_level,
+    upgrade_attributes,
+)
+from .storage.operator import SparseOperator
+from .storage.persistence import read_state, write_state
+from .storage.sparse_apply import csr_tensor
 
 __all__ = ["LocalizedLBO", "SparseOperator", "diffusion_operator", "localized_lbo"]
-
-#: The plain attributes of a built operator, carried as the module's extra state.
-_ATTRIBUTES = ("scale", "geodesic", "preset", "symmetric", "correction", "order", "all_rows", "build_seconds")
 
 
 class LocalizedLBO(SparseOperator):
     r"""A pointwise-convergent discrete Laplace-Beltrami operator on a triangle mesh, as a Module.
 
-    Which operator (``correction=``, docs/operator.md):
+    Which operator: ``method=``, a name of :data:`torch_lbo.METHODS` (docs/operator.md):
 
-    - ``"auto"`` (the default): the local polynomial fit ``"gmls"`` below, unless one of the
-      heat-kernel options (``preset``, ``beta``/``gamma``, ``t``, ``r``, ``eta``, ``scale``,
-      ``geodesic``, ``symmetric=True``) is given, in which case eq. (14);
-    - ``"gmls"``: a generalised moving least squares fit (:mod:`torch_lbo.local_fit`) of order
-      ``order`` (default 4) on the 28 nearest vertices *through the surface*, with a per-row
-      a-posteriori choice of order (``op.correction_level``: 4, 6 on boundary rows, 2, 0 for the positive fallback).
-      Fourth-order accurate on resolved surfaces, consistent up to the boundary, 28 entries per
-      row, no geodesics. Its weights can be negative and it is not symmetric: it is the operator
-      for *pointwise* quantities (curvature, features), not for diffusions or energies (those
-      refuse it; use ``symmetric=True``, see :func:`torch_lbo.diffusion_operator`);
-    - ``None``: the paper's eq. (14), exactly as before, with its parameter rules:
+    - ``"fit"`` (the default): a generalised moving least squares fit (:mod:`torch_lbo.fit`) of
+      order ``order`` (default 4) on the 28 nearest vertices *through the surface*, with a per-row
+      a-posteriori choice of order (``op.row_order``: 4, 6 on boundary rows, 2, 0 for the positive
+      fallback). Fourth-order accurate on resolved surfaces, consistent up to the boundary, 28
+      entries per row, no geodesics. Its weights can be negative and it is not symmetric: it is
+      the operator for *pointwise* quantities (curvature, features), not for diffusions or
+      energies (those refuse it; see :func:`torch_lbo.diffusion_operator`);
+    - ``"eq14"``: the paper's eq. (14), exactly as the paper has it, with its parameter rules;
+      ``"eq14-symmetric"`` its symmetrizable variant (diffusions, spectra); ``"eq14-quadratic"``
+      and ``"eq14-quartic"`` with moment-corrected weights.
 
-    For every row vertex x, over the vertices p of its geodesic ball d(p, x) <= r_x,
+    Eq. (14): for every row vertex x, over the vertices p of its geodesic ball d(p, x) <= r_x,
 
     .. math::
         (L f)(x) = \frac{1}{4\pi t_x^2} \sum_{p} \frac{A(p)}{3}
@@ -61,9 +66,11 @@ class LocalizedLBO(SparseOperator):
     faces : (F, 3) integer tensor or array
         Counter-clockwise seen from outside for outward normals (only the sign of
         :func:`torch_lbo.mean_curvature` depends on it).
+    method : str
+        The operator, a name of :data:`torch_lbo.METHODS` (see above); ``"fit"`` by default.
     preset : {"unstructured", "regular"}
-        (Heat-kernel operators only, like ``beta``, ``gamma``, ``t``, ``r``, ``eta``, ``scale``,
-        ``geodesic`` and ``symmetric``; their defaults are "unstructured", 1e-4, "auto", "exact".)
+        (Heat-kernel methods only, like ``beta``, ``gamma``, ``t``, ``r``, ``eta``, ``scale`` and
+        ``geodesic``; their defaults are "unstructured", 1e-4, "auto", "exact".)
         The law t_x = beta d_x^gamma of Section 5, d_x the mean length of the edges at x:
         ``"unstructured"`` (beta, gamma) = (0.0568, 0.9215), eq. (21), converges on general
         meshes and is the default; ``"regular"`` (0.2601, 1.7947), eq. (20), has t ~ d^1.8 and
@@ -79,7 +86,7 @@ class LocalizedLBO(SparseOperator):
     scale : "auto" or float
         The length unit in which the presets (and eq. (22)) are applied,
         t = scale^2 beta (d/scale)^gamma. ``1.0`` is the paper's convention (its tables use it).
-        ``"auto"`` uses sqrt(area / 4 pi) (:func:`torch_lbo.parameters.reference_length`), so that
+        ``"auto"`` uses sqrt(area / 4 pi) (:func:`torch_lbo.eq14.parameters.reference_length`), so that
         scaling the mesh by s scales L by exactly 1/s^2 and Lx by 1/s.
     geodesic : {"windows", "exact", "dgpc", "heat", "euclidean"}
         How d(p, x) is computed (:mod:`torch_lbo.geodesics`). ``"exact"`` (the default: the
@@ -94,21 +101,11 @@ class LocalizedLBO(SparseOperator):
     progress : bool, optional
         tqdm progress bar; by default shown for builds of 2,000 rows or more.
     order : int
-        Polynomial order of ``"gmls"`` (2..6; 4 by default).
-    correction : {"auto", "gmls", None, "quadratic", "quartic"}
-        The operator (see above). ``"quadratic"``/``"quartic"``: eq. (14) with
-        moment-corrected weights (docs/beyond.md): each row's weights are changed minimally so
-        that it is exact on the monomials of degree 1-2 (or 1-4) in tangent coordinates, with a
-        per-row fallback (``op.correction_level``: 0 as asked, 1 quadratic, 2 uncorrected). It
-        changes the defaults to half the law's t and r = 6 sqrt(t) (explicit ``t``/``r`` win).
+        Polynomial order of ``"fit"`` (2..6; 4 by default).
     max_memory : float, optional
         Bytes the build may use at its peak (default: 80% of the memory available). The entries
         are estimated from a sample of rows before any geodesic work; a build that would not fit
-        raises :class:`torch_lbo.memory.OperatorTooLarge` (a ``MemoryError``) naming the knobs.
-    symmetric : bool
-        Build the symmetrizable variant L = M^-1 W (one time t_xp = sqrt(t_x t_p) per pair, the
-        union of the balls): W (sparse, symmetric) and M ((V,) lumped mass) become buffers and
-        :func:`torch_lbo.spectral.eigs` solves W psi = -lambda M psi. Needs every row.
+        raises :class:`torch_lbo.OperatorTooLarge` (a ``MemoryError``) naming the knobs.
     workers : int, optional
         Processes for the geodesics (default: every core this process may use; builds of fewer
         than 400 rows run in this process). The operator is bitwise identical for any value.
@@ -124,7 +121,10 @@ class LocalizedLBO(SparseOperator):
     r : (R,) float64 tensor, truncation radius of every built row
     rows : (R,) int64 tensor, the built rows (``arange(V)`` without ``rows=``)
     mass : (V,) tensor, the lumped mass A(p)/3 (the M of <f, g>_M = sum_p M_p f(p) g(p))
-    W, M : with ``symmetric=True``, the symmetric stiffness W (sparse CSR, the pattern of the
+    row_order : (R,) int8 tensor or None, the polynomial degree each row reproduces exactly
+        (``"fit"`` and the corrected methods: the method's order where nothing fell back)
+    method : str, the method built; ``symmetric`` and ``role`` come from its record
+    W, M : for a symmetric method, the symmetric stiffness W (sparse CSR, the pattern of the
         operator, values in the ``W_values`` buffer) and M = ``mass``, so that L = M^-1 W
     ball_sizes : (R,) int64 array, |V_r(x)| of every built row (the ``ball_size`` buffer)
     reaches_boundary : (R,) bool tensor, rows whose ball contains a boundary vertex; there the
@@ -145,50 +145,9 @@ class LocalizedLBO(SparseOperator):
     r: torch.Tensor
     rows: torch.Tensor
 
-    def __init__(
-        self,
-        vertices: Any,
-        faces: Any = None,
-        *,
-        preset: str | None = None,
-        beta: float | None = None,
-        gamma: float | None = None,
-        t: Any = None,
-        r: Any = None,
-        eta: float | None = None,
-        scale: Any = None,
-        geodesic: str | None = None,
-        rows: Any = None,
-        dtype: torch.dtype = torch.float64,
-        progress: bool | None = None,
-        workers: int | None = None,
-        symmetric: bool = False,
-        correction: str | None = "auto",
-        order: int = 4,
-        max_memory: float | None = None,
-    ) -> None:
+    def __init__(self, vertices: Any, faces: Any = None, *, method: str | None = None, **options: Any) -> None:
         super().__init__()
-        built = build_operator(
-            vertices,
-            faces,
-            preset=preset,
-            beta=beta,
-            gamma=gamma,
-            t=t,
-            r=r,
-            eta=eta,
-            scale=scale,
-            geodesic=geodesic,
-            rows=rows,
-            dtype=dtype,
-            progress=progress,
-            workers=workers,
-            symmetric=symmetric,
-            correction=correction,
-            order=order,
-            max_memory=max_memory,
-        )
-        self._adopt(built)
+        self._adopt(build_operator(vertices, faces, BuildOptions.create(method, **options)))
 
     def _adopt(self, built: BuiltOperator) -> None:
         """Register a build's arrays as buffers and its attributes as plain attributes."""
@@ -202,17 +161,18 @@ class LocalizedLBO(SparseOperator):
         self.register_buffer("reaches_boundary", torch.as_tensor(built.reaches_boundary))
         if built.stiffness is not None:
             self.register_buffer("W_values", built.stiffness)
-        if built.correction_level is not None:
-            self.register_buffer("correction_level", torch.as_tensor(built.correction_level))
+        if built.row_order is not None:
+            self.register_buffer("row_order", torch.as_tensor(built.row_order))
         self.set_extra_state(built.attributes)
 
     def get_extra_state(self) -> dict[str, Any]:
-        """The plain attributes (scale, geodesic, preset, ...) that ``state_dict`` carries."""
-        return {"n_vertices": self.n_vertices, **{k: getattr(self, k) for k in _ATTRIBUTES}}
+        """The plain attributes (method, scale, geodesic, ...) that ``state_dict`` carries."""
+        return {"n_vertices": self.n_vertices, **{k: getattr(self, k) for k in ATTRIBUTES}}
 
     def set_extra_state(self, state: dict[str, Any]) -> None:
-        for k in _ATTRIBUTES:
-            setattr(self, k, state.get(k))  # files of format 2 have no `order`
+        state = upgrade_attributes(state)
+        for k in ATTRIBUTES:
+            setattr(self, k, state.get(k))
         if "n_vertices" in state:
             self.n_vertices = int(state["n_vertices"])
 
@@ -224,11 +184,35 @@ class LocalizedLBO(SparseOperator):
         extra = state.get("_extra_state")
         if not isinstance(extra, dict) or "crow_indices" not in state:
             raise ValueError("`state` is not the state_dict of a LocalizedLBO (no CSR buffers or attributes)")
+        op.set_extra_state(extra)
         for name, value in state.items():
+            if name == "correction_level":  # files written before `row_order`
+                name, value = "row_order", row_order_from_level(value, op.method)
             if name != "_extra_state":
                 op.register_buffer(name, value)
-        op.set_extra_state(extra)
         return op
+
+    @property
+    def symmetric(self) -> bool:
+        """L = M^-1 W with W symmetric (``W``, ``M``): the method's record says."""
+        return METHODS[self.method].symmetric
+
+    @property
+    def role(self) -> str:
+        """``"pointwise"`` or ``"diffusion"``, from the method's record in :data:`torch_lbo.METHODS`."""
+        return METHODS[self.method].role
+
+    @property
+    def correction(self) -> str | None:
+        """Deprecated: the old name of the method (``"gmls"``, None, ``"quartic"``...); use ``method``."""
+        warnings.warn("`op.correction` is deprecated: use `op.method`", DeprecationWarning, stacklevel=2)
+        return correction_of(self.method)
+
+    @property
+    def correction_level(self) -> torch.Tensor | None:
+        """Deprecated: the per-row level in its old encoding; use ``row_order`` (the degree reached)."""
+        warnings.warn("`op.correction_level` is deprecated: use `op.row_order`", DeprecationWarning, stacklevel=2)
+        return level_from_row_order(getattr(self, "row_order", None), self.method)
 
     @property
     def spectrum_bounded(self) -> bool:
@@ -242,9 +226,11 @@ class LocalizedLBO(SparseOperator):
 
     @property
     def W(self) -> torch.Tensor:
-        """The symmetric stiffness W of ``symmetric=True`` as a sparse CSR tensor (V, V); L = M^-1 W."""
+        """The symmetric stiffness W of a symmetric method as a sparse CSR tensor (V, V); L = M^-1 W."""
         if not self.symmetric:
-            raise AttributeError("`W` exists for symmetric operators only: build with symmetric=True")
+            raise AttributeError(
+                f"`W` exists for symmetric methods only (this is method={self.method!r}): build with method='eq14-symmetric'"
+            )
         return csr_tensor(self.crow_indices, self.col_indices, self.W_values, self.shape)
 
     @property
@@ -253,7 +239,7 @@ class LocalizedLBO(SparseOperator):
         return self.mass
 
     def save(self, path: str | Path) -> None:
-        """Write the operator to ``path`` atomically (see :mod:`torch_lbo.persistence`)."""
+        """Write the operator to ``path`` atomically (see :mod:`torch_lbo.storage.persistence`)."""
         write_state(self.state_dict(), path)
 
     @classmethod
@@ -263,36 +249,42 @@ class LocalizedLBO(SparseOperator):
 
     def extra_repr(self) -> str:
         r, v = self.shape
-        if self.correction == "gmls":
-            return f"shape=({r}, {v}), nnz={self.nnz}, correction='gmls', order={self.order}"
+        head = f"shape=({r}, {v}), nnz={self.nnz}, method={self.method!r}"
+        if self.method == "fit":
+            return f"{head}, order={self.order}"
         law = f"preset={self.preset!r}" if self.preset else "custom t"
-        extra = (", symmetric=True" if self.symmetric else "") + (
-            f", correction={self.correction!r}" if self.correction else ""
-        )
-        return f"shape=({r}, {v}), nnz={self.nnz}, {law}, scale={self.scale:.4g}, geodesic={self.geodesic!r}{extra}"
+        return f"{head}, {law}, scale={self.scale:.4g}, geodesic={self.geodesic!r}"
 
 
-def localized_lbo(vertices: Any, faces: Any = None, **options: Any) -> torch.Tensor:
+def localized_lbo(vertices: Any, faces: Any = None, *, method: str | None = None, **options: Any) -> torch.Tensor:
     """One call: the sparse COO operator, shape (V, V) or (R, V), coalesced.
 
     Takes the same keyword options as :class:`LocalizedLBO` (and builds no module); use the
     module to apply the operator repeatedly or inside a network.
     """
-    built = build_operator(vertices, faces, **options)
+    built = build_operator(vertices, faces, BuildOptions.create(method, **options))
     row = np.repeat(np.arange(len(built.rows), dtype=np.int64), np.diff(built.indptr))
     index = torch.stack([torch.from_numpy(row), torch.from_numpy(built.indices.astype(np.int64))])
     shape = (len(built.rows), built.n_vertices)
     return torch.sparse_coo_tensor(index, built.values, shape, is_coalesced=True, check_invariants=False)
 
 
-def diffusion_operator(vertices: Any, faces: Any = None, **options: Any) -> LocalizedLBO:
-    """The operator for diffusions, energies and eigenbases: eq. (14), symmetric (L = M^-1 W).
+def diffusion_operator(
+    vertices: Any, faces: Any = None, *, method: str = "eq14-symmetric", **options: Any
+) -> LocalizedLBO:
+    """The operator for diffusions, energies and eigenbases: a method of role ``"diffusion"``.
 
-    Its spectrum cannot grow (W symmetric negative semi-definite, M positive), on closed and open
-    meshes alike, which the consistent default operator does not promise. Distances are chord
-    lengths restricted to the surface by default (``geodesic="euclidean"``: eq. (14) with them
-    converges, and a diffusion does not need geodesic accuracy); every option of
-    :class:`LocalizedLBO` may be given.
+    By default eq. (14), symmetric (L = M^-1 W): its spectrum cannot grow (W symmetric negative
+    semi-definite, M positive), on closed and open meshes alike, which the consistent default
+    operator does not promise. Distances are chord lengths restricted to the surface by default
+    (``geodesic="euclidean"``: eq. (14) with them converges, and a diffusion does not need
+    geodesic accuracy); every option of :class:`LocalizedLBO` may be given.
     """
-    options = {"geodesic": "euclidean", **options, "symmetric": True, "correction": None}
-    return LocalizedLBO(vertices, faces, **options)
+    if method not in METHODS or METHODS[method].role != "diffusion":
+        names = [k for k, m in METHODS.items() if m.role == "diffusion"]
+        raise ValueError(f"`method` of diffusion_operator must be a diffusion method {names}, got {method!r}")
+    options.pop("correction", None)  # the old spelling of this function's fixed choice
+    options.pop("symmetric", None)
+    if "geodesic" in METHODS[method].options:
+        options.setdefault("geodesic", "euclidean")
+    return LocalizedLBO(vertices, faces, method=method, **options)

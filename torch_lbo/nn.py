@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from .spectral import Eigenbasis, heat_diffusion
-from .storage import SparseOperator
+from .storage.operator import SparseOperator
 
 __all__ = [
     "DiffusionBlock",

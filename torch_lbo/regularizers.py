@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import torch
 
-from .storage import SparseOperator
+from .storage.operator import SparseOperator
 
 __all__ = ["dirichlet_energy", "laplacian_energy"]
 

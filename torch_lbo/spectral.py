@@ -73,7 +73,9 @@ def _stiffness_and_mass(operator: Any) -> tuple[sp.csr_matrix, np.ndarray, float
 
     if isinstance(operator, LocalizedLBO):
         if not getattr(operator, "symmetric", False):
-            raise TypeError("eigs needs a symmetrizable operator: build it with LocalizedLBO(..., symmetric=True)")
+            raise TypeError(
+                "eigs needs a symmetrizable operator: build it with torch_lbo.diffusion_operator(...) or LocalizedLBO(..., method='eq14-symmetric')"
+            )
         mass = operator.M.detach().cpu().double().numpy()
         t_eff = float((mass * operator.t.cpu().numpy()).sum() / mass.sum())
         return -to_scipy(operator.W), mass, t_eff
@@ -119,7 +121,7 @@ def eigs(
 
     Parameters
     ----------
-    operator : LocalizedLBO built with ``symmetric=True``, or CotanLaplacian
+    operator : a symmetric LocalizedLBO (``method="eq14-symmetric"``, :func:`torch_lbo.diffusion_operator`), or CotanLaplacian
     k : int, number of eigenpairs (1 <= k < V)
     heat_correction : bool
         The localized operator is a finite-time difference quotient of the heat semigroup,

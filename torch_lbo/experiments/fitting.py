@@ -7,9 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..eq14.kernel import heat_kernel
 from ..geodesics import truncated_distances
-from ..geometry import mean_edge_lengths, one_ring_areas, unique_edges
-from ..kernel import heat_kernel
+from ..mesh.geometry import lumped_mass, mean_edge_lengths, unique_edges
 from ..progress import progress_bar
 from .meshes import graph_vertices, midpoint_subdivision, regular_grid, unstructured_grid
 from .surfaces import FITTING_SURFACES
@@ -95,7 +95,7 @@ def fit_time_law(
                 if mesh_type == "unstructured":
                     d_levels[i] = mean_edge_lengths(v, faces)[points].mean()
                 balls = truncated_distances(v, faces, points, np.full(len(points), radius), "exact", progress=False)
-                mass = one_ring_areas(v, faces) / 3.0
+                mass = lumped_mass(v, faces)
                 exact = surface.abs_mean_curvature(uv[points, 0], uv[points, 1])
                 err = np.zeros(len(grid))
                 for j in range(len(points)):

@@ -6,7 +6,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull, Delaunay, cKDTree
 
-from ..geometry import mean_edge_lengths
+from ..mesh.geometry import mean_edge_lengths
 from .surfaces import Surface
 
 __all__ = [

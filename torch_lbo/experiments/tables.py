@@ -11,7 +11,7 @@ import torch
 from ..baselines import CotanLaplacian, MeshLaplacian, PCDLaplacian
 from ..module import LocalizedLBO
 from ..progress import progress_bar
-from ..storage import SparseOperator
+from ..storage.operator import SparseOperator
 from .meshes import graph_vertices
 from .paper import PAPER_TABLES, TABLE_PRESETS, evaluation_rows, max_curvature_error, paper_mesh
 from .surfaces import SURFACES
@@ -23,7 +23,7 @@ __all__ = ["METHODS", "TABLE_TITLES", "Method", "format_table", "method_operator
 class Method:
     """A method of the tables: what it is and how its operator is built.
 
-    ``build(vertices, faces, rows, preset)`` returns a :class:`torch_lbo.storage.SparseOperator`
+    ``build(vertices, faces, rows, preset)`` returns a :class:`torch_lbo.storage.operator.SparseOperator`
     of the given rows, with the table's preset where the method has parameters.
     """
 
@@ -72,7 +72,7 @@ METHODS: dict[str, Method] = {
         "eq. (14) with quartic moment correction (quadratic fallback), half the table preset's t, "
         "r = 6 sqrt(t), exact geodesics, scale=1.0 (docs/beyond.md)",
         lambda v, f, rows, preset: LocalizedLBO(
-            v, f, preset=preset, scale=1.0, rows=rows, correction="quartic", progress=False
+            v, f, preset=preset, scale=1.0, rows=rows, method="eq14-quartic", progress=False
         ),
     ),
 }

@@ -28,13 +28,13 @@ import logging
 
 import numpy as np
 
-from ..geometry import vertex_components
+from ..mesh.geometry import vertex_components
 from .backends import BACKENDS, BallBackend, register_backend
 from .balls import TruncatedBalls
 from .colouring import colour_sources
 from .dgpc import geodesic_distance_matrix
 from .dgpc_backend import DGPCBalls, WindowBalls
-from .parallel import all_balls, default_workers
+from .parallel import all_balls, default_workers, worker_count
 from .windows import exact_geodesic_matrix
 
 __all__ = [
@@ -93,9 +93,7 @@ def truncated_distances(
     """
     if method not in BACKENDS:
         raise ValueError(f"`geodesic` must be one of {tuple(BACKENDS)}, got {method!r}")
-    workers = default_workers() if workers is None else int(workers)
-    if workers < 1:
-        raise ValueError(f"`workers` must be >= 1 or None, got {workers}")
+    workers = worker_count(workers)
     if labels is None:
         labels = vertex_components(vertices.shape[0], faces)
     log.debug("truncated distances: %d sources, backend %s, %d workers", len(sources), method, workers)

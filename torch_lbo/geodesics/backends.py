@@ -17,7 +17,7 @@ import logging
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..geometry import unique_edges
+from ..mesh.geometry import unique_edges
 from .balls import csr_gather, keep_sorted
 from .colouring import colour_sources
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import multiprocessing as mp
+import numbers
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -12,7 +13,7 @@ from ..progress import progress_bar
 from .backends import BallBackend
 from .balls import Chunk, TruncatedBalls, pack, pack_chunk
 
-__all__ = ["all_balls", "default_workers"]
+__all__ = ["all_balls", "default_workers", "worker_count"]
 
 # Fewer sources than this are not worth starting worker processes for.
 _PARALLEL_MIN_SOURCES = 400
@@ -24,6 +25,15 @@ def default_workers() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
         return os.cpu_count() or 1
+
+
+def worker_count(workers: int | None) -> int:
+    """``workers`` checked (an integer >= 1), or every core this process may use for None."""
+    if workers is None:
+        return default_workers()
+    if isinstance(workers, bool) or not isinstance(workers, numbers.Integral) or workers < 1:
+        raise ValueError(f"`workers` must be an integer >= 1 or None (every core), got {workers!r}")
+    return int(workers)
 
 
 class _ForkedBackend:

@@ -1,20 +1,21 @@
 """One group of local-fit rows at one (order, stencil size): stencil, frame, fits, per-row level.
 
-The weights stage of :func:`torch_lbo.local_fit.fit_operator` (formula and the per-row choice of
+The weights stage of :func:`torch_lbo.fit.rows.fit_operator` (formula and the per-row choice of
 order in that module's docstring): dense (R, k) stencils through the surface
-(:mod:`torch_lbo.neighbours`), weighted-PCA frames and design matrices, the order-m, order-2 and
-fallback weights (:mod:`torch_lbo.fit_kernels`), and the a-posteriori level of each row.
+(:mod:`torch_lbo.neighbourhoods.surface`), weighted-PCA frames and design matrices, the order-m, order-2 and
+fallback weights (:mod:`torch_lbo.fit._kernels`), and the a-posteriori level of each row.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .fit_kernels import curvature_norm, fit_weights, frames_design, orders_agree
-from .fit_scale import MAX_UNRESOLVED_CURVATURE, curvature_scale_rows
-from .neighbours import stencil_arrays
+from ..mesh.geometry import monomial_exponents
+from ..neighbourhoods.surface import stencil_arrays
+from ._kernels import curvature_norm, fit_weights, frames_design, orders_agree
+from .scale import MAX_UNRESOLVED_CURVATURE, curvature_scale_rows
 
-__all__ = ["choose_level", "default_neighbours", "fit_group", "monomial_exponents"]
+__all__ = ["choose_level", "default_neighbours", "fit_group"]
 
 #: order-m rows with a stability constant above this (typical rows: 40-110) are refitted once on more
 #: neighbours, and the refit is kept if better conditioned (stencils on a few lines, refined meshes)
@@ -30,11 +31,6 @@ _MAX_SCALE_GROWTH = 4.0
 
 #: default stencil size per order (entries per row): about twice the number of monomials.
 _DEFAULT_K = {2: 14, 3: 20, 4: 28, 5: 40, 6: 48}
-
-
-def monomial_exponents(order: int) -> np.ndarray:
-    """Exponents (a, b) of the monomials u^a v^b with a + b <= order, ordered by degree, shape (n, 2)."""
-    return np.array([(d - b, b) for d in range(order + 1) for b in range(d + 1)], dtype=np.int64)
 
 
 def default_neighbours(order: int) -> int:

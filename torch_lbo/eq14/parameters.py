@@ -1,10 +1,10 @@
-"""The parameter rules of every operator variant: kernel times t and truncation radii r.
+"""The parameter rules of the heat-kernel methods: kernel times t and truncation radii r.
 
 - The paper's laws (Section 5): t_x = beta d_x^gamma with d_x the mean edge length at x,
   :data:`PRESETS` (eq. (20) regular, eq. (21) unstructured), applied in the length unit
   ``scale``; and the truncation radius of eq. (22).
-- The moment-corrected variant (docs/beyond.md): half the law's t and r = 6 sqrt(t)
-  (:data:`VARIANT_RULES`).
+- The moment-corrected methods (docs/beyond.md): half the law's t and r = 6 sqrt(t)
+  (:data:`METHOD_RULES`).
 
 All lengths are in mesh units; t in mesh units squared.
 """
@@ -19,14 +19,14 @@ from typing import Any
 
 import numpy as np
 
-from .geometry import mean_edge_lengths, one_ring_areas
-from .mesh_checks import as_numpy
+from ..mesh.checks import as_numpy
+from ..mesh.geometry import lumped_mass, mean_edge_lengths, one_ring_areas
 
 __all__ = [
     "PRESETS",
-    "VARIANT_RULES",
+    "METHOD_RULES",
     "OperatorParameters",
-    "VariantRule",
+    "MethodRule",
     "kernel_times",
     "reference_length",
     "resolve_parameters",
@@ -44,8 +44,8 @@ PRESETS: dict[str, tuple[float, float]] = {
 
 
 @dataclass(frozen=True)
-class VariantRule:
-    """How a variant derives its defaults from a law.
+class MethodRule:
+    """How a heat-kernel method derives its defaults from a law.
 
     Attributes
     ----------
@@ -57,13 +57,14 @@ class VariantRule:
     radius_in_sqrt_t: float | None = None
 
 
-#: Parameter rule of each kernel variant. "corrected": half the law's t (the correction removes
+#: Parameter rule of each heat-kernel method. The corrected ones: half the law's t (the correction removes
 #: the kernel's O(t) bias, so a smaller t no longer costs accuracy) and r = 6 sqrt(t), where the
 #: Gaussian has fallen to e^-9 (docs/beyond.md).
-VARIANT_RULES: dict[str, VariantRule] = {
-    "plain": VariantRule(),
-    "symmetric": VariantRule(),
-    "corrected": VariantRule(law_factor=0.5, radius_in_sqrt_t=6.0),
+METHOD_RULES: dict[str, MethodRule] = {
+    "eq14": MethodRule(),
+    "eq14-symmetric": MethodRule(),
+    "eq14-quadratic": MethodRule(law_factor=0.5, radius_in_sqrt_t=6.0),
+    "eq14-quartic": MethodRule(law_factor=0.5, radius_in_sqrt_t=6.0),
 }
 
 
@@ -106,7 +107,7 @@ def truncation_radii(
     scales r. Where the logarithm is not negative (tiny meshes, huge eta) r is floored at
     3 sqrt(t), the radius at which the Gaussian has fallen to e^(-9/4).
     """
-    mass = (one_ring_areas(vertices, faces) / 3.0 if mass is None else mass) / scale**2
+    mass = (lumped_mass(vertices, faces) if mass is None else mass) / scale**2
     area = mass.sum()
     centroid = (mass[:, None] * vertices).sum(0) / area
     x = (vertices - centroid) / scale
@@ -196,7 +197,7 @@ def resolve_parameters(
 
     ``law_factor`` multiplies the t of a law (preset or beta/gamma, not a given ``t``);
     ``radius_in_sqrt_t`` replaces eq. (22) by r = that * sqrt(t) when ``r`` is not given (the
-    two fields of a :class:`VariantRule`). ``ring_areas``, the A(p) of :func:`one_ring_areas`,
+    two fields of a :class:`MethodRule`). ``ring_areas``, the A(p) of :func:`one_ring_areas`,
     saves recomputing them.
     """
     n = vertices.shape[0]
@@ -232,5 +233,7 @@ def resolve_parameters(
     elif radius_in_sqrt_t is not None:
         r_arr = radius_in_sqrt_t * np.sqrt(t_arr[rows])
     else:
-        r_arr = truncation_radii(vertices, faces, t_arr, eta, scale_value, rows, ring_areas / 3.0)
+        r_arr = truncation_radii(
+            vertices, faces, t_arr, eta, scale_value, rows, lumped_mass(vertices, faces, ring_areas)
+        )
     return OperatorParameters(t_arr, r_arr, rows, scale_value, used_beta, used_gamma)

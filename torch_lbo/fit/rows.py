@@ -83,7 +83,7 @@ positive fallback :math:`w_p = c\,\phi_p` with c such that the row maps :math:`u
 (level 0). Rows without any neighbour are zero (level -1).
 
 Rows that end at order 2 (consistency or resolution test failed) are then refitted at the
-surface's curvature scale (:mod:`torch_lbo.fit_scale`, ``curvature_scale``): the radius R* where
+surface's curvature scale (:mod:`torch_lbo.fit.scale`, ``curvature_scale``): the radius R* where
 R |II(R)| = 1, on k farthest-spread vertices within it, at order m where that passes both tests
 there, else order 2. A fit at the mesh's own spacing measures the triangulation there (the cones
 of a polyhedron, noise); R* is a length of the surface, so a retriangulation of an under-resolved
@@ -95,15 +95,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from .fit_group import _DEFAULT_K, default_neighbours, fit_group, monomial_exponents
-from .neighbours import SurfaceGraph, _check_mesh, _check_rows, surface_neighbours
+from ..mesh.checks import check_arrays, check_rows
+from ..mesh.geometry import monomial_exponents
+from ..neighbourhoods.surface import SurfaceGraph, surface_neighbours
+from .group import _DEFAULT_K, default_neighbours, fit_group
 
 __all__ = [
     "SurfaceGraph",
     "default_boundary_order",
     "default_neighbours",
     "fit_operator",
-    "monomial_exponents",
     "surface_neighbours",
 ]
 
@@ -178,7 +179,7 @@ def fit_operator(
     curvature_scale : float
         The rows that fail the resolution test are fitted (order 2) at the radius R* where
         R |II(R)| equals this, a length of the surface and not of the mesh
-        (:mod:`torch_lbo.fit_scale`); 0 keeps them on their k-nearest stencil.
+        (:mod:`torch_lbo.fit.scale`); 0 keeps them on their k-nearest stencil.
     block : int
         Rows per batch of small solves (peak memory about ``block * k * N * 60`` bytes).
     graph : SurfaceGraph, optional
@@ -200,8 +201,9 @@ def fit_operator(
     radius : (R,) float64, reaches_boundary : (R,) bool
         Only with ``stencil_info=True``.
     """
-    v, f = _check_mesh(vertices, faces)
-    r = _check_rows(rows, v.shape[0])
+    v, f = check_arrays(vertices, faces)
+    r = check_rows(rows, v.shape[0])
+    r = np.arange(v.shape[0], dtype=np.int64) if r is None else r
     order = _check_order(order, "order")
     k = _check_neighbours(default_neighbours(order) if neighbours is None else neighbours, order, "neighbours")
     if boundary_order is None:

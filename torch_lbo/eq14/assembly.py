@@ -3,7 +3,7 @@
 Every function takes the lumped mass ``mass`` = A(p)/3 (computed once per build) and writes the
 entries row block by row block, so that the temporaries of one block of about
 ``_ASSEMBLY_ENTRIES`` entries are alive at a time, not those of the whole operator. The kernel
-itself is :mod:`torch_lbo.kernel`'s.
+itself is :mod:`torch_lbo.eq14.kernel`'s.
 """
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .correction import correct_weights
-from .geodesics import TruncatedBalls
+from ..geodesics import TruncatedBalls
 from .kernel import close_rows, heat_kernel
+from .moments import correct_weights
 from .parameters import OperatorParameters
 
 __all__ = ["assemble", "corrected_assemble", "row_blocks", "symmetric_assemble"]
@@ -133,22 +133,22 @@ def corrected_assemble(
     normals: np.ndarray,
     kind: str,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (14) with moment-corrected off-diagonal weights (:mod:`torch_lbo.correction`).
+    """Eq. (14) with moment-corrected off-diagonal weights (:mod:`torch_lbo.eq14.moments`).
 
     Parameters
     ----------
     normals : (V, 3) unit vertex normals (the tangent frames start from them)
-    kind : a name of :data:`torch_lbo.correction.CORRECTIONS`
+    kind : a name of :data:`torch_lbo.eq14.moments.CORRECTIONS`
 
     Returns
     -------
     values : (nnz,) float64, in the balls' CSR layout: corrected w'_xp off the diagonal, -sum of the row's w' on it
-    level : (R,) int8, per row: 0 corrected as asked, 1 fell back to quadratic, 2 uncorrected
+    row_order : (R,) int8, the degree each row is exact on (:func:`torch_lbo.eq14.moments.correct_weights`)
     """
     # in place over the distances, then corrected block by block: the temporaries (tangent
     # coordinates, moment systems) of one block of rows at a time, not of the whole operator
     w = assemble(balls, params, mass, overwrite=True)
-    level = np.empty(len(params.rows), dtype=np.int8)
+    row_order = np.empty(len(params.rows), dtype=np.int8)
     for a, b, lo, hi, local_row in row_blocks(balls.indptr, _CORRECTION_ENTRIES):
         x = params.rows[a:b][local_row]
         cols = balls.indices[lo:hi]
@@ -158,7 +158,7 @@ def corrected_assemble(
         np.cumsum(np.bincount(off_rows, minlength=b - a), out=ptr[1:])
         rel = vertices[cols[off]] - vertices[x[off]]
         block = w[lo:hi]
-        w_off, level[a:b] = correct_weights(rel, block[off], ptr, normals[params.rows[a:b]], kind)
+        w_off, row_order[a:b] = correct_weights(rel, block[off], ptr, normals[params.rows[a:b]], kind)
         block[off] = w_off
         block[~off] = -np.bincount(off_rows, weights=w_off, minlength=b - a)[local_row[~off]]
-    return w, level
+    return w, row_order

@@ -24,11 +24,15 @@ import logging
 
 import numpy as np
 
-__all__ = ["CORRECTIONS", "correct_weights", "log_levels", "monomial_exponents", "tangent_frames"]
+from ..mesh.geometry import monomial_exponents
+
+__all__ = ["CORRECTIONS", "DEGREES", "correct_weights", "log_levels", "tangent_frames"]
 
 log = logging.getLogger(__name__)
 
-CORRECTIONS = ("quadratic", "quartic")
+#: The monomial sets and their top degree.
+DEGREES = {"quadratic": 2, "quartic": 4}
+CORRECTIONS = tuple(DEGREES)
 
 # A row whose moment matrix is worse conditioned than this (in kernel-width units) is not trusted.
 _MAX_CONDITION = 1e10
@@ -37,12 +41,6 @@ _MAX_CONDITION = 1e10
 _MAX_L1_RATIO = 2.0
 # Rows per batch of small solves: bounds the (rows, ball, monomials) work arrays.
 _CHUNK_ROWS = 4096
-
-
-def monomial_exponents(kind: str) -> list[tuple[int, int]]:
-    """(a, b) of the monomials u^a v^b of a correction set, degree 1 upwards."""
-    top = {"quadratic": 2, "quartic": 4}[kind]
-    return [(deg - b, b) for deg in range(1, top + 1) for b in range(deg + 1)]
 
 
 def _targets(exponents: list[tuple[int, int]], scale: np.ndarray) -> np.ndarray:
@@ -146,7 +144,7 @@ def tangent_frames(
 
 def _solve_rows(u, v, ww, mask, kind):
     """Corrected weights of padded rows for one monomial set; (w', failed) per row."""
-    exps = monomial_exponents(kind)
+    exps = monomial_exponents(DEGREES[kind], constant=False)
     s = _rms_radius(u, v, ww)
     us, vs = u / s[:, None], v / s[:, None]
     top = max(a + b for a, b in exps)
@@ -188,40 +186,39 @@ def correct_weights(
     Returns
     -------
     w_new : (nnz,) corrected weights
-    level : (R,) int8, 0 = corrected with ``kind``, 1 = fell back to the quadratic set,
-        2 = left uncorrected (ill-conditioned even for quadratics)
+    row_order : (R,) int8, the degree each row is exact on: ``DEGREES[kind]`` as asked, 2 when a
+        quartic row fell back to the quadratic set, 0 when left uncorrected (ill-conditioned)
     """
     if kind not in CORRECTIONS:
         raise ValueError(f"`correction` must be None or one of {CORRECTIONS}, got {kind!r}")
     n, e1, e2 = tangent_frames(rel, w, row_ptr, normals)
     w_new = w.copy()
-    level = np.zeros(len(n), dtype=np.int8)
+    row_order = np.full(len(n), DEGREES[kind], dtype=np.int8)
     for rows in _row_chunks(row_ptr):
         mask, idx, r, ww = _padded(row_ptr, rows, rel, w)
         u, v = _project(r, e1[rows]), _project(r, e2[rows])
         best, failed = _solve_rows(u, v, ww, mask, kind)
-        lvl = np.zeros(len(rows), dtype=np.int8)
+        got = np.full(len(rows), DEGREES[kind], dtype=np.int8)
         if kind == "quartic" and failed.any():
             quad, failed_q = _solve_rows(u[failed], v[failed], ww[failed], mask[failed], "quadratic")
             best[failed] = quad
-            lvl[failed] = np.where(failed_q, 2, 1)
-            failed = np.zeros_like(failed)
-            failed[np.flatnonzero(lvl == 2)] = True
+            got[failed] = np.where(failed_q, 0, 2)
+            failed = got == 0
         else:
-            lvl[failed] = 2
+            got[failed] = 0
         best[failed] = ww[failed]
-        level[rows] = lvl
+        row_order[rows] = got
         w_new[idx[mask]] = best[mask]
-    return w_new, level
+    return w_new, row_order
 
 
-def log_levels(level: np.ndarray, kind: str) -> None:
+def log_levels(row_order: np.ndarray, kind: str) -> None:
     """One log line for a whole build: how many rows fell back (``correct_weights`` runs per block)."""
-    if len(level):
+    if len(row_order):
         log.info(
             "moment correction (%s): %d rows fell back to quadratic, %d left uncorrected, of %d",
             kind,
-            int((level == 1).sum()),
-            int((level == 2).sum()),
-            len(level),
+            int((row_order == 2).sum()) if kind == "quartic" else 0,
+            int((row_order == 0).sum()),
+            len(row_order),
         )

@@ -1,7 +1,7 @@
 """The build stage of the local-fit (GMLS) operator: rows in fixed chunks, over forked workers.
 
 Rows are split into chunks of :data:`CHUNK_ROWS` consecutive rows whatever the number of
-workers, and each chunk is computed by :func:`torch_lbo.local_fit.fit_operator` from the same
+workers, and each chunk is computed by :func:`torch_lbo.fit.rows.fit_operator` from the same
 inputs, so the operator is bitwise identical for any ``workers``.
 """
 
@@ -12,9 +12,9 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from .geodesics import default_workers
-from .local_fit import SurfaceGraph, fit_operator
-from .progress import progress_bar
+from ..geodesics import worker_count
+from ..progress import progress_bar
+from .rows import SurfaceGraph, fit_operator
 
 __all__ = ["CHUNK_ROWS", "fit_rows"]
 
@@ -47,9 +47,7 @@ def fit_rows(
 ) -> tuple[np.ndarray, ...]:
     """(indptr, indices int32, values float64, level int8, radius float64, reaches_boundary bool) of
     the given rows, in their order; ``graph`` the mesh's SurfaceGraph if already built."""
-    workers = default_workers() if workers is None else int(workers)
-    if workers < 1:
-        raise ValueError(f"`workers` must be >= 1 or None, got {workers}")
+    workers = worker_count(workers)
     chunks = [rows[a : a + CHUNK_ROWS] for a in range(0, len(rows), CHUNK_ROWS)]
     parallel = workers > 1 and len(chunks) > 1 and "fork" in mp.get_all_start_methods()
     parts = []

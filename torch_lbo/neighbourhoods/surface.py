@@ -1,7 +1,7 @@
 """Stencils through the surface: the k nearest vertices among those reached through mesh edges.
 
-The neighbour stage of the local-fit operator (:mod:`torch_lbo.local_fit`): rings grown over the
-edge graph (a compiled breadth-first search per row, :mod:`torch_lbo.fit_kernels`), then the k nearest (3-D distance) of the reached vertices whose
+The neighbour stage of the local-fit operator (:mod:`torch_lbo.fit.rows`): rings grown over the
+edge graph (a compiled breadth-first search per row, :mod:`torch_lbo.fit._kernels`), then the k nearest (3-D distance) of the reached vertices whose
 normals do not oppose the row's. Sheets close in space but far through the surface are never
 coupled, and the stencil follows the local point density.
 """
@@ -11,37 +11,11 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .fit_kernels import stencil_columns
-from .geometry import boundary_vertices, vertex_normals
+from ..mesh.checks import check_arrays, check_rows
+from ..mesh.geometry import boundary_vertices, vertex_normals
+from ._kernels import stencil_columns
 
 __all__ = ["SurfaceGraph", "stencil_arrays", "surface_neighbours"]
-
-
-def _check_mesh(vertices, faces):
-    v = np.asarray(vertices)
-    f = np.asarray(faces)
-    if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] == 0:
-        raise ValueError(f"vertices must have shape (V, 3) with V > 0, got {v.shape}")
-    if not np.issubdtype(v.dtype, np.number) or not np.isfinite(v).all():
-        raise ValueError("vertices must be finite numbers")
-    if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] == 0:
-        raise ValueError(f"faces must have shape (F, 3) with F > 0, got {f.shape}")
-    if not np.issubdtype(f.dtype, np.integer):
-        raise ValueError(f"faces must be integers, got dtype {f.dtype}")
-    if f.min() < 0 or f.max() >= v.shape[0]:
-        raise ValueError(f"faces index vertices out of range [0, {v.shape[0]})")
-    return np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(f, dtype=np.int64)
-
-
-def _check_rows(rows, n):
-    if rows is None:
-        return np.arange(n, dtype=np.int64)
-    r = np.asarray(rows)
-    if r.ndim != 1 or not np.issubdtype(r.dtype, np.integer):
-        raise ValueError("rows must be a 1-D integer array of vertex indices")
-    if r.size and (r.min() < 0 or r.max() >= n):
-        raise ValueError(f"rows index vertices out of range [0, {n})")
-    return r.astype(np.int64)
 
 
 def _adjacency(n: int, faces: np.ndarray) -> sp.csr_matrix:
@@ -61,7 +35,7 @@ class SurfaceGraph:
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | None = None):
-        v, f = _check_mesh(vertices, faces)
+        v, f = check_arrays(vertices, faces)
         n = v.shape[0]
         self.n = n
         self.vertices = v
@@ -107,7 +81,7 @@ def surface_neighbours(
     k : int
         Stencil size, the row's vertex included (>= 2).
     normals : (V, 3) float array, optional
-        Unit vertex normals; default the area-weighted ones of :func:`torch_lbo.geometry.vertex_normals`.
+        Unit vertex normals; default the area-weighted ones of :func:`torch_lbo.mesh.geometry.vertex_normals`.
     min_normal_dot : float
         Reject neighbours p with ``n_p . n_x <= min_normal_dot``; use -2 to keep all.
     candidate_factor : float
@@ -125,9 +99,10 @@ def surface_neighbours(
         Row r holds the stencil of ``rows[r]``: column indices sorted, data the 3-D distance to
         ``vertices[rows[r]]`` (the row's own vertex is an explicitly stored 0.0).
     """
-    v, f = _check_mesh(vertices, faces)
+    v, f = check_arrays(vertices, faces)
     n = v.shape[0]
-    r = _check_rows(rows, n)
+    r = check_rows(rows, n)
+    r = np.arange(n, dtype=np.int64) if r is None else r
     if int(k) != k or k < 2:
         raise ValueError(f"k must be an integer >= 2, got {k!r}")
     k = int(k)

@@ -4,7 +4,7 @@ Files carry more vertices than the surface has: an OBJ with texture coordinates 
 split at every seam (a textured cow with 2,930 real vertices loads as ~16,800), an STL is a soup
 of independent triangles. :func:`load_mesh` glues coincident vertices back together, drops what
 no face uses and the faces the operator cannot use, and says what it changed. Its output passes
-:func:`torch_lbo.mesh_checks.check_mesh` and :func:`~torch_lbo.mesh_checks.check_manifold_edges`.
+:func:`torch_lbo.mesh.checks.check_mesh` and :func:`~torch_lbo.mesh.checks.check_manifold_edges`.
 
 OBJ files are read by a geometry-only parser here (materials, textures and the imaging packages
 they need are never touched) and triangle strips in PLY files are decoded here; everything else
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .mesh_readers import read_geometry
+from .readers import read_geometry
 
 __all__ = ["LoadedMesh", "load_mesh"]
 
@@ -203,8 +203,8 @@ def load_mesh(path: str | Path, *, merge_tolerance: float = 0.0, allow_nonmanifo
     Returns
     -------
     LoadedMesh
-        Passes :func:`~torch_lbo.mesh_checks.check_mesh` and (unless ``allow_nonmanifold``)
-        :func:`~torch_lbo.mesh_checks.check_manifold_edges`; consistently wound where the file was.
+        Passes :func:`~torch_lbo.mesh.checks.check_mesh` and (unless ``allow_nonmanifold``)
+        :func:`~torch_lbo.mesh.checks.check_manifold_edges`; consistently wound where the file was.
 
     Raises
     ------

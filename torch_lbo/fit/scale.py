@@ -1,6 +1,6 @@
 """The curvature scale of the local-fit rows that the mesh does not resolve.
 
-Where the per-row order choice of :func:`torch_lbo.fit_group.fit_group` ends at order 2 (the
+Where the per-row order choice of :func:`torch_lbo.fit.group.fit_group` ends at order 2 (the
 resolution test finds that the k-nearest stencil sees a kink, noise or detail, or the order-4
 and order-2 values disagree), a fit at the mesh's spacing measures the triangulation, not the
 surface: on a 1-to-4 chord-midpoint refinement (the same polyhedron) the stencil halves and the
@@ -30,8 +30,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .fit_kernels import curvature_norm, fit_weights, frames_design, orders_agree
-from .neighbours import stencil_arrays
+from ..mesh.geometry import monomial_exponents
+from ..neighbourhoods.surface import stencil_arrays
+from ._kernels import curvature_norm, fit_weights, frames_design, orders_agree
 
 __all__ = ["curvature_scale_rows"]
 
@@ -48,7 +49,7 @@ _SEARCH_FACTOR = 16
 #: radius; beyond, order 2 is no steadier: icosphere 1, |H - 1| 0.47 instead of 0.24)
 MAX_UNRESOLVED_CURVATURE = 2.0
 
-_QUADRATIC = np.array([(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)], dtype=np.int64)
+_QUADRATIC = monomial_exponents(2)
 
 
 @njit(cache=True)
@@ -94,7 +95,7 @@ def _farthest_points(pts, inside, m, out):  # pragma: no cover - compiled
 
 def _fit(pts, dist, radius, normals, support, power, expo, nm_low=0):
     """Weighted fits on the points within ``radius`` (R,), weights (1 - d/eps)^power, eps =
-    support * radius, in the monomials ``expo``: :func:`~torch_lbo.fit_kernels.fit_weights`'s
+    support * radius, in the monomials ``expo``: :func:`~torch_lbo.fit._kernels.fit_weights`'s
     outputs (weights (R, K) in units of eps, info, [info of the low fit]) and eps. The points within
     a radius must come first in each row (``dist`` ascending, or the taken slots first): only the
     prefix of slots within some row's radius is fitted."""
@@ -135,14 +136,14 @@ def curvature_scale_rows(
 
     Parameters
     ----------
-    v : (V, 3) float64 vertices; graph : :class:`~torch_lbo.neighbours.SurfaceGraph`
+    v : (V, 3) float64 vertices; graph : :class:`~torch_lbo.neighbourhoods.surface.SurfaceGraph`
     rows : (R,) int64
     start, stop : (R,) the radii searched, ``SCALE_STEPS`` points from ``start`` to ``stop``
         geometrically (the candidates are the ``16 k`` nearest: ``stop`` <= 4x the k-nearest radius)
     k : entries per row (m); expo_hi : (N, 2) the monomials of the group's order m, tried at the
         larger radii
     support, min_normal_dot, max_stability, consistency, resolved : the options of
-        :func:`torch_lbo.local_fit.fit_operator` of the same names
+        :func:`torch_lbo.fit.rows.fit_operator` of the same names
     target : c, the value of R |II(R)| at R* (dimensionless)
 
     Returns

@@ -2,7 +2,7 @@
 
 It owns the CSR buffers (``crow_indices``, ``col_indices``, ``values``, ``rows``), the cache of
 casts to the features' dtype and device, the transposed matrix for the backward (through
-:class:`torch_lbo.sparse_apply.CSRPair`, built at the first backward) and the dense gather path
+:class:`torch_lbo.storage.sparse_apply.CSRPair`, built at the first backward) and the dense gather path
 that ``torch.compile`` uses. :class:`torch_lbo.LocalizedLBO`, the baselines and the packed
 batches of :mod:`torch_lbo.nn` are all SparseOperators, so every operator is called the same way.
 """
@@ -106,7 +106,7 @@ class SparseOperator(torch.nn.Module):
                 f"{consumer} needs an operator whose spectrum cannot grow, but this {type(self).__name__} has "
                 "negative weights (a consistent pointwise operator: its eigenvalues can have positive real "
                 "parts, e.g. at boundaries). Use torch_lbo.diffusion_operator(vertices, faces) (eq. (14), "
-                "symmetric) or LocalizedLBO(vertices, faces, symmetric=True) for diffusions, energies and spectra"
+                "symmetric) or LocalizedLBO(vertices, faces, method='eq14-symmetric') for diffusions, energies and spectra"
             )
 
     @property

@@ -195,6 +195,16 @@ def check_mesh(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarray]:
     return v, f
 
 
+def check_arrays(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The cheap part of :func:`check_mesh`: shapes, dtypes, finite coordinates, indices in range.
+
+    O(V + F) and no sort, for stages that are handed arrays in pieces (the local fit's chunks);
+    returns contiguous float64 / int64 arrays.
+    """
+    v = _check_vertices(vertices)
+    return v, _check_faces(faces, v.shape[0])
+
+
 def check_rows(rows: Any, n_vertices: int) -> np.ndarray | None:
     """Validate the optional ``rows=`` argument: 1-D integer vertex indices in range."""
     if rows is None:

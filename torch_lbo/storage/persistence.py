@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from ._version import __version__
-from .mesh_checks import check_mesh
+from .._version import __version__
+from ..mesh.checks import check_mesh
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "READABLE_VERSIONS", "cache_key", "read_state", "write_state"]
 

@@ -1,6 +1,6 @@
 """Per-face and per-vertex geometric quantities of a triangle mesh (NumPy, float64).
 
-All functions take validated arrays (see :func:`torch_lbo.mesh_checks.check_mesh`):
+All functions take validated arrays (see :func:`torch_lbo.mesh.checks.check_mesh`):
 ``vertices`` (V, 3) float64 and ``faces`` (F, 3) int64.
 """
 
@@ -13,6 +13,8 @@ from scipy.sparse.csgraph import connected_components
 __all__ = [
     "face_areas",
     "mean_edge_lengths",
+    "lumped_mass",
+    "monomial_exponents",
     "one_ring_areas",
     "unique_edges",
     "vertex_components",
@@ -34,6 +36,21 @@ def one_ring_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """
     a = face_areas(vertices, faces)
     return np.bincount(faces.ravel(), weights=np.repeat(a, 3), minlength=vertices.shape[0])
+
+
+def lumped_mass(vertices: np.ndarray, faces: np.ndarray, ring_areas: np.ndarray | None = None) -> np.ndarray:
+    """The lumped mass A(p)/3 of every vertex, shape (V,): the quadrature weight of eq. (14) and the M of
+    <f, g>_M = sum_p M_p f(p) g(p). ``ring_areas`` (:func:`one_ring_areas`) saves recomputing them."""
+    return (one_ring_areas(vertices, faces) if ring_areas is None else ring_areas) / 3.0
+
+
+def monomial_exponents(degree: int, constant: bool = True) -> np.ndarray:
+    """Exponents (a, b) of the monomials u^a v^b of degree <= ``degree`` in tangent coordinates, by degree.
+
+    Shape (n, 2) int64; from degree 0 (the constant) or, with ``constant=False``, from degree 1.
+    """
+    first = 0 if constant else 1
+    return np.array([(d - b, b) for d in range(first, degree + 1) for b in range(d + 1)], dtype=np.int64)
 
 
 def unique_edges(faces: np.ndarray) -> np.ndarray:
