@@ -56,7 +56,9 @@ def test_paper_table1(name, level):
     uv, faces = regular_grid(TABLE1_INTERVALS[level])
     rows = grid_points(uv, table1_points())
     surface = SURFACES[name]
-    hn = mean_curvature_normal(graph_vertices(surface, uv), faces, preset="regular", scale=1.0, rows=rows)
+    hn = mean_curvature_normal(
+        graph_vertices(surface, uv), faces, method="eq14", preset="regular", scale=1.0, rows=rows
+    )
     err = max_curvature_error(hn.numpy(), surface, uv[rows])
     paper = PAPER_TABLE1[name][level]
     # The paper prints 6 decimals: F1's 0.000060 is itself only known to +-0.5e-6.
@@ -64,7 +66,7 @@ def test_paper_table1(name, level):
     assert abs(err - paper) <= tol, (name, level, err, paper)
 
 
-@pytest.mark.parametrize("level", [0, 1])
+@pytest.mark.parametrize("level", [pytest.param(0, marks=pytest.mark.slow), 1])  # level 0: 5-20 s a cell
 @pytest.mark.parametrize("name", ["F2", "F3", "F4", "F5", "F6"])
 def test_paper_table1_with_dgpc_geodesics(name, level):
     # eq. (14) on the compiled DGPC balls: the cells it claims within 1% of the paper (measured
@@ -73,7 +75,7 @@ def test_paper_table1_with_dgpc_geodesics(name, level):
     rows = grid_points(uv, table1_points())
     surface = SURFACES[name]
     hn = mean_curvature_normal(
-        graph_vertices(surface, uv), faces, preset="regular", scale=1.0, rows=rows, geodesic="dgpc"
+        graph_vertices(surface, uv), faces, method="eq14", preset="regular", scale=1.0, rows=rows, geodesic="dgpc"
     )
     err = max_curvature_error(hn.numpy(), surface, uv[rows])
     paper = PAPER_TABLE1[name][level]

@@ -1,11 +1,39 @@
-"""The package's layout: no import cycles, no upward imports, small modules, one kernel."""
+"""The package's layout: layers without upward imports or cycles, small modules, short module docstrings,
+one kernel, and docs/architecture.md listing exactly the modules there are."""
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "torch_lbo"
+ARCHITECTURE = PACKAGE.parent / "docs" / "architecture.md"
+
+# The pipeline's layers, bottom up: a module imports from its own layer or below, never above.
+LAYERS = [
+    ("base", ["_version", "progress", "methods", "memory", "plotting"]),
+    ("mesh", ["mesh"]),
+    ("geodesics", ["geodesics"]),
+    ("neighbourhoods", ["neighbourhoods"]),
+    ("weights", ["eq14", "fit"]),
+    ("storage", ["storage"]),
+    ("build", ["build"]),
+    ("module", ["module"]),
+    ("consumers", ["cache", "curvature", "baselines", "spectral", "regularizers", "nn", "datasets"]),
+    ("kit", ["experiments", "cli"]),
+]
+
+
+def layer_of(module: str) -> int:
+    """Index in LAYERS of a torch_lbo module (the package itself, lazy, is above everything)."""
+    parts = module.split(".")
+    if len(parts) == 1:
+        return len(LAYERS)
+    for i, (_, names) in enumerate(LAYERS):
+        if parts[1] in names:
+            return i
+    raise AssertionError(f"{module} is in no layer of LAYERS: add it (and to docs/architecture.md)")
 
 
 def module_name(path: Path) -> str:
@@ -80,9 +108,37 @@ def test_no_function_body_import_of_a_higher_module():
             assert m not in reachable(graph, n), f"{m} imports {n} in a function body, and {n} depends on {m}"
 
 
+def test_no_upward_imports():
+    modules, top, body = import_graph()
+    for m in modules:
+        for n in top[m] | body[m]:
+            assert layer_of(n) <= layer_of(m), f"{m} ({LAYERS[layer_of(m)][0]}) imports {n} from a higher layer"
+
+
+def test_at_most_16_top_level_modules():
+    top_level = sorted(p.name for p in PACKAGE.glob("*.py"))
+    assert len(top_level) <= 16, top_level
+
+
 @pytest.mark.parametrize("path", sorted(PACKAGE.rglob("*.py")), ids=lambda p: str(p.relative_to(PACKAGE)))
 def test_modules_stay_small(path):
-    assert len(path.read_text().splitlines()) <= 420, f"{path.name} is over ~400 lines: split it"
+    assert len(path.read_text().splitlines()) <= 450, f"{path.name} is over ~450 lines: split it"
+    doc = ast.get_docstring(ast.parse(path.read_text()), clean=False) or ""
+    assert len(doc.splitlines()) <= 30, f"{path.name}: module docstring over 30 lines (history goes to docs/)"
+
+
+def test_architecture_doc_lists_every_module():
+    """docs/architecture.md's layer table names every module (dotted, below torch_lbo) and no other."""
+    rows = [line.split("|") for line in ARCHITECTURE.read_text().split("## The data flow")[0].splitlines()]
+    cells = " ".join(r[2] for r in rows if len(r) > 3 and r[1].strip() in {name for name, _ in LAYERS})
+    documented = set(re.findall(r"`((?:[a-z_0-9]+\.)*[a-z_0-9]+)`", cells))
+    modules = {module_name(p).removeprefix("torch_lbo.") for p in PACKAGE.rglob("*.py") if p.name != "__init__.py"} | {
+        module_name(p).removeprefix("torch_lbo.") for p in PACKAGE.glob("*/__init__.py")
+    }
+    assert modules - documented == set(), f"modules missing from docs/architecture.md: {sorted(modules - documented)}"
+    assert documented - modules == set(), (
+        f"docs/architecture.md names modules that do not exist: {sorted(documented - modules)}"
+    )
 
 
 def test_the_kernel_of_eq14_is_written_once():

@@ -44,8 +44,8 @@ def test_top_level_help_does_not_import_torch():
 def test_demo_shows_the_default_and_the_paper_operator(tmp_path, capsys):
     assert main(["demo", "--subdivisions", "2", "--geodesic", "euclidean", "--out", ""]) == 0
     text = capsys.readouterr().out
-    assert "default: " in text and "correction='gmls'" in text and "paper eq. (14): " in text
-    assert main(["demo", "--subdivisions", "2", "--correction", "none", "--geodesic", "euclidean", "--out", ""]) == 0
+    assert "default (fit): " in text and "method='fit'" in text and "paper eq. (14): " in text
+    assert main(["demo", "--subdivisions", "2", "--method", "eq14", "--geodesic", "euclidean", "--out", ""]) == 0
     assert "default" not in capsys.readouterr().out
 
 
@@ -53,11 +53,12 @@ def test_demo_options_have_help():
     res = subprocess.run(
         [sys.executable, "-m", "torch_lbo.cli", "demo", "--help"], check=True, capture_output=True, text=True
     )
-    assert "exact H is 1/radius" in res.stdout and "--correction" in res.stdout
+    assert "exact H is 1/radius" in res.stdout and "--method" in res.stdout
+    assert all(name in res.stdout for name in ("fit", "eq14", "eq14-symmetric", "eq14-quartic"))
 
 
 def test_demo_warns_for_eq14_with_heat_geodesics(capsys):
     import pytest
 
     with pytest.warns(UserWarning, match="does not converge"):
-        main(["demo", "--subdivisions", "2", "--correction", "none", "--geodesic", "heat", "--out", ""])
+        main(["demo", "--subdivisions", "2", "--method", "eq14", "--geodesic", "heat", "--out", ""])

@@ -9,8 +9,8 @@ import trimesh
 
 from torch_lbo import LocalizedLBO, mean_curvature
 from torch_lbo.eq14.moments import DEGREES, correct_weights, tangent_frames
-from torch_lbo.mesh.geometry import monomial_exponents
 from torch_lbo.experiments import SURFACES, graph_vertices, regular_grid, unstructured_grid
+from torch_lbo.mesh.geometry import monomial_exponents
 
 
 def _rows_data(op, v, rows):
@@ -24,8 +24,8 @@ def test_exact_on_the_monomials_it_claims_on_a_plane(kind):
     uv, faces = unstructured_grid(-1, 1, spacing=0.05)
     v = np.column_stack([uv, np.zeros(len(uv))])
     rows = np.flatnonzero((np.abs(uv) < 0.3).all(1))[:20]
-    op = LocalizedLBO(v, faces, rows=rows, scale=1.0, correction=kind)
-    assert (op.correction_level == 0).all()
+    op = LocalizedLBO(v, faces, rows=rows, scale=1.0, method=f"eq14-{kind}")
+    assert (op.row_order == DEGREES[kind]).all()
     i, j, w = _rows_data(op, v, rows)
     for a, b in monomial_exponents(DEGREES[kind], constant=False):
         target = 2.0 if (a, b) in ((2, 0), (0, 2)) else 0.0
@@ -78,12 +78,12 @@ def test_fallback_is_triggered_and_reported(caplog):
     e = m.edges_unique_length.mean()
     # r of 1.2 edges: ~6 neighbours, fewer than the 14 quartic monomials
     with caplog.at_level(logging.INFO, logger="torch_lbo.eq14.moments"):
-        op = LocalizedLBO(m.vertices, m.faces, correction="quartic", r=1.2 * e)
-    assert (op.correction_level == 1).all()
+        op = LocalizedLBO(m.vertices, m.faces, method="eq14-quartic", r=1.2 * e)
+    assert (op.row_order == 2).all()
     assert "fell back to quadratic" in caplog.text
     # r below one edge: only the vertex itself, nothing to correct
-    op2 = LocalizedLBO(m.vertices, m.faces, correction="quartic", r=0.5 * e)
-    assert (op2.correction_level == 2).all()
+    op2 = LocalizedLBO(m.vertices, m.faces, method="eq14-quartic", r=0.5 * e)
+    assert (op2.row_order == 0).all()
     assert torch.isfinite(op2.matrix.values()).all()
 
 
@@ -95,28 +95,30 @@ def test_jittered_sphere_accuracy():
     v += rng.uniform(-0.3 * e, 0.3 * e, v.shape)
     v /= np.linalg.norm(v, axis=1, keepdims=True)
     rows = np.arange(0, len(v), 10)
-    h = mean_curvature(v, m.faces, rows=rows, correction="quartic").numpy()
+    h = mean_curvature(v, m.faces, rows=rows, method="eq14-quartic").numpy()
     assert np.abs(h - 1).max() <= 1e-3
-    plain = mean_curvature(v, m.faces, rows=rows, correction=None).numpy()
+    plain = mean_curvature(v, m.faces, rows=rows, method="eq14").numpy()
     assert np.abs(plain - 1).max() > 5e-3
 
 
 def test_never_nan_on_hostile_meshes(needle_mesh):
     v, faces = needle_mesh
     for kind in ("quadratic", "quartic"):
-        op = LocalizedLBO(v, faces, scale=1.0, correction=kind)
+        op = LocalizedLBO(v, faces, scale=1.0, method=f"eq14-{kind}")
         assert torch.isfinite(op.matrix.values()).all()
-    tri = LocalizedLBO([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]], correction="quartic")
+    tri = LocalizedLBO([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]], method="eq14-quartic")
     assert torch.isfinite(tri.matrix.values()).all()
 
 
 def test_correction_argument_checks(small_sphere):
     v, f = small_sphere
-    with pytest.raises(ValueError, match="`correction` must be .auto. or one of"):
+    with pytest.raises(ValueError, match="`correction` .deprecated: use `method`. must be one of"):
         LocalizedLBO(v, f, correction="cubic")
+    with pytest.raises(ValueError, match="`method` must be one of .* got 'eq14-cubic' .did you mean 'eq14-quartic'"):
+        LocalizedLBO(v, f, method="eq14-cubic")
     with pytest.raises(ValueError, match="do not combine"):
         LocalizedLBO(v, f, correction="quartic", symmetric=True)
-    op = LocalizedLBO(v, f, correction="quadratic")
-    base = LocalizedLBO(v, f, correction=None)
+    op = LocalizedLBO(v, f, method="eq14-quadratic")
+    base = LocalizedLBO(v, f, method="eq14")
     assert torch.allclose(op.t, base.t / 2)
     assert torch.allclose(op.r, 6 * torch.sqrt(op.t))

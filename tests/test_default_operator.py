@@ -18,25 +18,29 @@ def test_default_is_the_local_fit_and_converges_on_a_jittered_icosphere():
     for sub in (3, 4):
         v, f = jittered_icosphere(sub)
         op = LocalizedLBO(v, f)
-        assert op.correction == "gmls" and op.t is None
+        assert op.method == "fit" and op.role == "pointwise" and op.t is None
         assert op.nnz / len(v) <= 48 and np.diff(op.crow_indices.numpy()).max() <= 2 * op.nnz / len(v)
         errors.append(np.abs(mean_curvature(v, f, operator=op).numpy() - 1).max())
     assert errors[1] < 5e-4, errors
     assert errors[0] / errors[1] > 8, errors  # fourth order: ~16x per 4x vertices
     # eq. (14) on the same mesh is far less accurate
     v, f = jittered_icosphere(3)
-    eq14 = np.abs(mean_curvature(v, f, correction=None, geodesic="euclidean").numpy() - 1).max()
+    eq14 = np.abs(mean_curvature(v, f, method="eq14", geodesic="euclidean").numpy() - 1).max()
     assert eq14 > 5 * errors[0]
 
 
-def test_auto_picks_eq14_when_a_kernel_option_is_given():
+def test_kernel_options_without_method_select_eq14_with_a_deprecation_warning():
     m = trimesh.creation.icosphere(subdivisions=2)
-    assert LocalizedLBO(m, geodesic="euclidean").correction is None
-    assert LocalizedLBO(m, symmetric=True, geodesic="euclidean").symmetric
-    with pytest.raises(ValueError, match="`geodesic`, `t` only apply to the heat-kernel operators.*correction=None"):
-        LocalizedLBO(m, correction="gmls", geodesic="exact", t=0.1)
-    with pytest.raises(ValueError, match="`correction` must be 'auto' or one of"):
-        LocalizedLBO(m, correction="cubic")
+    with pytest.warns(DeprecationWarning, match="`geodesic` selected eq. .14. without `method=`: pass method='eq14'"):
+        assert LocalizedLBO(m, geodesic="euclidean").method == "eq14"
+    with pytest.warns(DeprecationWarning, match="`symmetric=True` is deprecated: use method='eq14-symmetric'"):
+        assert LocalizedLBO(m, symmetric=True, geodesic="euclidean").symmetric
+    with pytest.raises(ValueError, match="`t`, `geodesic` do not apply to method='fit'.*method='eq14'"):
+        LocalizedLBO(m, method="fit", geodesic="exact", t=0.1)
+    with pytest.raises(ValueError, match="`order` do not apply to method='eq14'"):
+        LocalizedLBO(m, method="eq14", order=2)
+    with pytest.raises(TypeError, match="unknown build option `geodesics`; did you mean `geodesic`"):
+        LocalizedLBO(m, geodesics="exact")
     with pytest.raises(ValueError, match="`order` must be an integer in 2..6"):
         LocalizedLBO(m, order=7)
 
@@ -66,7 +70,7 @@ def two_sheets(gap=0.14, n=24):
 
 
 @pytest.mark.parametrize(
-    "options", [{}, {"correction": None, "geodesic": "euclidean"}, {"correction": None, "geodesic": "exact"}]
+    "options", [{}, {"method": "eq14", "geodesic": "euclidean"}, {"method": "eq14", "geodesic": "exact"}]
 )
 def test_thin_gap_sheets_never_couple(options):
     v, f, k, uv = two_sheets()
@@ -91,7 +95,7 @@ def test_diffusions_and_energies_refuse_the_consistent_operator():
     assert laplacian_energy(f, op) >= 0  # <Lf, Lf>_M is never negative: allowed
     stable = diffusion_operator(m)
     assert stable.spectrum_bounded and stable.symmetric
-    assert LocalizedLBO(m, correction=None, geodesic="euclidean").spectrum_bounded
+    assert LocalizedLBO(m, method="eq14", geodesic="euclidean").spectrum_bounded
     LaplacianDiffusion(4)(f.float(), stable.float())
     assert dirichlet_energy(f, stable) >= 0
 
@@ -117,19 +121,19 @@ def test_a_diffusion_on_an_open_mesh_does_not_blow_up():
 def test_eq14_with_heat_distances_warns_that_it_does_not_converge():
     m = trimesh.creation.icosphere(subdivisions=2)
     with pytest.warns(UserWarning, match="does not converge"):
-        LocalizedLBO(m, correction=None, geodesic="heat")
+        LocalizedLBO(m, method="eq14", geodesic="heat")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        LocalizedLBO(m, correction="quartic", geodesic="heat", scale=1.0)  # corrected rows do converge
+        LocalizedLBO(m, method="eq14-quartic", geodesic="heat", scale=1.0)  # corrected rows do converge
     assert not any("does not converge" in str(w.message) for w in caught)
 
 
 def test_many_fallbacks_warn_with_the_counts():
     cyl = trimesh.creation.cylinder(radius=1.0, height=2.0, sections=12)
     cyl = cyl.subdivide().subdivide()
-    with pytest.warns(UserWarning, match=r"local fit \(order 4\): \d+ of \d+ rows .* fell back"):
+    with pytest.warns(UserWarning, match=r"method='fit': \d+ of \d+ rows .* fell back below degree 4"):
         op = LocalizedLBO(cyl)
-    assert (op.correction_level.numpy() < 4).mean() > 0.1
+    assert (op.row_order.numpy() < 4).mean() > 0.1
 
 
 @pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
@@ -148,14 +152,14 @@ def test_a_corrected_build_logs_one_line_and_no_line_per_block(caplog):
 
     m = trimesh.creation.icosphere(subdivisions=4)  # 2,562 rows, many correction blocks
     with caplog.at_level(logging.INFO, logger="torch_lbo"):
-        LocalizedLBO(m, correction="quartic", geodesic="euclidean", progress=False)
+        LocalizedLBO(m, method="eq14-quartic", geodesic="euclidean", progress=False)
     lines = [r for r in caplog.records if "moment correction" in r.getMessage()]
     assert len(lines) == 1, [r.getMessage() for r in lines]
 
 
 def test_the_memory_guard_counts_the_larger_boundary_stencils():
     # a strip two vertices wide: every row is a boundary row (48 neighbours at order 6, not 28)
-    from torch_lbo.memory import BYTES_PER_ENTRY, OperatorTooLarge
+    from torch_lbo import METHODS, OperatorTooLarge
 
     n = 2000
     x = np.repeat(np.arange(n, dtype=float), 2)
@@ -163,7 +167,7 @@ def test_the_memory_guard_counts_the_larger_boundary_stencils():
     v = np.column_stack([x, y, np.zeros(2 * n)])
     i = np.arange(n - 1) * 2
     f = np.concatenate([np.column_stack([i, i + 2, i + 1]), np.column_stack([i + 1, i + 2, i + 3])])
-    per_entry = BYTES_PER_ENTRY["fit"]
+    per_entry = METHODS["fit"].bytes_per_entry
     between = 2 * n * per_entry * (28 + 48) / 2  # above 28 entries per row, below 48
     with pytest.raises(OperatorTooLarge, match="entries"):
         LocalizedLBO(v, f, max_memory=between, progress=False)

@@ -8,8 +8,7 @@ from scipy.spatial import Delaunay
 
 from torch_lbo.experiments import jittered_icosphere
 from torch_lbo.fit.rows import fit_operator, surface_neighbours
-from torch_lbo.mesh.geometry import monomial_exponents
-from torch_lbo.mesh.geometry import boundary_vertices
+from torch_lbo.mesh.geometry import boundary_vertices, monomial_exponents
 
 
 def _matrix(vertices, faces, **kw):
@@ -227,7 +226,7 @@ def test_bad_inputs_raise():
         fit_operator(v[:, :2], f)
     with pytest.raises(ValueError, match="faces"):
         fit_operator(v, f + len(v))
-    with pytest.raises(ValueError, match="faces"):
+    with pytest.raises(TypeError, match="faces"):
         fit_operator(v, f.astype(float))
     with pytest.raises(ValueError, match="order"):
         fit_operator(v, f, order=7)
@@ -247,7 +246,7 @@ def test_bad_inputs_raise():
         fit_operator(v, f, retry_neighbours=5)
     bad = v.copy()
     bad[0, 0] = np.nan
-    with pytest.raises(ValueError, match="finite"):
+    with pytest.raises(ValueError, match="NaN or inf"):
         fit_operator(bad, f)
     with pytest.raises(ValueError, match="k must"):
         surface_neighbours(v, f, None, 1)

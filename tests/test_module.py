@@ -12,7 +12,7 @@ from torch_lbo.experiments import regular_grid
 @pytest.fixture(scope="module")
 def op_and_mesh(small_sphere):
     v, f = small_sphere
-    return LocalizedLBO(v, f, correction=None), v, f
+    return LocalizedLBO(v, f, method="eq14"), v, f
 
 
 def test_matrix_is_coalesced_coo_built_from_csr_buffers(op_and_mesh):
@@ -51,7 +51,7 @@ def test_constants_map_to_zero_and_linear_functions_on_a_plane(op_and_mesh):
     uv, faces = regular_grid(40, -1.0, 1.0)
     plane = np.column_stack([uv, np.zeros(len(uv))])
     inner = np.flatnonzero((np.abs(uv) < 0.5).all(1))  # balls do not reach the boundary
-    pop = LocalizedLBO(plane, faces, preset="regular", scale=1.0, rows=inner, correction=None)
+    pop = LocalizedLBO(plane, faces, preset="regular", scale=1.0, rows=inner, method="eq14")
     assert pop.r.max() < 0.5
     f = torch.as_tensor(plane[:, 0] * 3.0 - plane[:, 1] + 2.0)
     out = pop(f)
@@ -81,7 +81,7 @@ def test_shapes_and_dtypes(op_and_mesh, shape, dtype):
 
 def test_rows_shape_in_place_of_v(small_sphere):
     v, f = small_sphere
-    op = LocalizedLBO(v, f, rows=[0, 5, 7], correction=None)
+    op = LocalizedLBO(v, f, rows=[0, 5, 7], method="eq14")
     assert op.shape == (3, len(v))
     assert op(torch.randn(2, len(v), 3, dtype=torch.float64)).shape == (2, 3, 3)
     assert mean_curvature(v, f, rows=[0, 5, 7]).shape == (3,)
@@ -90,7 +90,7 @@ def test_rows_shape_in_place_of_v(small_sphere):
 
 def test_gradcheck(small_sphere):
     v, f = small_sphere
-    op = LocalizedLBO(v, f, rows=np.arange(0, len(v), 7), correction=None)
+    op = LocalizedLBO(v, f, rows=np.arange(0, len(v), 7), method="eq14")
     x = torch.randn(2, len(v), 2, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(op, (x,))
     y = torch.randn(len(v), dtype=torch.float64, requires_grad=True)
@@ -99,7 +99,7 @@ def test_gradcheck(small_sphere):
 
 def test_to_dtype_and_state_dict(op_and_mesh):
     op, v, f = op_and_mesh
-    op32 = LocalizedLBO(v, f, dtype=torch.float32, correction=None)
+    op32 = LocalizedLBO(v, f, dtype=torch.float32, method="eq14")
     assert op32.matrix.dtype == torch.float32
     f64 = torch.randn(len(v), 3, dtype=torch.float64)
     assert torch.allclose(op32(f64), op(f64), rtol=1e-5, atol=1e-5)
@@ -107,7 +107,7 @@ def test_to_dtype_and_state_dict(op_and_mesh):
     assert op32.matrix.dtype == torch.float64
     state = op.state_dict()
     assert torch.equal(state["values"], op.values) and torch.equal(state["col_indices"], op.col_indices)
-    assert torch.equal(localized_lbo(v, f, correction=None).to_dense(), op.matrix.to_dense())
+    assert torch.equal(localized_lbo(v, f, method="eq14").to_dense(), op.matrix.to_dense())
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
@@ -128,44 +128,44 @@ def test_cuda(op_and_mesh):
 def test_auto_scale_makes_lx_scale_covariant(preset):
     m = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
     v = np.asarray(m.vertices) * np.array([1.0, 0.8, 1.3])  # an ellipsoid: not a symmetric case
-    base = mean_curvature_normal(v, m.faces, preset=preset).numpy()
+    base = mean_curvature_normal(v, m.faces, method="eq14", preset=preset).numpy()
     for s in (1e-3, 7.0, 2500.0):
-        scaled = mean_curvature_normal(v * s, m.faces, preset=preset).numpy()
+        scaled = mean_curvature_normal(v * s, m.faces, method="eq14", preset=preset).numpy()
         np.testing.assert_allclose(scaled * s, base, rtol=1e-9, atol=1e-12 * np.abs(base).max())
     # translation does not change the operator either (T of eq. (22) is measured from the centroid)
-    moved = mean_curvature_normal(v + np.array([10.0, -3.0, 5.0]), m.faces, preset=preset).numpy()
+    moved = mean_curvature_normal(v + np.array([10.0, -3.0, 5.0]), m.faces, method="eq14", preset=preset).numpy()
     np.testing.assert_allclose(moved, base, rtol=1e-9, atol=1e-12 * np.abs(base).max())
 
 
 def test_paper_units_are_not_scale_covariant():
     # scale=1.0 keeps the paper's units: a sphere in "millimetres" gets a kernel inside one ring.
     m = trimesh.creation.icosphere(subdivisions=3, radius=2000.0)
-    h = mean_curvature(m.vertices, m.faces, scale=1.0, rows=[0, 1, 2]).numpy()
+    h = mean_curvature(m.vertices, m.faces, method="eq14", scale=1.0, rows=[0, 1, 2]).numpy()
     assert np.all(np.abs(h * 2000.0 - 1) > 0.5)
 
 
 def test_given_t_and_r(small_sphere):
     v, f = small_sphere
-    op = LocalizedLBO(v, f, t=0.01, r=0.3, correction=None)
+    op = LocalizedLBO(v, f, t=0.01, r=0.3, method="eq14")
     assert torch.allclose(op.t, torch.full((len(v),), 0.01, dtype=torch.float64))
     assert torch.allclose(op.r, torch.full((len(v),), 0.3, dtype=torch.float64))
     per_vertex = np.linspace(0.005, 0.02, len(v))
-    op2 = LocalizedLBO(v, f, t=per_vertex, correction=None)
+    op2 = LocalizedLBO(v, f, t=per_vertex, method="eq14")
     assert np.allclose(op2.t.numpy(), per_vertex)
-    op3 = LocalizedLBO(v, f, beta=0.0568, gamma=0.9215, correction=None)
-    assert torch.equal(op3.matrix.to_dense(), LocalizedLBO(v, f, correction=None).matrix.to_dense())
+    op3 = LocalizedLBO(v, f, beta=0.0568, gamma=0.9215, method="eq14")
+    assert torch.equal(op3.matrix.to_dense(), LocalizedLBO(v, f, method="eq14").matrix.to_dense())
     # a wider kernel sees more of the sphere
     assert (
-        LocalizedLBO(v, f, t=0.02, correction=None).ball_sizes.mean()
-        > LocalizedLBO(v, f, t=0.005, correction=None).ball_sizes.mean()
+        LocalizedLBO(v, f, t=0.02, method="eq14").ball_sizes.mean()
+        > LocalizedLBO(v, f, t=0.005, method="eq14").ball_sizes.mean()
     )
 
 
 def test_backends_agree_roughly_on_a_sphere(small_sphere):
     v, f = small_sphere
-    ex = mean_curvature(v, f, geodesic="exact").numpy()
-    eu = mean_curvature(v, f, geodesic="euclidean").numpy()
-    he = mean_curvature(v, f, geodesic="heat").numpy()
+    ex = mean_curvature(v, f, method="eq14", geodesic="exact").numpy()
+    eu = mean_curvature(v, f, method="eq14", geodesic="euclidean").numpy()
+    he = mean_curvature(v, f, method="eq14", geodesic="heat").numpy()
     assert np.abs(ex - 1).max() < 0.05
     assert np.abs(eu - 1).max() < 0.1
     # the heat method's distances are short near the source: its operator overshoots (documented)
@@ -181,7 +181,7 @@ def test_components_never_mix():
     f = np.vstack([a.faces, b.faces + len(a.vertices)])
     n = len(a.vertices)
     for backend in ("exact", "heat", "euclidean"):
-        m = LocalizedLBO(v, f, geodesic=backend, correction=None).matrix.coalesce()
+        m = LocalizedLBO(v, f, geodesic=backend, method="eq14").matrix.coalesce()
         i, j = m.indices()
         assert torch.all((i < n) == (j < n)), backend
 
@@ -189,9 +189,9 @@ def test_components_never_mix():
 @pytest.mark.parametrize("backend", ["exact", "heat", "euclidean"])
 def test_bitwise_identical_for_any_number_of_workers(backend):
     m = trimesh.creation.icosphere(subdivisions=3)  # 642 rows: above the parallel threshold
-    ops = [LocalizedLBO(m.vertices, m.faces, geodesic=backend, workers=w, correction=None) for w in (1, 2, 3)]
+    ops = [LocalizedLBO(m.vertices, m.faces, geodesic=backend, workers=w, method="eq14") for w in (1, 2, 3)]
     for op in ops[1:]:
         assert torch.equal(op.matrix.indices(), ops[0].matrix.indices())
         assert torch.equal(op.matrix.values(), ops[0].matrix.values())
-    with pytest.raises(ValueError, match="`workers` must be >= 1"):
-        LocalizedLBO(m.vertices, m.faces, workers=0, correction=None)
+    with pytest.raises(ValueError, match="`workers` must be an integer >= 1"):
+        LocalizedLBO(m.vertices, m.faces, workers=0, method="eq14")

@@ -19,7 +19,7 @@ def mesh():
     return np.asarray(m.vertices), np.asarray(m.faces)
 
 
-@pytest.mark.parametrize("options", [{}, {"symmetric": True}, {"correction": "quartic", "rows": [0, 5, 9]}])
+@pytest.mark.parametrize("options", [{}, {"method": "eq14-symmetric"}, {"method": "eq14-quartic", "rows": [0, 5, 9]}])
 def test_round_trip_is_exact(tmp_path, mesh, options):
     v, f = mesh
     op = LocalizedLBO(v, f, **options)
@@ -34,16 +34,14 @@ def test_round_trip_is_exact(tmp_path, mesh, options):
             assert torch.equal(b, other)
     x = torch.randn(len(v), 3, dtype=torch.float64)
     assert torch.equal(op(x), back(x))
-    assert (
-        back.scale == op.scale and back.correction == op.correction and np.array_equal(back.ball_sizes, op.ball_sizes)
-    )
+    assert back.scale == op.scale and back.method == op.method and np.array_equal(back.ball_sizes, op.ball_sizes)
     assert list(tmp_path.iterdir()) == [tmp_path / "op.pt"]  # no temporary left behind
 
 
 def test_corrupt_and_foreign_files(tmp_path, mesh):
     v, f = mesh
     path = tmp_path / "op.pt"
-    LocalizedLBO(v, f, rows=[0, 1], correction=None).save(path)
+    LocalizedLBO(v, f, rows=[0, 1], method="eq14").save(path)
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
     with pytest.raises(ValueError, match="corrupt, truncated or another format.*build the operator again"):
@@ -85,8 +83,8 @@ def test_cache_key_depends_on_mesh_options_not_on_workers(mesh):
 @pytest.mark.parametrize(
     ("name", "options"),
     [
-        ("format2_symmetric.pt", {"symmetric": True, "geodesic": "euclidean"}),
-        ("format2_corrected.pt", {"correction": "quartic", "geodesic": "euclidean", "dtype": torch.float32}),
+        ("format2_symmetric.pt", {"method": "eq14-symmetric", "geodesic": "euclidean"}),
+        ("format2_corrected.pt", {"method": "eq14-quartic", "geodesic": "euclidean", "dtype": torch.float32}),
     ],
 )
 def test_files_of_the_previous_format_still_load(name, options):
@@ -95,20 +93,20 @@ def test_files_of_the_previous_format_still_load(name, options):
     old = LocalizedLBO.load(Path(__file__).parent / "data" / name)
     new = LocalizedLBO(m.vertices, m.faces, **options)
     assert torch.equal(old.values, new.values) and torch.equal(old.col_indices, new.col_indices)
-    assert np.array_equal(old.ball_sizes, new.ball_sizes) and old.correction == new.correction
+    assert np.array_equal(old.ball_sizes, new.ball_sizes) and old.method == new.method
     if new.symmetric:
         assert torch.equal(old.W.to_dense(), new.W.to_dense()) and torch.equal(old.M, new.M)
 
 
 def test_state_dict_round_trip_without_a_build():
     m = trimesh.creation.icosphere(subdivisions=2)
-    op = LocalizedLBO(m.vertices, m.faces, symmetric=True, geodesic="euclidean", correction=None)
+    op = LocalizedLBO(m.vertices, m.faces, method="eq14-symmetric", geodesic="euclidean")
     back = LocalizedLBO.from_state_dict(op.state_dict())
     assert torch.equal(back.matrix.to_dense(), op.matrix.to_dense())
     assert torch.equal(back.W.to_dense(), op.W.to_dense())
     assert back.extra_repr() == op.extra_repr() and np.array_equal(back.ball_sizes, op.ball_sizes)
     # and load_state_dict into an operator of the same mesh restores the attributes too
-    other = LocalizedLBO(m.vertices, m.faces, symmetric=True, geodesic="euclidean", correction=None)
+    other = LocalizedLBO(m.vertices, m.faces, method="eq14-symmetric", geodesic="euclidean")
     other.scale = 123.0
     other.load_state_dict(op.state_dict())
     assert other.scale == op.scale

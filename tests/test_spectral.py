@@ -18,7 +18,7 @@ def sphere_spectrum(k):
 @pytest.fixture(scope="module")
 def sym_sphere():
     m = trimesh.creation.icosphere(subdivisions=3)  # 642 vertices
-    return m, LocalizedLBO(m.vertices, m.faces, symmetric=True, correction=None)
+    return m, LocalizedLBO(m.vertices, m.faces, method="eq14-symmetric")
 
 
 def test_symmetric_variant_structure(sym_sphere):
@@ -32,18 +32,18 @@ def test_symmetric_variant_structure(sym_sphere):
     assert torch.allclose(op.matrix.to_dense(), w / op.M[:, None], rtol=1e-12)
     # and it is eq. (14) with t_xp = sqrt(t_x t_p): a dense loop on a few rows
     v = np.asarray(m.vertices)
-    plain = LocalizedLBO(v, m.faces, correction=None)
+    plain = LocalizedLBO(v, m.faces, method="eq14")
     hn = mean_curvature_normal(v, m.faces, operator=op)
     assert (hn.norm(dim=1) - 1).abs().max() < 0.05
     assert (mean_curvature_normal(v, m.faces, operator=plain).norm(dim=1) - 1).abs().max() < 0.05
     with pytest.raises(ValueError, match="needs every row"):
-        LocalizedLBO(v, m.faces, symmetric=True, rows=[0, 1], correction=None)
+        LocalizedLBO(v, m.faces, method="eq14-symmetric", rows=[0, 1])
 
 
 def test_symmetric_matches_a_dense_loop():
     m = trimesh.creation.icosphere(subdivisions=1)
     v, f = np.asarray(m.vertices), np.asarray(m.faces)
-    op = LocalizedLBO(v, f, symmetric=True, geodesic="euclidean", correction=None)
+    op = LocalizedLBO(v, f, method="eq14-symmetric", geodesic="euclidean")
     t, r = op.t.numpy(), op.r.numpy()
     a = op.M.numpy()
     n = len(v)
@@ -58,9 +58,10 @@ def test_symmetric_matches_a_dense_loop():
     np.testing.assert_allclose(op.W.to_dense().numpy(), ref, rtol=1e-10, atol=1e-14 * np.abs(ref).max())
 
 
+@pytest.mark.slow  # ~60 s on 2 cores: a 10,242-vertex eq. (14) build and its eigenbasis
 def test_eigs_unit_sphere_10k():
     m = trimesh.creation.icosphere(subdivisions=5)  # 10,242 vertices
-    op = LocalizedLBO(m.vertices, m.faces, symmetric=True, correction=None)
+    op = LocalizedLBO(m.vertices, m.faces, method="eq14-symmetric")
     basis = eigs(op, 26)
     exact = sphere_spectrum(26)
     assert abs(basis.evals[0]) < 1e-6
@@ -76,8 +77,8 @@ def test_eigs_cotan_and_errors(sym_sphere):
     m, op = sym_sphere
     c = eigs(CotanLaplacian(m.vertices, m.faces), 10)
     assert np.abs(c.evals.numpy()[1:4] - 2).max() < 0.05
-    with pytest.raises(TypeError, match="symmetric=True"):
-        eigs(LocalizedLBO(m.vertices, m.faces, rows=[0, 1], correction=None), 3)
+    with pytest.raises(TypeError, match="method='eq14-symmetric'"):
+        eigs(LocalizedLBO(m.vertices, m.faces, rows=[0, 1], method="eq14"), 3)
     with pytest.raises(ValueError, match="`k` must be"):
         eigs(op, 0)
 

@@ -131,7 +131,7 @@ class MeshLaplacian(LocalizedLBO):
         if options.get("geodesic", "euclidean") != "euclidean":
             raise ValueError("MeshLaplacian uses Euclidean distances by definition: do not pass `geodesic`")
         options["geodesic"] = "euclidean"
-        super().__init__(vertices, faces, **options)
+        super().__init__(vertices, faces, method="eq14", **options)
 
 
 class PCDLaplacian(SparseOperator):

@@ -25,6 +25,7 @@ __all__ = [
     "Method",
     "RowWeights",
     "correction_of",
+    "methods_table",
     "level_from_row_order",
     "row_order_from_level",
     "upgrade_attributes",
@@ -350,3 +351,15 @@ def level_from_row_order(row_order: Any, method: str) -> Any:
     out[(row_order == 2) & (row_order != top)] = 1
     out[row_order == 0] = 2
     return out
+
+
+def methods_table() -> str:
+    """The Markdown table of :data:`METHODS` that docs/operator.md holds (a test keeps them equal)."""
+    head = "| `method=` | what | role | symmetric | exact degree | entries per row | build peak B/entry |\n"
+    head += "|---|---|---|---|---|---|---|\n"
+    rows = (
+        f"| `{m.name}` | {m.description} | {m.role} | {'yes' if m.symmetric else 'no'} | {m.consistency_order} "
+        f"| {m.entries_per_row} | {m.bytes_per_entry} |"
+        for m in METHODS.values()
+    )
+    return head + "\n".join(rows) + "\n"

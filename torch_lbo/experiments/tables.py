@@ -35,7 +35,9 @@ class Method:
 METHODS: dict[str, Method] = {
     "ours": Method(
         "eq. (14), exact geodesics, the table's preset, scale=1.0, eta=1e-4",
-        lambda v, f, rows, preset: LocalizedLBO(v, f, preset=preset, scale=1.0, rows=rows, progress=False),
+        lambda v, f, rows, preset: LocalizedLBO(
+            v, f, method="eq14", preset=preset, scale=1.0, rows=rows, progress=False
+        ),
     ),
     "default": Method(
         "the library's default operator: local fit (GMLS) order 4, 28 surface neighbours, per-row "
@@ -46,13 +48,13 @@ METHODS: dict[str, Method] = {
     "ours-dgpc": Method(
         "eq. (14) as 'ours' with compiled DGPC geodesics (geodesic='dgpc', docs/geodesics-dgpc.md)",
         lambda v, f, rows, preset: LocalizedLBO(
-            v, f, preset=preset, scale=1.0, rows=rows, geodesic="dgpc", progress=False
+            v, f, method="eq14", preset=preset, scale=1.0, rows=rows, geodesic="dgpc", progress=False
         ),
     ),
     "ours-windows": Method(
         "eq. (14) as 'ours' with compiled exact window geodesics (geodesic='windows', docs/geodesics-dgpc.md)",
         lambda v, f, rows, preset: LocalizedLBO(
-            v, f, preset=preset, scale=1.0, rows=rows, geodesic="windows", progress=False
+            v, f, method="eq14", preset=preset, scale=1.0, rows=rows, geodesic="windows", progress=False
         ),
     ),
     "cotan": Method(

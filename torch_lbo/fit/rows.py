@@ -1,94 +1,18 @@
-r"""Polynomial-exact local-fit (GMLS) Laplace-Beltrami operator on triangle meshes (NumPy/SciPy).
+r"""The local-fit (GMLS) rows: stencils, per-row order choice, retries, boundary rows.
 
-The operator is the generalised moving least squares (GMLS) discretisation of the Laplace-Beltrami
-operator on a surface sampled by the mesh vertices, after Liang & Zhao, "Solving partial
-differential equations on point clouds", SIAM J. Sci. Comput. 35 (2013) A1461-A1486, and Gross,
-Trask, Kuberry & Atzberger, "Meshfree methods on manifolds for hydrodynamic flows on curved
-surfaces: a generalized moving least-squares (GMLS) approach", J. Comput. Phys. 409 (2020) 109340.
-The sign convention is :math:`\Delta = \operatorname{div}\operatorname{grad}` (negative
-semi-definite), so applied to the coordinate functions it gives the mean-curvature normal
-:math:`\Delta_S \mathbf{x} = 2H\mathbf{n}` (:math:`-2\mathbf{x}/R^2` on a sphere of radius R).
+Generalised moving least squares on the surface (Liang & Zhao, SIAM J. Sci. Comput. 35 (2013);
+Gross, Trask, Kuberry & Atzberger, J. Comput. Phys. 409 (2020)). For each row x: the k nearest
+vertices through the surface (:mod:`torch_lbo.neighbourhoods`), weights (1 - d/eps)^4, a local
+frame, one weighted least-squares fit of the height and of the data in the monomials of degree
+<= m, and the row's weights w = a^T B / eps^2 from the Laplace-Beltrami functional a of the graph
+z = h(u, v). The diagonal is minus the off-diagonal sum (constants map to 0). Sign convention:
+Delta = div grad, so L x = 2 H n.
 
-Formula, for one row (vertex) x with stencil :math:`p_1..p_k` (x included):
-
-1. Stencil: the k nearest vertices (3-D distance) among those reached from x through mesh edges
-   (ring growth over the edge graph until at least ``candidate_factor * k`` vertices are reached),
-   discarding vertices whose area-weighted normal opposes x's (:math:`n_p\cdot n_x \le`
-   ``min_normal_dot``): two sheets a few edge lengths apart are never coupled through the air, and
-   the stencil size follows the local point density (k nearest), not the mean edge length.
-2. Weights :math:`\phi_p = (1 - |p - x|/\varepsilon)^4` (``weight_power``) with :math:`\varepsilon` =
-   ``support`` times the distance to the farthest stencil vertex; all lengths are then scaled by
-   :math:`\varepsilon`. The fourth power weighs the nearest vertices more than the square did:
-   measured, max error of H on a jittered 10,242 sphere 8.6e-6 -> 4.6e-6, and on the paper's F4 at
-   Table 1 level 1 (a bump 3 spacings wide) 0.319 -> 0.126.
-3. Frame :math:`(e_1, e_2, n)`: eigenvectors of the :math:`\phi`-weighted covariance of the
-   stencil, n the one of the smallest eigenvalue, oriented by the vertex normal. Local coordinates
-   :math:`(u_p, v_p, z_p)` of :math:`(p - x)/\varepsilon`.
-4. One weighted least-squares problem per row in the monomials :math:`u^a v^b`, :math:`a+b \le m`
-   (ordered by degree): normal matrix :math:`M = P^T \Phi P`, so the fit of any data ``f`` on the
-   stencil is :math:`c = B f` with :math:`B = M^{-1} P^T \Phi`. The surface is the graph
-   :math:`z = h(u, v)`, fitted with the same B (degree m): :math:`c_h = B z`.
-5. With :math:`h_i, h_{ij}` the fitted gradient and Hessian of h at 0 and
-   :math:`G = 1 + |\nabla h|^2`, the metric is :math:`g = I + \nabla h \nabla h^T`,
-   :math:`g^{ij} = \delta_{ij} - h_i h_j / G` and the Christoffel symbols of a graph are
-   :math:`\Gamma^k_{ij} = h_k h_{ij} / G`, hence
-
-   .. math::  \Delta_S f(0) = \frac{1}{\sqrt{G}}\partial_i(\sqrt{G} g^{ij}\partial_j f)
-              = g^{ij} f_{ij} - \frac{g^{ij} h_{ij}}{G}\, h_k f_k ,
-
-   linear in the fitted gradient :math:`f_k` and Hessian :math:`f_{ij}` of f, i.e. in c. With the
-   functional :math:`a` (:math:`\Delta_S f(0) = a\cdot c`) the row's weights are
-   :math:`w = a^T B / \varepsilon^2 = \Phi P M^{-1} a / \varepsilon^2`: one small solve per row.
-   The diagonal is set to minus the sum of the off-diagonal weights, so constants map to exactly 0.
-   The operator reproduces :math:`\Delta_S` exactly on the polynomials of degree m of the fitted
-   chart (on a plane: on all :math:`u^a v^b`, :math:`a + b \le m`, interior and boundary rows).
-
-Boundary rows (vertices on a boundary edge): their stencils are one-sided, which loses the
-symmetric cancellation that makes an interior fit of even order m converge like :math:`h^m`
-(one-sided: :math:`h^{m-1}`, measured on a spherical cap), so they use the next even order
-(``boundary_order``, 6 for m = 4, on :func:`default_neighbours` of it: 48), measured on the cap:
-boundary error at or below the interior's at every level.
-
-Robustness (a-posteriori choice of order per row, recorded in ``level``): high order amplifies what
-a coarse, sharp or thin mesh does not resolve, so each row's order-m weights are accepted only if
-
-* they are finite and their stability constant :math:`S = \varepsilon^2 \sum_{p \ne x} |w_p|` is at
-  most ``max_stability`` (ill-conditioned / degenerate stencils give huge cancelling weights); a
-  row failing this, or with S above 1e3 (typical rows: 40-110), is first refitted once on
-  ``retry_neighbours`` (1.25 k) neighbours, kept if better conditioned, which repairs stencils
-  that lie on a few lines (1-to-4 refined meshes). Both bounds are 10x larger on the one-sided
-  boundary rows of order 6, whose typical S is 30-150x the interior's;
-* the order-m and order-2 (below) mean-curvature vectors of the row (the weights applied to the
-  coordinates) agree: :math:`|L_m x - L_2 x| \le` ``consistency``
-  :math:`(\max(|L_2 x|, |II_2|) + 10^{-3}/\varepsilon)`, with :math:`|II_2|` the Frobenius norm of
-  the order-2 chart's Hessian (the curvature norm: a saddle with H = 0 is still curved). On a
-  resolved surface their difference is the order-2 truncation error, far below this; on a crease,
-  a corner or a feature of the stencil's size the fits disagree and order m is not trusted;
-* order m resolves the surface: the weighted RMS residual of its height fit is at most
-  ``resolved`` (0.3) times that of an order-2 height fit on the same stencil and weights (from the
-  same factorisation). On a smooth, resolved surface order m fits 70-3000x better (measured with
-  the fourth-power weights: residual ratio <= 0.015 on an ellipsoid, 2e-3 on jittered and 1e-3 on
-  random-point spheres); where the stencil sees a kink (chord midpoints: a polyhedron), noise or
-  detail it does not resolve, it does not (ratio 0.25-0.9), and an order-2 fit on the whole
-  stencil with the smoother weights :math:`(1 - d/\varepsilon)^2` is used instead (level 2): it
-  amplifies what is not resolved far less (median change of H at the old vertices under a
-  chord-midpoint refinement of an ellipsoid: 1.05 -> 0.036; with the fit's own weights 0.9).
-  Not where the stencil is wider than the curvature radius (:math:`\varepsilon |II_2| > 2`).
-
-Otherwise the order-2 weights (same frame and coordinates; fit on the 14 nearest vertices of the
-stencil with their own support radius :math:`\varepsilon_2`) are used if finite,
-:math:`S \le` ``max_stability`` and :math:`\varepsilon_2 |L_2 x| \le` ``max_curvature``; otherwise
-(truly degenerate rows only) a
-positive fallback :math:`w_p = c\,\phi_p` with c such that the row maps :math:`u^2 + v^2` to 4
-(level 0). Rows without any neighbour are zero (level -1).
-
-Rows that end at order 2 (consistency or resolution test failed) are then refitted at the
-surface's curvature scale (:mod:`torch_lbo.fit.scale`, ``curvature_scale``): the radius R* where
-R |II(R)| = 1, on k farthest-spread vertices within it, at order m where that passes both tests
-there, else order 2. A fit at the mesh's own spacing measures the triangulation there (the cones
-of a polyhedron, noise); R* is a length of the surface, so a retriangulation of an under-resolved
-scan agrees with itself (the bunny of ``tests/data``: median change of H 0.43 -> 0.15-0.19, eq.
-(14) 0.20-0.28). Resolved meshes have no such rows.
+Why each row may end at a lower order (``row_order``: m, 6 on boundary rows, 2, 0 for the
+positive fallback, -1 for rows without neighbours): each fit is accepted only if it is stable,
+agrees with the order-2 fit, and resolves the surface; unresolved rows are refitted at the
+surface's curvature scale (:mod:`torch_lbo.fit.scale`). The formulas, the tests' thresholds and
+their measurements: docs/local-fit.md, "The method, step by step".
 """
 
 from __future__ import annotations

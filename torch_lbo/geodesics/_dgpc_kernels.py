@@ -35,7 +35,7 @@ from ._dgpc_relax import (
     _trilaterate,
 )
 
-# The ridge raise, corrected (dgpc7). In a region of positive curvature the geodesics bend
+# The ridge raise, corrected. In a region of positive curvature the geodesics bend
 # towards each other, and a vertex's carried source (a point source at its distance, on the
 # tangent of its geodesic) overestimates its neighbours sideways; over several raises that bias
 # added up to +0.038 h on the steep graph (no ridge there: the exact paths fan out without
@@ -94,7 +94,7 @@ def _one_ball(mesh, src, radius, reach, dist, state, pos, hk, hv, touched, psrc,
     n = 0
     # the window stack of _saddle_windows (its size follows _SADDLE_DEPTH: an edit of
     # _dgpc_relax.py alone leaves Numba's cache of this function stale, so touch this file too;
-    # last touched for dgpc8's _SADDLE)
+    # last touched for the saddle threshold _SADDLE)
     stk = np.empty((2 * _SADDLE_DEPTH + 4, 10))
     stv = np.empty((2 * _SADDLE_DEPTH + 4, 4), dtype=np.int64)
     dist[src] = 0.0

@@ -133,14 +133,14 @@ def _relax(
     return nt, n
 
 
-# Saddle windows (dgpc5, measured on the steep graph surface, 30 rows): a closed fan whose angle
+# Saddle windows (measured on the steep graph surface, 30 rows): a closed fan whose angle
 # sum exceeds 2 pi + 0.005 rad is a saddle (excess 0.002: the same errors, slower; 0.01: max
 # 0.047 h instead of 0.038 h); windows go _SADDLE_DEPTH triangles deep (1-2: 0.063 h; 3 and
-# deeper: 0.038 h, but that figure is one row's ridge raise, which no window touches: dgpc6
+# deeper: 0.038 h, but that figure is one row's ridge raise, which no window touches: the next change
 # found that the other rows' worst values drop with the depth, 8 instead of 3 taking the next
 # worst from 0.035 h to 0.029 h, mean 0.0021 -> 0.0016 h, see docs/geodesics-dgpc.md); the cone
 # is the shadow (fan angles tha + pi .. tha + tot - pi) widened by _SHADOW_MARGIN rad on each
-# side (0: 0.065 h, 0.05: 0.041 h, 0.2 and 0.5: 0.038 h, as the full cone). dgpc8: excess
+# side (0: 0.065 h, 0.05: 0.041 h, 0.2 and 0.5: 0.038 h, as the full cone). Last: excess
 # 0.003 rad instead of 0.005 (row 7218's worst vertex, +0.025 h, came from a chain of plain
 # trilaterations whose exact paths pass 0.05-0.1 h beside saddles of excess 0.003-0.0048 rad;
 # graph, 30 / 200 rows, max 0.0254 -> 0.0227 h and 0.0305 h (same), mean 0.00151 -> 0.00127

@@ -1,75 +1,19 @@
-"""Truncated geodesic balls by DGPC-style propagation, compiled with Numba.
+"""Truncated geodesic balls by DGPC-style propagation (Melvaer & Reimers, CGF 31(8), 2012), compiled with Numba.
 
-For every source vertex x and radius r_x this computes the ball {p : d(p, x) <= r_x} with the
-distances, in the spirit of the discrete geodesic polar coordinates of Melvær & Reimers
-("Geodesic polar coordinates on polygonal meshes", CGF 31(8), 2012):
+For every source x and radius r_x, the ball {p : d(p, x) <= r_x} with its distances: an indexed
+binary heap of tentative distances; the one ring at exact edge lengths; each finalised vertex
+updates the far corner of its triangles by trilateration of the unfolded virtual source (a
+Dijkstra update is always a candidate too); label correcting (a popped vertex whose distance
+drops by a relative 1e-6 is queued again); the propagation runs to r_x + the longest edge;
+pseudo-sources at reflex boundary corners; carried virtual sources (fan angles,
+:mod:`._dgpc_fans`) that keep trilaterations across a ridge from running short; point-source
+windows behind saddles. Rows whose saddles may put it off by more than 0.002 h are recomputed
+exactly (:mod:`.windows`).
 
-* a priority queue of vertices keyed by their tentative distance (an array-based, indexed
-  binary heap with decrease-key);
-* the source is at distance exactly 0 and its one ring at the exact edge lengths (an edge is a
-  shortest path between its end points on any triangle mesh), which no later update changes;
-* each popped (finalised) vertex i updates the far corner k of each of its incident triangles
-  (i, j, k): when j is already finalised, the triangle is unfolded into its plane and the
-  virtual source is placed by trilateration (the 2-D point at distance U_i from i and U_j from
-  j, on the other side of the line ij from k); its distance to k is a candidate when the ray
-  from the virtual source to k crosses the edge ij inside. A Dijkstra update U_i + |ik| is
-  always a candidate too (it is the update used when trilateration fails, i.e.
-  |U_i - U_j| > |ij|, or when the ray misses the edge: then the geodesic goes through a
-  vertex). The minimum is kept;
-* label correcting: a vertex already popped whose distance later drops by more than a relative
-  1e-6 (through a triangle whose third corner was popped after it, as happens all the time
-  around obtuse triangles) is put back in the queue. Without this the thin, obtuse triangles
-  of an ellipsoid's rim only ever get Dijkstra updates (measured 1.4 h too long instead of
-  0.01 h);
-* the propagation goes on to r_x + (longest edge of the mesh) and keeps the vertices with
-  d <= r_x: a vertex just inside r_x gets its trilateration from a triangle whose third corner
-  may lie just beyond r_x (without the margin the rim of every ball is Dijkstra-like).
-
-* pseudo-sources (reflex boundary corners): a vertex reached by a Dijkstra step through a
-  boundary vertex with interior angle > pi belongs to that corner's family (offset U_c, virtual
-  source position in space); two family members trilaterate the family's virtual source with
-  the offset removed, and a member also offers U_c + |S k| (S its carried virtual source, see
-  below, only outwards). Behind the corner of a flat L-shape: 0.013 h instead of 0.40 h.
-  Saddles are not pseudo-sources of families (see :func:`_corners`); see the windows below.
-
-* carried virtual sources (dgpc4): every vertex keeps the direction towards the virtual source
-  that set its distance as a *fan angle* (the angle around the vertex through its unfolded
-  triangles, :mod:`._dgpc_fans`), so the source can be laid into any other triangle of the
-  vertex exactly. The exact polyhedral distance is the minimum of several unfoldings; across
-  a ridge between two of them (behind every vertex of positive curvature) the trilateration
-  from two corners reached by different unfoldings places a source between the two and runs
-  short. A trilaterated candidate is therefore raised to the lesser of the distances from the
-  sources the two corners carry, when both are valid (in a single unfolding all three agree).
-  Steep graph surface of the benchmark: most negative error -0.108 h -> -0.007 h.
-
-* saddle windows (dgpc5): behind a saddle (angle sum > 2 pi + 0.005 rad) the geodesics pass
-  through or next to it and the trilaterations run long. A popped saddle s lays the triangles
-  in its shadow (widened by 0.2 rad) flat, 8 deep (3 until dgpc6), as a point-source window,
-  and offers each vertex k inside it d(s) + |s k| (a path on the surface: never short),
-  carrying the direction to s (:func:`._dgpc_relax._saddle_windows`). Benchmark graph surface:
-  max error 0.090 h -> 0.039 h (overestimate), most negative unchanged.
-
-Known weakness, and what is done about it: behind saddles one source per vertex runs long (up
-to 0.033 h on the steep graph of the benchmark after dgpc8). Rows whose saddles may cause more
-than 0.002 h (r times the sum of their angle excesses) are therefore recomputed exactly by
-window propagation (:mod:`.windows`, ``exact_saddle_rows``).
-
-The propagation runs on the whole mesh (no patch extraction) and only moves across faces, so
-it never leaves the source's connected component, even when another component touches it in
-space. Boundary edges simply have one triangle. Non-manifold edges (used by more than two
-faces) need no special case: every face of the popped vertex is visited from the vertex ->
-faces table, so the wavefront goes into every sheet that meets at the edge; the distances on
-each sheet are those of that sheet glued along the edge. Degenerate faces (a repeated vertex,
-zero area) only give Dijkstra updates.
-
-Rows are independent and each row is computed sequentially by one thread, so the result is
-bitwise identical whatever the number of threads.
-
-Accuracy: the distances are approximations of the exact polyhedral distances (MMP); see
-docs/geodesics-dgpc.md for the measured errors (a small fraction of the mean edge length h,
-not growing under refinement). Cost: the functions are compiled on first use and cached on
-disk (``cache=True``); the first call in a fresh process with an empty cache compiles for a
-few seconds, later processes load the cache (see docs/geodesics-dgpc.md for the figures).
+The propagation moves across faces only, so it never leaves the source's component, crosses
+non-manifold edges onto every sheet and handles boundaries and degenerate faces; each row runs
+on one thread, so the result is bitwise identical for any number of threads. The steps, their
+reasons and the measured errors: docs/geodesics-dgpc.md, "The propagation, step by step".
 """
 
 from __future__ import annotations
@@ -90,7 +34,7 @@ __all__ = ["geodesic_distance_matrix", "truncated_balls"]
 # The propagation goes on to r + _MARGIN_EDGES * (mean edge): a vertex k just inside r gets
 # its trilateration update from a triangle (i, j, k) whose corner j may lie beyond r; without
 # the margin, the vertices near the rim of the ball fall back to Dijkstra updates.
-# One mean edge rather than one longest edge (dgpc2): same max errors on the benchmark meshes,
+# One mean edge rather than one longest edge: same max errors on the benchmark meshes,
 # 5% (ellipsoid) to 1.5x (random-point sphere, long hull edges) faster.
 _MARGIN_EDGES = 1.0
 
@@ -127,8 +71,8 @@ def _corners(faces: np.ndarray, face_len: np.ndarray, nv: int) -> np.ndarray:
     Shortest paths bend through these vertices and through saddles (interior angle sum > 2 pi).
     Saddles are left out on purpose: on the steep graph surface of the benchmark, half of the
     vertices are saddles and treating them as pseudo-sources made the distances up to 1.3 h too
-    short (against 0.11 h without; dgpc2, when the sources were 3-D chords); with the carried
-    fan-angle sources (dgpc4) they change nothing measurable (30 rows, same figures).
+    short (against 0.11 h without, when the sources were 3-D chords); with the carried
+    fan-angle sources they change nothing measurable (30 rows, same figures).
     """
     if len(faces) == 0:
         return np.zeros(nv, dtype=np.bool_)
@@ -187,7 +131,7 @@ def truncated_balls(vertices, faces, sources, radii, *, threads=None, fork_safe=
     fork_safe : bool
         Run one thread with a copy of the kernel compiled without ``parallel=True``, which never
         touches Numba's threading layer: for processes forked from one that used it (the OpenMP
-        layer aborts them). Same results bit for bit, at the speed of one thread (since dgpc3).
+        layer aborts them). Same results bit for bit, at the speed of one thread.
     exact_saddle_rows : bool
         Recompute exactly (:mod:`torch_lbo.geodesics.windows`) every row whose saddles may put
         DGPC off by more than :data:`~torch_lbo.geodesics.windows.SADDLE_BOUND` (0.002) mean edge

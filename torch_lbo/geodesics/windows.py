@@ -20,12 +20,8 @@ polyhedral geodesic distances (those of MMP / pygeodesic, to rounding), on the w
   window that cross the best path found so far from the same edge to the far corner are cut
   off (they are longer than that path where they cross it).
 
-Cost: exact propagation needs many windows (each vertex's line splits the windows behind it
-for good: ~9,000 per ball of ~500 vertices on a 40k sphere, ~22,000 on the steep graph of the
-benchmark, where every saddle is a pseudo-source), i.e. several times DGPC's cost per row but
-faster than pygeodesic on patches (docs/geodesics-dgpc.md). :func:`torch_lbo.geodesics.dgpc.
-truncated_balls` uses it for the rows whose ball holds a saddle, where DGPC's single source per
-vertex runs long.
+Cost: several times DGPC's per row (many windows per ball), used only for the rows DGPC may get
+wrong (docs/geodesics-dgpc.md).
 
 Rows are independent, each computed by one thread from clean scratch: bitwise the same for any
 number of threads. Components never mix (windows only cross edges of faces). Degenerate faces
