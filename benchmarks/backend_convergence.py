@@ -1,6 +1,6 @@
 """Table-1 metric of each geodesic backend on one of the paper's surfaces, under refinement.
 
-    python scripts/backend_convergence.py [--surface F1] [--levels 4] [--preset regular]
+    python benchmarks/backend_convergence.py [--surface F1] [--levels 4] [--preset regular]
 
 Regular meshes of [-3, 3]^2 with spacing 0.1 / 2^k, the paper's units (scale=1.0), the 121
 evaluation points of Table 1, metric max | |Lx|/2 - |H| |. Only the 121 rows are built.
@@ -40,7 +40,13 @@ def main() -> None:
             rows = grid_points(uv, table1_points())
             t0 = time.perf_counter()
             hn = mean_curvature_normal(
-                graph_vertices(surface, uv), faces, preset=args.preset, scale=1.0, geodesic=backend, rows=rows
+                graph_vertices(surface, uv),
+                faces,
+                method="eq14",
+                preset=args.preset,
+                scale=1.0,
+                geodesic=backend,
+                rows=rows,
             )
             err = max_curvature_error(hn.numpy(), surface, uv[rows])
             cells.append(f"{err:.6f} ({time.perf_counter() - t0:.0f} s)")

@@ -33,7 +33,7 @@ from torch_lbo import LocalizedLBO
 CONFIGS = {
     "exact-regular": {"geodesic": "exact", "preset": "regular"},
     "exact-default": {"geodesic": "exact"},
-    "exact-quartic": {"geodesic": "exact", "correction": "quartic"},
+    "exact-quartic": {"geodesic": "exact", "method": "eq14-quartic"},
     "heat-regular": {"geodesic": "heat", "preset": "regular"},
     "heat-default": {"geodesic": "heat"},
     "euclidean-regular": {"geodesic": "euclidean", "preset": "regular"},

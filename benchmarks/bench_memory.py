@@ -63,7 +63,7 @@ print(json.dumps({"vertices": len(v), "nnz": op.nnz, "peak": peak, "at_rest": at
 """
 
 
-VARIANTS = {"plain": {}, "symmetric": {"symmetric": True}, "quartic": {"correction": "quartic"}}
+VARIANTS = {"plain": {}, "symmetric": {"symmetric": True}, "quartic": {"method": "eq14-quartic"}}
 #: the default operator (local fit): no kernel option, so --geodesic / --preset do not apply
 FIT_VARIANTS = {"fit": {}, "fit-order2": {"order": 2}}
 

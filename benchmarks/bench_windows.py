@@ -265,13 +265,13 @@ def big():
     took = {}
     for g in ("dgpc", "exact", "dgpc"):
         t0 = time.perf_counter()
-        LocalizedLBO(m.vertices, m.faces, symmetric=True, correction=None, geodesic=g, progress=False)
+        LocalizedLBO(m.vertices, m.faces, method="eq14-symmetric", geodesic=g, progress=False)
         took.setdefault(g, []).append(time.perf_counter() - t0)
     print(f"symmetric 10,242: exact {took['exact'][0]:.1f} s, dgpc {took['dgpc'][0]:.1f} / {took['dgpc'][1]:.1f} s: "
           f"{took['exact'][0] / took['dgpc'][1]:.1f}x", flush=True)  # fmt: skip
     m = trimesh.creation.icosphere(subdivisions=7)
     t0 = time.perf_counter()
-    op = LocalizedLBO(m.vertices, m.faces, geodesic="dgpc", correction=None, progress=False)
+    op = LocalizedLBO(m.vertices, m.faces, geodesic="dgpc", method="eq14", progress=False)
     print(f"eq. (14) 163,842 dgpc: {time.perf_counter() - t0:.1f} s, {op.nnz / len(m.vertices):.0f} entries per row")
 
 

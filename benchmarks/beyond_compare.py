@@ -2,7 +2,7 @@
 
     torch-lbo paper-tables --table 1 --out docs/reproduction
     torch-lbo paper-tables --table 1 --methods corrected --out docs/beyond
-    python scripts/beyond_compare.py docs/reproduction/table1.md docs/beyond/table1.md [--plot PNG]
+    python benchmarks/beyond_compare.py docs/reproduction/table1.md docs/beyond/table1.md [--plot PNG]
 
 Reads the markdown tables written by ``torch-lbo paper-tables`` (any number of files; later
 files add methods), and prints for every (surface, mesh) the corrected error, the best of

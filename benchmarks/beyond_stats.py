@@ -1,6 +1,6 @@
 """Eq. (14) against the moment-corrected operator on a full build: cost, balls, signs, stability.
 
-    python scripts/beyond_stats.py [--subdivisions 5] [--jitter 0.3]
+    python benchmarks/beyond_stats.py [--subdivisions 5] [--jitter 0.3]
 
 On a jittered icosphere of radius 1 (vertices moved by up to jitter x mean edge in each
 coordinate, then projected back), every row built: build time, mean ball size, nonzeros, fraction
@@ -49,8 +49,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     for name, kw in [
         ("eq. (14)", {}),
-        ("quadratic correction", {"correction": "quadratic"}),
-        ("quartic correction", {"correction": "quartic"}),
+        ("quadratic correction", {"method": "eq14-quadratic"}),
+        ("quartic correction", {"method": "eq14-quartic"}),
     ]:
         t0 = time.perf_counter()
         op = LocalizedLBO(v, f, progress=False, **kw)
@@ -77,7 +77,7 @@ def main() -> None:
         "| operator | max Re(eigenvalue) | spectral radius | explicit Euler step bound 2 / radius (exact for a real spectrum) |"
     )
     print("|---|---|---|---|")
-    for name, kw in [("eq. (14)", {}), ("quartic correction", {"correction": "quartic"})]:
+    for name, kw in [("eq. (14)", {}), ("quartic correction", {"method": "eq14-quartic"})]:
         a = to_scipy(LocalizedLBO(v, f, progress=False, **kw)).toarray()
         ev = np.linalg.eigvals(a)
         radius = np.abs(ev).max()

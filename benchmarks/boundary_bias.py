@@ -1,6 +1,6 @@
 """How the boundary biases eq. (14): error against the distance to the boundary.
 
-    python scripts/boundary_bias.py [--intervals 80] [--preset unstructured]
+    python benchmarks/boundary_bias.py [--intervals 80] [--preset unstructured]
 
 A flat square [-1, 1]^2 (three-directional mesh), where Delta u = 0 and Delta (u^2 + v^2) = 4
 exactly. For rows binned by their distance to the boundary in units of sqrt(t), prints the max
@@ -26,7 +26,7 @@ def main() -> None:
     args = ap.parse_args()
     uv, faces = regular_grid(args.intervals, -1.0, 1.0)
     v = np.column_stack([uv, np.zeros(len(uv))])
-    op = LocalizedLBO(v, faces, preset=args.preset, scale=1.0)
+    op = LocalizedLBO(v, faces, method="eq14", preset=args.preset, scale=1.0)
     lin = op(torch.from_numpy(uv[:, 0].copy())).numpy()
     quad = op(torch.from_numpy((uv**2).sum(1))).numpy() - 4.0
     dist = 1.0 - np.abs(uv).max(axis=1)

@@ -1,6 +1,6 @@
 """Sweep the correction's fallback thresholds on the paper's surfaces.
 
-    python scripts/correction_sweep.py [1:1 1:2 1:3 2:1 ...]   (table:level pairs)
+    python benchmarks/correction_sweep.py [1:1 1:2 1:3 2:1 ...]   (table:level pairs)
 
 For each (table, level, surface), prints min(cotan, eq. (14)) and the quartic corrected
 operator's error for several (L1 ratio, condition) fallback thresholds, with the fraction of
@@ -39,14 +39,18 @@ def main() -> None:
             best = min(
                 error(CotanLaplacian(v, faces, rows=rows), v, surface, uv, rows),
                 error(
-                    LocalizedLBO(v, faces, preset=preset, scale=1.0, rows=rows, progress=False), v, surface, uv, rows
+                    LocalizedLBO(v, faces, method="eq14", preset=preset, scale=1.0, rows=rows, progress=False),
+                    v,
+                    surface,
+                    uv,
+                    rows,
                 ),
             )
             cells = []
             for ratio, cond in THRESHOLDS:
                 correction._MAX_L1_RATIO, correction._MAX_CONDITION = ratio, cond
-                op = LocalizedLBO(v, faces, preset=preset, scale=1.0, rows=rows, correction="quartic", progress=False)
-                fell = (op.correction_level > 0).float().mean().item()
+                op = LocalizedLBO(v, faces, preset=preset, scale=1.0, rows=rows, method="eq14-quartic", progress=False)
+                fell = (op.row_order < 4).float().mean().item()
                 cells.append(f"{ratio}/{cond:g}: {error(op, v, surface, uv, rows):.3g} ({fell:.0%})")
             print(f"| {table} | {level} | {name} | {best:.3g} | " + " | ".join(cells) + " |", flush=True)
     correction._MAX_L1_RATIO, correction._MAX_CONDITION = saved

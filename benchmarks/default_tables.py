@@ -5,8 +5,8 @@ Per cell (surface, level): the paper's metric max | |Lx|/2 - |H| | of "default",
 default < min(ours, cotan). Results of each cell are appended to a JSON file (``--cache``) so that
 an interrupted run resumes; ``--quick`` runs levels 1-2 only.
 
-    PYTHONPATH=. OMP_NUM_THREADS=1 python scripts/default_tables.py --table 1 2
-    PYTHONPATH=. python scripts/default_tables.py --quick
+    PYTHONPATH=. OMP_NUM_THREADS=1 python benchmarks/default_tables.py --table 1 2
+    PYTHONPATH=. python benchmarks/default_tables.py --quick
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Error maps in the style of the paper's Figs. 5-6: | |Lx|/2 - |H| | over [-1, 1]^2.
 
-    python scripts/error_maps.py [--surfaces F3 F6] [--level 2] [--out docs/reproduction]
+    python benchmarks/error_maps.py [--surfaces F3 F6] [--level 2] [--out docs/reproduction]
 
 For each surface, one PNG per table (regular mesh of Table 1, unstructured mesh of Table 2) at
 the given level, with the operator of each table's preset (scale=1.0, exact geodesics), every
@@ -39,7 +39,7 @@ def main() -> None:
             uv, faces = paper_mesh(table, args.level)
             rows = np.flatnonzero((np.abs(uv) <= 1 + 1e-12).all(1))
             v = graph_vertices(surface, uv)
-            op = LocalizedLBO(v, faces, preset=TABLE_PRESETS[table], scale=1.0, rows=rows, progress=True)
+            op = LocalizedLBO(v, faces, method="eq14", preset=TABLE_PRESETS[table], scale=1.0, rows=rows, progress=True)
             hn = op(torch.from_numpy(v)).numpy() / 2
             err = np.abs(np.linalg.norm(hn, axis=1) - surface.abs_mean_curvature(uv[rows, 0], uv[rows, 1]))
             full = np.full(len(uv), np.nan)

@@ -2,7 +2,7 @@
 
 1. Wild values: per mesh, the vertices whose |H| = |Lx|/2 exceeds 10x the 99th percentile of
    cotan's |H| on the same mesh, for cotan, the default operator (local fit, GMLS order 4) and
-   eq. (14) (``correction=None, geodesic="euclidean"``), and the non-finite entries of each.
+   eq. (14) (``method="eq14", geodesic="euclidean"``), and the non-finite entries of each.
 2. Retriangulation: the bunny and a smooth ellipsoid, (a) subdivided 1-to-4 with a tangential
    jitter of the new vertices and (b) decimated to half its faces (``fast_simplification``, if
    installed). The signed H = (Lx/2) . n (n: the original vertex normal) at the ORIGINAL vertices
@@ -42,7 +42,7 @@ def mean_curvature_vectors(method: str, v: np.ndarray, f: np.ndarray) -> np.ndar
             warnings.simplefilter("ignore")  # the per-row order fallback warns; counted below
             op = LocalizedLBO(v, f, progress=False)
     elif method == "eq14":
-        op = LocalizedLBO(v, f, correction=None, geodesic="euclidean", progress=False)
+        op = LocalizedLBO(v, f, method="eq14", geodesic="euclidean", progress=False)
     else:
         raise ValueError(method)
     return op(torch.from_numpy(v)).numpy() / 2.0
@@ -52,7 +52,7 @@ def default_levels(v: np.ndarray, f: np.ndarray) -> str:
     """Rows of the default operator at order 4 or more (6 on boundary rows) / 2 / 0 (fallback)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        lev = LocalizedLBO(v, f, progress=False).correction_level.numpy()
+        lev = LocalizedLBO(v, f, progress=False).row_order.numpy()
     return " / ".join(str(int(c)) for c in ((lev >= 4).sum(), (lev == 2).sum(), (lev == 0).sum()))
 
 

@@ -1,6 +1,6 @@
 """Convergence of the mean curvature on icospheres, per preset, backend and unit convention.
 
-    python scripts/sphere_convergence.py [--max-subdivisions 6] [--samples 150]
+    python benchmarks/sphere_convergence.py [--max-subdivisions 6] [--samples 150]
 
 Prints, for icospheres of radius 2 refined 642 -> 40,962 vertices, the max relative error of
 |H| against 1/R over the 12 valence-5 vertices and a random sample of rows (the same rows
@@ -52,7 +52,9 @@ def main() -> None:
         for m in meshes:
             rows = sample_rows(m, args.samples)
             t0 = time.perf_counter()
-            h = mean_curvature(m.vertices, m.faces, preset=preset, geodesic=geodesic, scale=scale, rows=rows)
+            h = mean_curvature(
+                m.vertices, m.faces, method="eq14", preset=preset, geodesic=geodesic, scale=scale, rows=rows
+            )
             err = np.abs(h.numpy() * args.radius - 1).max()
             cells.append(f"{err:.2%} ({time.perf_counter() - t0:.0f} s)")
         print(f"| {preset} | {geodesic} | {scale} | " + " | ".join(cells) + " |", flush=True)

@@ -1,6 +1,6 @@
 """First eigenvalues of -Delta on the unit sphere: ours against cotan and robust-laplacian.
 
-    python scripts/sphere_spectrum.py [--subdivisions 3 4 5] [--k 50] [--plot docs/spectral_eigenfunctions.png]
+    python benchmarks/sphere_spectrum.py [--subdivisions 3 4 5] [--k 50] [--plot docs/spectral_eigenfunctions.png]
 
 Exact spectrum: l (l + 1) with multiplicity 2l + 1. Prints the max and mean relative error of
 the first k nonzero eigenvalues for the symmetric localized operator (heat-corrected and raw),
@@ -46,7 +46,7 @@ def main() -> None:
         m = trimesh.creation.icosphere(subdivisions=sub)
         v, f = np.asarray(m.vertices), np.asarray(m.faces)
         t0 = time.perf_counter()
-        op = LocalizedLBO(v, f, symmetric=True, progress=False)
+        op = LocalizedLBO(v, f, method="eq14-symmetric", progress=False)
         b = eigs(op, args.k + 1)
         t_ours = time.perf_counter() - t0
         rows = [

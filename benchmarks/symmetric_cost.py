@@ -1,6 +1,6 @@
 """What the symmetric variant costs in pointwise accuracy, on the paper's surfaces.
 
-    python scripts/symmetric_cost.py [--levels 1 2]
+    python benchmarks/symmetric_cost.py [--levels 1 2]
 
 For Table 1 (regular meshes, 121 points, preset "regular") and Table 2 (unstructured meshes,
 vertices of mesh 1 in [-1, 1]^2, preset "unstructured"), scale=1.0, prints the paper's metric

@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> torch.Tensor:
     args = ap.parse_args(argv)
     k = 20 if args.quick else args.k
     v, f = load_mesh(BUNNY)
-    op = LocalizedLBO(v, f, symmetric=True, progress=False, correction=None)
+    op = LocalizedLBO(v, f, method="eq14-symmetric", progress=False)
     basis = eigs(op, k)
     times = torch.logspace(-1.5, 0.5, 4, dtype=torch.float64) / basis.evals[1]
     sig = hks(basis.evals, basis.evecs, times)  # (V, 4)

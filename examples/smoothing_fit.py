@@ -27,7 +27,7 @@ def main(argv: list[str] | None = None) -> dict[float, float]:
     args = ap.parse_args(argv)
     m = trimesh.creation.icosphere(subdivisions=3 if args.quick else 4)
     v = np.asarray(m.vertices)
-    op = LocalizedLBO(v, m.faces, progress=False, correction=None)
+    op = LocalizedLBO(v, m.faces, progress=False, method="eq14")
     clean = torch.as_tensor(np.sin(3 * v[:, 0]) * np.cos(2 * v[:, 1]))
     noisy = clean + 0.3 * torch.randn(len(v), generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     mass = op.mass

@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> float:
     data = []
     for k in range(3 * args.per_class):
         v, f = make_shape(k % 3, rng)
-        op = LocalizedLBO(v, f, dtype=torch.float32, progress=False, workers=1, correction=None)
+        op = LocalizedLBO(v, f, dtype=torch.float32, progress=False, workers=1, method="eq14")
         data.append((features(v), op, k % 3))
     train, test = data[: len(data) * 2 // 3], data[len(data) * 2 // 3 :]
     net = Net()

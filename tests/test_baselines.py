@@ -88,7 +88,7 @@ def test_pcd_laplacian_sphere_and_plane():
     plane = np.column_stack([uv, np.zeros(len(uv))])
     inner = np.flatnonzero((np.abs(uv) < 0.3).all(1))
     pcd = PCDLaplacian(plane, faces, rows=inner, scale=1.0).matrix.to_dense()
-    ours = LocalizedLBO(plane, faces, rows=inner, scale=1.0, correction=None).matrix.to_dense()
+    ours = LocalizedLBO(plane, faces, rows=inner, scale=1.0, method="eq14").matrix.to_dense()
     assert torch.allclose(pcd, ours, rtol=0, atol=1e-5 * ours.abs().max())
 
 

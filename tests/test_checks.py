@@ -8,7 +8,7 @@ from torch_lbo import LocalizedLBO, mean_curvature
 
 
 def build(v, f, **kw):
-    return LocalizedLBO(v, f, **{"correction": None, **kw})  # eq. (14), whose checks these are
+    return LocalizedLBO(v, f, **{"method": "eq14", **kw})  # eq. (14), whose checks these are
 
 
 @pytest.fixture
@@ -128,7 +128,7 @@ def test_parameter_checks(mesh, kw, err, pattern):
 
 def test_forward_checks(small_sphere):
     v, f = small_sphere
-    op = LocalizedLBO(v, f, rows=[0, 1], correction=None)
+    op = LocalizedLBO(v, f, rows=[0, 1], method="eq14")
     with pytest.raises(
         ValueError, match=r"`f` should have shape \(V,\), \(V,C\) or \(B,V,C\) with V=162, got \(161, 3\)"
     ):
@@ -143,9 +143,9 @@ def test_forward_checks(small_sphere):
 
 def test_operator_mismatch(small_sphere):
     v, f = small_sphere
-    op = LocalizedLBO(v, f, rows=[0], correction=None)
+    op = LocalizedLBO(v, f, rows=[0], method="eq14")
     with pytest.raises(ValueError, match="either `operator` or operator options"):
-        mean_curvature(v, f, operator=op, preset="regular")
+        mean_curvature(v, f, operator=op, method="eq14", preset="regular")
 
 
 def test_duplicate_faces(mesh):
@@ -179,4 +179,4 @@ def test_inconsistent_orientation(small_sphere):
         mean_curvature(v, g)
     # the operator and the mean curvature normal do not depend on orientation
     assert torch.equal(build(v, g).matrix.to_dense(), build(v, f).matrix.to_dense())
-    assert torch.allclose(mean_curvature_normal(v, g, correction=None), mean_curvature_normal(v, f, correction=None))
+    assert torch.allclose(mean_curvature_normal(v, g, method="eq14"), mean_curvature_normal(v, f, method="eq14"))

@@ -1,6 +1,6 @@
 """The default operator (local fit, GMLS order 4) on cheap cells of the paper's Table 1 and on the bunny.
 
-Full tables: scripts/default_tables.py; real and hostile meshes: benchmarks/real_meshes.py
+Full tables: benchmarks/default_tables.py; real and hostile meshes: benchmarks/real_meshes.py
 (figures in docs/local-fit.md, "Evaluation: paper tables and real meshes").
 """
 
@@ -55,4 +55,4 @@ def test_bunny_default_has_no_wild_values_and_no_nan():
     assert torch.isfinite(op.values).all()
     assert np.isfinite(h).all()
     assert (h > 10 * np.percentile(h_cotan, 99)).sum() == 0
-    assert (op.correction_level.numpy() >= 0).all()
+    assert (op.row_order.numpy() >= 0).all()

@@ -40,7 +40,7 @@ def test_cache_timing_quick(capsys):
 
 
 def test_every_user_example_accepts_quick():
-    """Examples are what users copy: each one has a --quick mode (measurement scripts live in scripts/)."""
+    """Examples are what users copy: each one has a --quick mode (measurement scripts live in benchmarks/)."""
     for path in sorted(EXAMPLES.glob("*.py")):
         assert "--quick" in path.read_text(), f"{path.name} has no --quick mode"
 

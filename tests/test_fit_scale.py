@@ -113,4 +113,4 @@ def test_rescaled_rows_bitwise_identical_for_any_number_of_workers():
     v, f = np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
     a = LocalizedLBO(v, f, workers=1, progress=False)
     b = LocalizedLBO(v, f, workers=2, progress=False)
-    assert torch.equal(a.values, b.values) and torch.equal(a.correction_level, b.correction_level)
+    assert torch.equal(a.values, b.values) and torch.equal(a.row_order, b.row_order)

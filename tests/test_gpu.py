@@ -1,6 +1,9 @@
 """The GPU path: the benchmark's correctness part on the CPU, and CUDA tests that skip without a GPU."""
 
-import importlib.util
+import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -12,15 +15,17 @@ from torch_lbo.nn import DiffusionBlock
 from torch_lbo.regularizers import dirichlet_energy, laplacian_energy
 from torch_lbo.spectral import eigs, heat_diffusion, hks
 
-BENCH = Path(__file__).resolve().parent.parent / "benchmarks" / "bench_gpu.py"
+ROOT = Path(__file__).resolve().parent.parent
+BENCH = ROOT / "benchmarks" / "bench_gpu.py"
 cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 
 
-def test_bench_gpu_dry_run_is_correct():
-    spec = importlib.util.spec_from_file_location("bench_gpu", BENCH)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    rows = bench.main(["--dry-run"])
+def test_bench_gpu_dry_run_is_correct(tmp_path):
+    """The benchmark's --dry-run (correctness on the CPU), run as a script: tests never import benchmarks/."""
+    out = tmp_path / "gpu.json"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    subprocess.run([sys.executable, str(BENCH), "--dry-run", "--json", str(out)], cwd=ROOT, env=env, check=True)
+    rows = json.loads(out.read_text())["results"]
     assert {r["kernel"] for r in rows} == {"csr", "coo", "gather"}
     for r in rows:
         tol = {"float64": 1e-12, "float32": 1e-5, "bfloat16": 2e-2}[r["dtype"]]

@@ -98,7 +98,7 @@ def test_zero_area_faces_are_dropped_and_the_result_builds(tmp_path):
     assert loaded.report["degenerate_faces"] == 4
     assert loaded.faces.shape == (len(f), 3)
     assert_builds(loaded)
-    op = LocalizedLBO(loaded.vertices, loaded.faces, geodesic="euclidean", correction=None)
+    op = LocalizedLBO(loaded.vertices, loaded.faces, geodesic="euclidean", method="eq14")
     assert op.shape == (16, 16)
 
 

@@ -105,5 +105,5 @@ def test_scanned_bunny_against_cotan():
     assert rho > 0.7, rho
     assert sign_agreement > 0.9, sign_agreement
     assert np.median(h) > 0  # mostly convex with outward faces
-    op = LocalizedLBO(v, f, correction=None)
+    op = LocalizedLBO(v, f, method="eq14")
     assert op.shape == (1241, 1241)

@@ -147,7 +147,7 @@ def test_public_style_files(tmp_path, make):
     check_manifold_edges(f)
     check_orientation(f)
     # whatever load_mesh returns builds, with the default and with the paper's operator
-    for options in ({}, {"correction": None, "geodesic": "exact"}):
+    for options in ({}, {"method": "eq14", "geodesic": "exact"}):
         op = LocalizedLBO(loaded, **options)
         assert torch.isfinite(op.values).all(), options
         assert torch.isfinite(mean_curvature(loaded, operator=op)).all(), options

@@ -17,7 +17,7 @@ def two_meshes():
 
 
 def test_packed_operator_equals_the_blocks(two_meshes):
-    ops = [LocalizedLBO(v, f, correction=None) for v, f in two_meshes]
+    ops = [LocalizedLBO(v, f, method="eq14") for v, f in two_meshes]
     packed = pack_operators(ops)
     feats = [torch.randn(len(v), 4, dtype=torch.float64) for v, _ in two_meshes]
     x, offsets = pack_features(feats)
@@ -34,7 +34,7 @@ def test_packed_operator_equals_the_blocks(two_meshes):
 
 def test_diffusion_layer_explicit_and_spectral(two_meshes):
     v, f = two_meshes[0]
-    op = LocalizedLBO(v, f, symmetric=True, correction=None)
+    op = LocalizedLBO(v, f, method="eq14-symmetric")
     basis = eigs(op, 20)
     layer = LaplacianDiffusion(3, init_time=0.01)
     assert torch.allclose(layer.time, torch.full((3,), 0.01))
@@ -54,7 +54,7 @@ def test_diffusion_layer_explicit_and_spectral(two_meshes):
 def test_diffusion_block_trains(two_meshes):
     torch.manual_seed(0)
     v, f = two_meshes[0]
-    op = LocalizedLBO(v, f, correction=None)
+    op = LocalizedLBO(v, f, method="eq14")
     block = DiffusionBlock(4, hidden=16).double()
     x = torch.randn(len(v), 4, dtype=torch.float64)
     target = torch.as_tensor(v[:, :1].repeat(4, 1))  # a smooth field to regress
@@ -71,7 +71,7 @@ def test_diffusion_block_trains(two_meshes):
 
 def test_torch_compile_path(two_meshes):
     v, f = two_meshes[0]
-    op = LocalizedLBO(v, f, correction=None).compile_ready()
+    op = LocalizedLBO(v, f, method="eq14").compile_ready()
     x = torch.randn(len(v), 3, dtype=torch.float64, requires_grad=True)
     ref = op(x)
     compiled = torch.compile(op, backend="aot_eager", fullgraph=True)
@@ -81,4 +81,4 @@ def test_torch_compile_path(two_meshes):
     g = torch.autograd.grad(ref.sum(), x)[0]
     assert torch.allclose(x.grad, g, rtol=1e-12, atol=1e-12)
     with pytest.raises(Exception, match="compile_ready"):
-        torch.compile(LocalizedLBO(v, f, correction=None), backend="aot_eager", fullgraph=True)(x)
+        torch.compile(LocalizedLBO(v, f, method="eq14"), backend="aot_eager", fullgraph=True)(x)

@@ -43,12 +43,12 @@ def closed_meshes(draw):
     mesh=closed_meshes(),
     backend=st.sampled_from(["exact", "heat", "euclidean"]),
     preset=st.sampled_from(["unstructured", "regular"]),
-    correction=st.sampled_from([None, "quartic"]),
+    method=st.sampled_from(["eq14", "eq14-quartic"]),
 )
-def test_random_valid_meshes(mesh, backend, preset, correction):
+def test_random_valid_meshes(mesh, backend, preset, method):
     v, f = mesh
     try:
-        op = LocalizedLBO(v, f, geodesic=backend, preset=preset, correction=correction, workers=1)
+        op = LocalizedLBO(v, f, geodesic=backend, preset=preset, method=method, workers=1)
     except ValueError as exc:  # a hull can have needle faces flagged as zero-area: a clear refusal
         assert "zero-area" in str(exc)
         return
@@ -56,7 +56,7 @@ def test_random_valid_meshes(mesh, backend, preset, correction):
     assert torch.isfinite(m).all()
     scale = m.diagonal().abs().max()
     assert (m.sum(1).abs() <= 1e-10 * scale).all()
-    if correction is None:  # corrected weights may be negative by design
+    if method == "eq14":  # corrected weights may be negative by design
         assert (m - torch.diag(m.diagonal()) >= 0).all()
     out = op(torch.as_tensor(v))
     assert torch.isfinite(out).all()
@@ -68,7 +68,13 @@ def test_symmetric_support_with_one_radius(mesh, backend):
     v, f = mesh
     try:
         op = LocalizedLBO(
-            v, f, geodesic=backend, t=float(np.ptp(v, 0).max()) ** 2 / 400, r=float(np.ptp(v, 0).max()) / 3, workers=1
+            v,
+            f,
+            method="eq14",
+            geodesic=backend,
+            t=float(np.ptp(v, 0).max()) ** 2 / 400,
+            r=float(np.ptp(v, 0).max()) / 3,
+            workers=1,
         )
     except ValueError as exc:
         assert "zero-area" in str(exc)
@@ -105,4 +111,4 @@ def _garbage(draw):
 def test_random_invalid_meshes_raise_documented_errors(data):
     v, f = _garbage(data.draw)
     with pytest.raises((ValueError, TypeError)):
-        LocalizedLBO(v, f, workers=1, correction=None)
+        LocalizedLBO(v, f, workers=1, method="eq14")

@@ -65,7 +65,7 @@ def reference_operator(v, f, backend, preset, scale, eta=1e-4, rows=None):
 @pytest.mark.parametrize("preset", ["unstructured", "regular"])
 def test_matches_dense_loop_on_sphere(small_sphere, backend, preset):
     v, f = small_sphere
-    op = LocalizedLBO(v, f, preset=preset, geodesic=backend, correction=None)
+    op = LocalizedLBO(v, f, preset=preset, geodesic=backend, method="eq14")
     ref = reference_operator(v, f, backend, preset, "auto")
     got = op.matrix.to_dense().numpy()
     assert got.shape == ref.shape
@@ -76,7 +76,7 @@ def test_matches_dense_loop_on_sphere(small_sphere, backend, preset):
 def test_matches_dense_loop_on_open_irregular_patch_with_rows(bumpy_patch, backend):
     v, f = bumpy_patch
     rows = np.array([60, 5, 17, 60, 99])  # unsorted, repeated and boundary rows
-    op = LocalizedLBO(v, f, preset="unstructured", scale=1.0, geodesic=backend, rows=rows, correction=None)
+    op = LocalizedLBO(v, f, preset="unstructured", scale=1.0, geodesic=backend, rows=rows, method="eq14")
     ref = reference_operator(v, f, backend, "unstructured", 1.0, rows=rows)
     got = op.matrix.to_dense().numpy()
     assert got.shape == (5, len(v))
@@ -85,8 +85,8 @@ def test_matches_dense_loop_on_open_irregular_patch_with_rows(bumpy_patch, backe
 
 def test_rows_equal_the_full_operator_rows(bumpy_patch):
     v, f = bumpy_patch
-    full = LocalizedLBO(v, f, correction=None).matrix.to_dense()
+    full = LocalizedLBO(v, f, method="eq14").matrix.to_dense()
     rows = np.array([3, 40, 77])
-    part = LocalizedLBO(v, f, rows=rows, correction=None).matrix.to_dense()
+    part = LocalizedLBO(v, f, rows=rows, method="eq14").matrix.to_dense()
     assert part.shape == (3, len(v))
     assert np.array_equal(part.numpy(), full.numpy()[rows])

@@ -11,7 +11,7 @@ from torch_lbo.regularizers import dirichlet_energy, laplacian_energy
 @pytest.fixture(scope="module")
 def sphere():
     m = trimesh.creation.icosphere(subdivisions=4)
-    return m, LocalizedLBO(m.vertices, m.faces, correction=None)
+    return m, LocalizedLBO(m.vertices, m.faces, method="eq14")
 
 
 def test_dirichlet_energy_of_spherical_harmonics(sphere):

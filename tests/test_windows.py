@@ -260,7 +260,7 @@ def test_windows_backend_gives_eq14_the_exact_backends_operator():
     assert np.array_equal(balls["exact"].indices, balls["windows"].indices)
     np.testing.assert_allclose(balls["windows"].distances, balls["exact"].distances, rtol=0, atol=1e-10)
     hn = {
-        g: mean_curvature_normal(v, faces, preset="regular", scale=1.0, rows=rows, geodesic=g).numpy()
+        g: mean_curvature_normal(v, faces, method="eq14", preset="regular", scale=1.0, rows=rows, geodesic=g).numpy()
         for g in ("exact", "windows")
     }
     np.testing.assert_allclose(hn["windows"], hn["exact"], rtol=1e-8, atol=1e-8)
