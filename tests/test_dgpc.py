@@ -371,7 +371,7 @@ def test_dgpc_backend_equals_truncated_balls_bitwise(random_flat, workers):
     sources = np.arange(0, len(v), 2)  # 460 sources: over the runner's parallel threshold
     truncated_balls(v, f, sources[:4], r)  # the parent has used the kernels before forking
     indptr, indices, distances = truncated_balls(v, f, sources, r)
-    got = truncated_distances(v, f, sources, np.full(len(sources), r), method="dgpc", workers=workers, progress=False)
+    got = truncated_distances(v, f, sources, np.full(len(sources), r), geodesic="dgpc", workers=workers, progress=False)
     assert np.array_equal(got.indptr, indptr)
     assert np.array_equal(got.indices, indices)
     assert np.array_equal(got.distances, distances)  # bitwise, whatever the workers

@@ -59,7 +59,7 @@ def truncated_distances(
     faces: np.ndarray,
     sources: np.ndarray,
     radii: np.ndarray,
-    method: str = "exact",
+    geodesic: str = "exact",
     *,
     progress: bool | None = None,
     workers: int | None = None,
@@ -74,7 +74,7 @@ def truncated_distances(
     faces : (F, 3) int64 ndarray
     sources : (S,) int64 ndarray of vertex indices
     radii : (S,) float64 ndarray, truncation radius r of each source (units of ``vertices``)
-    method : str, a name of :data:`BACKENDS`
+    geodesic : str, a name of :data:`BACKENDS` (the ``geodesic=`` option of the build)
     progress : bool or None
         tqdm bar: True always, False never, None for builds of at least 2,000 sources.
     workers : int or None
@@ -91,12 +91,12 @@ def truncated_distances(
     TruncatedBalls
         One CSR row per source.
     """
-    if method not in BACKENDS:
-        raise ValueError(f"`geodesic` must be one of {tuple(BACKENDS)}, got {method!r}")
+    if geodesic not in BACKENDS:
+        raise ValueError(f"`geodesic` must be one of {tuple(BACKENDS)}, got {geodesic!r}")
     workers = worker_count(workers)
     if labels is None:
         labels = vertex_components(vertices.shape[0], faces)
-    log.debug("truncated distances: %d sources, backend %s, %d workers", len(sources), method, workers)
-    backend = BACKENDS[method](vertices, faces, labels)
+    log.debug("truncated distances: %d sources, backend %s, %d workers", len(sources), geodesic, workers)
+    backend = BACKENDS[geodesic](vertices, faces, labels)
     sources, radii = np.asarray(sources, dtype=np.int64), np.asarray(radii, dtype=np.float64)
     return all_balls(backend, sources, radii, workers, progress, np.dtype(distance_dtype).type)
