@@ -22,9 +22,11 @@ with the mesh scaled to area 4 pi) and the operator of the explicit diffusions i
 
 - ``cotan``: cotangent Laplacian, mixed Voronoi mass (features and diffusion);
 - ``robust``: robust-laplacian's intrinsic-Delaunay tufted Laplacian (features and diffusion);
-- ``eq14``: ``torch_lbo.diffusion_operator`` (eq. (14), symmetric; features and diffusion);
+- ``eq14``: ``torch_lbo.diffusion_operator(method="eq14-symmetric")`` (eq. (14), symmetric;
+  features and diffusion);
 - ``default``: features from the library's default operator (GMLS local fit), diffusion from
-  ``torch_lbo.diffusion_operator`` (the local fit may not drive diffusions);
+  ``torch_lbo.diffusion_operator`` (the compact intrinsic Delaunay Laplacian, with our
+  circumcentric mass; the local fit may not drive diffusions);
 - ``default-cotan`` (ablation, ``--operators default-cotan``): the default operator's features
   with the cotan diffusion;
 - ``none``: no operator: the same network with L = 0 (per-vertex MLPs and area pooling) on the
@@ -299,6 +301,9 @@ def build_operators(v: np.ndarray, f: np.ndarray, op_names) -> tuple[dict, dict]
     centre = (mass[:, None] * v).sum(0) / mass.sum()
     dist = np.linalg.norm(v - centre, axis=1)
 
+    def eq14():
+        return torch_lbo.diffusion_operator(v, f, method="eq14-symmetric", progress=False, workers=1)
+
     def diffusion():
         return torch_lbo.diffusion_operator(v, f, progress=False, workers=1)
 
@@ -312,11 +317,11 @@ def build_operators(v: np.ndarray, f: np.ndarray, op_names) -> tuple[dict, dict]
         elif name == "robust":
             (feat_op, t1), (diff_op, t2) = timed("robust", lambda: RobustLaplacian(v, f)), (None, 0.0)
         elif name == "eq14":
-            (feat_op, t1), (diff_op, t2) = timed("eq14", diffusion), (None, 0.0)
+            (feat_op, t1), (diff_op, t2) = timed("eq14", eq14), (None, 0.0)
         elif name in ("default", "default-cotan"):
             (feat_op, t1) = timed("default", lambda: torch_lbo.LocalizedLBO(v, f, progress=False, workers=1))
             if name == "default":
-                (diff_op, t2) = timed("eq14", diffusion)
+                (diff_op, t2) = timed("diffusion", diffusion)
             else:
                 (diff_op, t2) = timed("cotan", lambda: CotanLaplacian(v, f))
         else:

@@ -16,7 +16,7 @@ LAYERS = [
     ("mesh", ["mesh"]),
     ("geodesics", ["geodesics"]),
     ("neighbourhoods", ["neighbourhoods"]),
-    ("weights", ["eq14", "fit"]),
+    ("weights", ["eq14", "fit", "fem"]),
     ("storage", ["storage"]),
     ("build", ["build"]),
     ("module", ["module"]),

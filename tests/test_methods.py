@@ -21,12 +21,12 @@ def sphere():
 
 
 def test_every_method_has_a_loadable_builder_and_a_complete_record():
-    assert set(METHODS) == {"fit", "eq14", "eq14-symmetric", "eq14-quadratic", "eq14-quartic"}
+    assert set(METHODS) == {"fit", "eq14", "eq14-symmetric", "eq14-quadratic", "eq14-quartic", "intrinsic-delaunay"}
     for name, m in METHODS.items():
         assert m.name == name and callable(m.load_builder())
         assert m.role in ("pointwise", "diffusion") and m.bytes_per_entry > 0 and m.reference
         assert m.role == "diffusion" or not m.symmetric
-    assert [k for k, m in METHODS.items() if m.role == "diffusion"] == ["eq14-symmetric"]
+    assert [k for k, m in METHODS.items() if m.role == "diffusion"] == ["eq14-symmetric", "intrinsic-delaunay"]
 
 
 def test_the_docs_table_is_the_registry():
@@ -37,7 +37,7 @@ def test_the_docs_table_is_the_registry():
 @pytest.mark.parametrize("method", list(METHODS))
 def test_each_method_builds_and_says_what_it_is(sphere, method):
     v, f = sphere
-    options = {} if method == "fit" else {"geodesic": "euclidean"}
+    options = {"geodesic": "euclidean"} if "geodesic" in METHODS[method].options else {}
     op = LocalizedLBO(v, f, method=method, progress=False, **options)
     record = METHODS[method]
     assert op.method == method and op.role == record.role and op.symmetric == record.symmetric

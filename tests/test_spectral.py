@@ -77,7 +77,7 @@ def test_eigs_cotan_and_errors(sym_sphere):
     m, op = sym_sphere
     c = eigs(CotanLaplacian(m.vertices, m.faces), 10)
     assert np.abs(c.evals.numpy()[1:4] - 2).max() < 0.05
-    with pytest.raises(TypeError, match="method='eq14-symmetric'"):
+    with pytest.raises(TypeError, match="needs a symmetric operator"):
         eigs(LocalizedLBO(m.vertices, m.faces, rows=[0, 1], method="eq14"), 3)
     with pytest.raises(ValueError, match="`k` must be"):
         eigs(op, 0)

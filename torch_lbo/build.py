@@ -105,6 +105,8 @@ def build_operator(vertices: Any, faces: Any = None, options: BuildOptions | Non
     mass = lumped_mass(v, f)
     record = options.record
     built = record.load_builder()(v, f, row_idx, mass, options)
+    if built.mass is not None:  # the method's own quadrature (e.g. of an intrinsic triangulation)
+        mass = np.asarray(built.mass, dtype=np.float64)
     if built.row_order is not None:
         asked = options.order if options.method == "fit" else record.consistency_order
         _warn_fallbacks(built.row_order, asked, options.method)

@@ -1,4 +1,5 @@
-"""The operator cache: a built :class:`torch_lbo.LocalizedLBO` per (mesh, options), on disk.
+"""The cache: a built :class:`torch_lbo.LocalizedLBO` per (mesh, options), and an eigenbasis per
+(mesh, k, element), on disk.
 
 Files are keyed by :func:`torch_lbo.storage.persistence.cache_key` (a content hash of the mesh, every
 option that changes the result and the library version) and written atomically.
@@ -8,15 +9,29 @@ from __future__ import annotations
 
 import logging
 import os
+import pickle
 import warnings
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from .methods import BuildOptions
 from .module import LocalizedLBO
-from .storage.persistence import cache_key
+from .spectral import Eigenbasis, eigs
+from .storage.persistence import atomic_save, cache_key
 
-__all__ = ["cache_path", "cached_operator", "default_cache_dir"]
+__all__ = [
+    "cache_path",
+    "cached_eigenbasis",
+    "cached_operator",
+    "default_cache_dir",
+    "eigenbasis_path",
+    "load_eigenbasis",
+]
+
+# The fields of an eigenbasis file (torch.save of a dict): its tensors and plain facts.
+_BASIS_TENSORS = ("evals", "evecs", "mass", "raw_evals")
 
 log = logging.getLogger(__name__)
 
@@ -26,13 +41,17 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("TORCH_LBO_CACHE", Path.home() / ".cache" / "torch_lbo"))
 
 
+def _folder(cache_dir: str | Path | None) -> Path:
+    return Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
+
+
 def cache_path(vertices: Any, faces: Any, cache_dir: str | Path | None = None, **options: Any) -> Path:
     """Where the operator of this mesh and these options (the keywords of LocalizedLBO) lives in the cache.
 
     The key holds the method and the options that change its result, with the method's defaults
     filled in: ``method="eq14"`` and the deprecated ``correction=None`` share a file.
     """
-    folder = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    folder = _folder(cache_dir)
     with warnings.catch_warnings():  # the deprecation warnings come once, from the build
         warnings.simplefilter("ignore", DeprecationWarning)
         fields = BuildOptions.create(**options).cache_fields()
@@ -55,3 +74,41 @@ def cached_operator(vertices: Any, faces: Any, *, cache_dir: str | Path | None =
     op = LocalizedLBO(vertices, faces, **options)
     op.save(path)
     return op
+
+
+def eigenbasis_path(
+    vertices: Any, faces: Any, k: int, cache_dir: str | Path | None = None, element: str = "p2"
+) -> Path:
+    """Where :func:`cached_eigenbasis` keeps the basis of this mesh, k and element."""
+    return _folder(cache_dir) / f"basis-{cache_key(vertices, faces, {'eigenbasis': element, 'k': int(k)})}.pt"
+
+
+def load_eigenbasis(path: str | Path) -> Eigenbasis:
+    """The :class:`torch_lbo.spectral.Eigenbasis` in a file written by :func:`cached_eigenbasis`
+    (or :func:`torch_lbo.datasets.precompute_eigenbases`); ValueError on a corrupt or foreign file."""
+    try:
+        record = torch.load(Path(path), map_location="cpu", weights_only=True)
+        tensors = [record[n] for n in _BASIS_TENSORS]
+        return Eigenbasis(*tensors, bool(record["certified"]), str(record["element"]))
+    except (OSError, RuntimeError, KeyError, TypeError, EOFError, pickle.UnpicklingError) as exc:
+        raise ValueError(f"{str(path)!r} is not an eigenbasis file ({type(exc).__name__}: {exc})") from exc
+
+
+def cached_eigenbasis(
+    vertices: Any, faces: Any, k: int, *, cache_dir: str | Path | None = None, element: str = "p2"
+) -> Eigenbasis:
+    """:func:`torch_lbo.spectral.eigs` ``(vertices, faces, k=k, element=element)`` from the cache,
+    solved and stored on a miss (a corrupt file is logged and rewritten)."""
+    path = eigenbasis_path(vertices, faces, k, cache_dir, element)
+    if path.is_file():
+        try:
+            basis = load_eigenbasis(path)
+            log.info("cache hit: %s", path.name)
+            return basis
+        except ValueError as exc:
+            log.warning("ignoring a bad eigenbasis file (%s); recomputing", exc)
+    basis = eigs(vertices, faces, k=k, element=element)
+    record = {n: getattr(basis, n) for n in _BASIS_TENSORS}
+    record.update(certified=basis.certified, element=basis.element)
+    atomic_save(record, path)
+    return basis

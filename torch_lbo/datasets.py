@@ -1,6 +1,7 @@
-"""Precompute operators for a dataset of meshes, on any ``concurrent.futures.Executor``.
+"""Precompute operators and eigenbases for a dataset of meshes, on any ``concurrent.futures.Executor``.
 
-Every mesh goes through :func:`torch_lbo.cache.cached_operator`, so the work is resumable
+Every mesh goes through :func:`torch_lbo.cache.cached_operator` (or
+:func:`torch_lbo.cache.cached_eigenbasis`), so the work is resumable
 (an interrupted run keeps every file it finished; a rerun only builds what is missing) and a
 finished dataset costs one hash and one load per mesh. The default executor is a process pool;
 a Dask ``distributed.Client.get_executor()`` or Ray's ``ray.util.ActorPool``-backed executors
@@ -15,11 +16,11 @@ from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
-from .cache import cache_path, cached_operator
+from .cache import cache_path, cached_eigenbasis, cached_operator, eigenbasis_path
 from .mesh.loading import load_mesh
 from .progress import progress_bar
 
-__all__ = ["mesh_files", "precompute_operators"]
+__all__ = ["mesh_files", "precompute_eigenbases", "precompute_operators"]
 
 log = logging.getLogger(__name__)
 
@@ -31,13 +32,38 @@ def mesh_files(directory: str | Path) -> list[Path]:
     return sorted(p for p in Path(directory).rglob("*") if p.suffix.lower() in _SUFFIXES)
 
 
+def _mesh(item: Any):
+    return load_mesh(item) if isinstance(item, (str, Path)) else item
+
+
 def _one(item: Any, cache_dir: str, options: dict[str, Any]) -> str:
-    if isinstance(item, (str, Path)):
-        v, f = load_mesh(item)
-    else:
-        v, f = item
+    v, f = _mesh(item)
     cached_operator(v, f, cache_dir=cache_dir, **options)
     return str(cache_path(v, f, cache_dir, **options))
+
+
+def _one_basis(item: Any, cache_dir: str, k: int, element: str) -> str:
+    v, f = _mesh(item)
+    cached_eigenbasis(v, f, k, cache_dir=cache_dir, element=element)
+    return str(eigenbasis_path(v, f, k, cache_dir, element))
+
+
+def _run(items: list, task, args: tuple, executor: Executor | None, progress: bool | None, what: str) -> list[Path]:
+    """``task(item, *args)`` for every item on the executor (a process pool when None), in order."""
+    own = executor is None
+    pool = ProcessPoolExecutor() if own else executor
+    out: list[Path | None] = [None] * len(items)
+    try:
+        futures = {pool.submit(task, item, *args): k for k, item in enumerate(items)}
+        with progress_bar(len(items), what, progress, unit="mesh", auto_min=1) as bar:
+            for fut in as_completed(futures):
+                out[futures[fut]] = Path(fut.result())
+                bar.update(1)
+    finally:
+        if own:
+            pool.shutdown(wait=True, cancel_futures=True)
+    log.info("precompute %s: %d meshes", what, len(items))
+    return out  # type: ignore[return-value]
 
 
 def precompute_operators(
@@ -57,7 +83,8 @@ def precompute_operators(
     executor : any ``concurrent.futures.Executor``; default a process pool over all cores
         (each build then runs with ``workers=1``, the parallelism being across meshes)
     progress : tqdm bar over meshes (True, False, or None: shown for one mesh or more)
-    **options : options of :class:`torch_lbo.LocalizedLBO`
+    **options : options of :class:`torch_lbo.LocalizedLBO` (``method="intrinsic-delaunay"`` for
+        the operator of the explicit diffusions and energies)
 
     Returns
     -------
@@ -66,17 +93,22 @@ def precompute_operators(
     """
     items = mesh_files(meshes) if isinstance(meshes, (str, Path)) else list(meshes)
     options = {"workers": 1, "progress": False, **options}
-    own = executor is None
-    pool = ProcessPoolExecutor() if own else executor
-    out: list[Path | None] = [None] * len(items)
-    try:
-        futures = {pool.submit(_one, item, str(cache_dir), options): k for k, item in enumerate(items)}
-        with progress_bar(len(items), "operators", progress, unit="mesh", auto_min=1) as bar:
-            for fut in as_completed(futures):
-                out[futures[fut]] = Path(fut.result())
-                bar.update(1)
-    finally:
-        if own:
-            pool.shutdown(wait=True, cancel_futures=True)
-    log.info("precompute_operators: %d meshes in %s", len(items), cache_dir)
-    return out  # type: ignore[return-value]
+    return _run(items, _one, (str(cache_dir), options), executor, progress, "operators")
+
+
+def precompute_eigenbases(
+    meshes: str | Path | Sequence[Any] | Iterable[Any],
+    cache_dir: str | Path,
+    k: int,
+    *,
+    element: str = "p2",
+    executor: Executor | None = None,
+    progress: bool | None = None,
+) -> list[Path]:
+    """Solve (or find in the cache) the eigenbasis of every mesh: :func:`torch_lbo.spectral.eigs`
+    ``(V, F, k=k, element=element)``, the high-order basis by default, for the spectral layers and
+    descriptors. Arguments as :func:`precompute_operators`; load a file with
+    :func:`torch_lbo.cache.load_eigenbasis`.
+    """
+    items = mesh_files(meshes) if isinstance(meshes, (str, Path)) else list(meshes)
+    return _run(items, _one_basis, (str(cache_dir), int(k), element), executor, progress, "eigenbases")

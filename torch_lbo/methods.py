@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 __all__ = [
+    "DEFAULT_DIFFUSION_METHOD",
     "DEFAULT_METHOD",
     "KERNEL_OPTIONS",
     "METHODS",
@@ -146,8 +147,22 @@ METHODS: dict[str, Method] = {
             KERNEL_OPTIONS,
             _EQ14 + "; moment correction, docs/beyond.md",
         ),
+        Method(
+            "intrinsic-delaunay",
+            "linear FEM (cotan) on the intrinsic Delaunay triangulation of the tufted cover: the diffusion default",
+            "torch_lbo.fem.intrinsic:build_intrinsic",
+            "diffusion",
+            True,
+            0,  # exact on linear functions of flat meshes only: not pointwise consistent when curved
+            "the one-ring: ~7 on manifold meshes",
+            64,
+            (),
+            "Sharp & Crane, A Laplacian for nonmanifold triangle meshes, SGP 2020 (robust-laplacian); docs/spectral.md",
+        ),
     )
 }
+#: What :func:`torch_lbo.diffusion_operator` builds.
+DEFAULT_DIFFUSION_METHOD = "intrinsic-delaunay"
 #: What ``LocalizedLBO(V, F)`` builds.
 DEFAULT_METHOD = "fit"
 
@@ -170,6 +185,7 @@ class RowWeights:
     stiffness : (nnz,) float64 ndarray or None, W of a symmetric method (L's pattern)
     row_order : (R,) int8 or None, the polynomial degree each row reproduces exactly (the method's
         ``consistency_order`` where nothing fell back)
+    mass : (V,) float64 or None, the method's own positive lumped mass (None: the mesh's A(p)/3)
     details : plain facts of the build for the module's attributes (scale, geodesic, preset)
     """
 
@@ -183,6 +199,7 @@ class RowWeights:
     stiffness: Any = None
     row_order: Any = None
     details: dict[str, Any] = field(default_factory=dict)
+    mass: Any = None
 
 
 @dataclass(frozen=True, eq=False)

@@ -17,6 +17,7 @@ import torch
 
 from .build import ATTRIBUTES, BuiltOperator, build_operator
 from .methods import (
+    DEFAULT_DIFFUSION_METHOD,
     METHODS,
     BuildOptions,
     correction_of,
@@ -155,7 +156,7 @@ class LocalizedLBO(SparseOperator):
         self._register_csr(built.indptr, built.indices, built.values, built.rows, built.n_vertices)
         self.register_buffer("t", None if built.t is None else torch.as_tensor(built.t))
         self.register_buffer("r", torch.as_tensor(built.r))
-        # the lumped mass A(p)/3 of eq. (14), for inner products <f, g>_M (regularizers, spectra)
+        # the lumped mass (A(p)/3, or the method's own), for inner products <f, g>_M (regularizers, spectra)
         self.register_buffer("mass", torch.as_tensor(built.mass).to(dtype))
         self.register_buffer("ball_size", torch.as_tensor(np.asarray(built.ball_sizes, dtype=np.int64)))
         self.register_buffer("reaches_boundary", torch.as_tensor(built.reaches_boundary))
@@ -252,6 +253,8 @@ class LocalizedLBO(SparseOperator):
         head = f"shape=({r}, {v}), nnz={self.nnz}, method={self.method!r}"
         if self.method == "fit":
             return f"{head}, order={self.order}"
+        if "geodesic" not in METHODS[self.method].options:
+            return head
         law = f"preset={self.preset!r}" if self.preset else "custom t"
         return f"{head}, {law}, scale={self.scale:.4g}, geodesic={self.geodesic!r}"
 
@@ -270,15 +273,18 @@ def localized_lbo(vertices: Any, faces: Any = None, *, method: str | None = None
 
 
 def diffusion_operator(
-    vertices: Any, faces: Any = None, *, method: str = "eq14-symmetric", **options: Any
+    vertices: Any, faces: Any = None, *, method: str = DEFAULT_DIFFUSION_METHOD, **options: Any
 ) -> LocalizedLBO:
     """The operator for diffusions, energies and eigenbases: a method of role ``"diffusion"``.
 
-    By default eq. (14), symmetric (L = M^-1 W): its spectrum cannot grow (W symmetric negative
-    semi-definite, M positive), on closed and open meshes alike, which the consistent default
-    operator does not promise. Distances are chord lengths restricted to the surface by default
-    (``geodesic="euclidean"``: eq. (14) with them converges, and a diffusion does not need
-    geodesic accuracy); every option of :class:`LocalizedLBO` may be given.
+    By default the intrinsic Delaunay Laplacian (``method="intrinsic-delaunay"``): L = M^-1 W with
+    W symmetric negative semi-definite and M the positive lumped mass, on the one-ring (~7 entries
+    per row), defined on obtuse, sliver and non-manifold meshes, so its spectrum cannot grow and an
+    explicit step or an energy costs what a cotan one does. ``method="eq14-symmetric"`` gives the
+    paper's operator symmetrised (~300-700 entries per row; its eigenvalues want
+    :func:`torch_lbo.spectral.eigs`' heat correction); distances are then chord lengths
+    restricted to the surface unless ``geodesic=`` says otherwise. For the eigenbasis of a mesh,
+    :func:`torch_lbo.spectral.eigs` ``(V, F, k=k)`` solves a high-order (P2) discretization instead.
     """
     if method not in METHODS or METHODS[method].role != "diffusion":
         names = [k for k, m in METHODS.items() if m.role == "diffusion"]

@@ -13,6 +13,7 @@ serves every mesh of a dataset.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -38,20 +39,33 @@ class LaplacianDiffusion(torch.nn.Module):
     ----------
     channels : int, number of feature channels C
     init_time : float, initial t_c (in the operator's units: length^2)
+    max_steps : int, the most explicit substeps one forward takes (below)
 
     Forward
     -------
     f : (V, C) or (B, V, C)
-    operator : SparseOperator (R = V), for the explicit step f + t_c L f
-    basis : Eigenbasis, for the spectral diffusion e^{t_c Delta} f (takes precedence)
+    operator : SparseOperator (R = V), for the explicit diffusion; give it a bounded spectrum
+        (:func:`torch_lbo.diffusion_operator`)
+    basis : Eigenbasis, for the spectral diffusion e^{t_c Delta} f (takes precedence); the
+        high-order one of :func:`torch_lbo.spectral.eigs` ``(V, F, k=k)`` is the default choice
+
+    Stability of the explicit path: the step is split into n = ceil(max_c t_c / h) substeps
+    f <- f + (t_c / n) L f, with h = ``operator.stable_time`` (2 / max_x sum_y |L_xy|, so that each
+    substep is non-expansive for every eigenvalue), n <= ``max_steps``. A time beyond
+    ``max_steps * h`` is clamped there (its gradient then stops) with a one-time warning: long
+    diffusions belong to the spectral path, whose cost does not grow with t.
     """
 
-    def __init__(self, channels: int, init_time: float = 1e-3) -> None:
+    def __init__(self, channels: int, init_time: float = 1e-3, max_steps: int = 32) -> None:
         super().__init__()
         if channels < 1:
             raise ValueError(f"`channels` must be >= 1, got {channels}")
         if not init_time > 0:
             raise ValueError(f"`init_time` must be positive, got {init_time}")
+        if int(max_steps) != max_steps or max_steps < 1:
+            raise ValueError(f"`max_steps` must be an integer >= 1, got {max_steps!r}")
+        self.max_steps = int(max_steps)
+        self._warned = False
         # t = softplus(raw) keeps the time positive without clipping the gradient
         self.raw_time = torch.nn.Parameter(torch.full((channels,), float(np.log(np.expm1(init_time)))))
 
@@ -69,7 +83,23 @@ class LaplacianDiffusion(torch.nn.Module):
         if operator is None:
             raise ValueError("pass an `operator` (explicit diffusion) or a `basis` (spectral diffusion)")
         operator.check_bounded("LaplacianDiffusion")
-        return f + t * operator(f)
+        h = operator.stable_time
+        longest = float(t.detach().max())
+        steps = max(1, min(self.max_steps, int(np.ceil(longest / h)) if np.isfinite(h) else 1))
+        if longest > steps * h:
+            if not self._warned:
+                warnings.warn(
+                    f"LaplacianDiffusion: time {longest:.3g} exceeds {self.max_steps} stable explicit steps "
+                    f"of {h:.3g}; clamped (raise max_steps, or diffuse spectrally with basis=)",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+                self._warned = True
+            t = t.clamp(max=steps * h)
+        sub = t / steps
+        for _ in range(steps):
+            f = f + sub * operator(f)
+        return f
 
 
 class DiffusionBlock(torch.nn.Module):
@@ -81,9 +111,9 @@ class DiffusionBlock(torch.nn.Module):
     hidden : int, width of the MLP's hidden layer
     """
 
-    def __init__(self, channels: int, hidden: int = 64, init_time: float = 1e-3) -> None:
+    def __init__(self, channels: int, hidden: int = 64, init_time: float = 1e-3, max_steps: int = 32) -> None:
         super().__init__()
-        self.diffusion = LaplacianDiffusion(channels, init_time)
+        self.diffusion = LaplacianDiffusion(channels, init_time, max_steps)
         self.mlp = torch.nn.Sequential(
             torch.nn.Linear(2 * channels, hidden), torch.nn.ReLU(), torch.nn.Linear(hidden, channels)
         )

@@ -20,6 +20,7 @@ import torch
 
 from .baselines import CotanLaplacian
 from .module import LocalizedLBO
+from .storage.operator import SparseOperator
 
 __all__ = ["Eigenbasis", "eigs", "heat_diffusion", "hks", "lowpass", "wks"]
 
@@ -33,17 +34,23 @@ class Eigenbasis:
     Attributes
     ----------
     evals : (k,) float64 tensor, ascending, >= 0 (eigenvalues of -Delta)
-    evecs : (V, k) float64 tensor, M-orthonormal columns
-    mass : (V,) float64 tensor, the diagonal of M
-    raw_evals : (k,) float64 tensor, the operator's own eigenvalues before the heat correction
+    evecs : (V, k) float64 tensor, M-orthonormal columns (psi_i^T diag(mass) psi_j = delta_ij)
+    mass : (V,) float64 tensor, the diagonal of M, the vertex quadrature every spectral function uses
+    raw_evals : (k,) float64 tensor, the pencil's own eigenvalues (before eq. (14)'s heat correction)
+    certified : the k values are the k smallest of the pencil (Sylvester's inertia at a shift above
+        them, or a dense solve); False only after a warning
+    element : what was solved: ``"p2"`` (the mesh's high-order basis) or ``"operator"`` (an
+        operator's own pencil)
 
-    Unpacks like scipy's ``eigsh`` (and LaPy's, DiffusionNet's) result: ``evals, evecs = eigs(op, k)``.
+    Unpacks like scipy's ``eigsh`` (and LaPy's, DiffusionNet's) result: ``evals, evecs = eigs(...)``.
     """
 
     evals: torch.Tensor
     evecs: torch.Tensor
     mass: torch.Tensor
     raw_evals: torch.Tensor
+    certified: bool = True
+    element: str = "operator"
 
     def __iter__(self):
         return iter((self.evals, self.evecs))
@@ -56,126 +63,145 @@ class Eigenbasis:
 
     def to(self, *args, **kwargs) -> Eigenbasis:
         """A copy with every tensor moved/cast by ``torch.Tensor.to(*args, **kwargs)``."""
-        return Eigenbasis(*(getattr(self, n).to(*args, **kwargs) for n in ("evals", "evecs", "mass", "raw_evals")))
+        moved = (getattr(self, n).to(*args, **kwargs) for n in ("evals", "evecs", "mass", "raw_evals"))
+        return Eigenbasis(*moved, certified=self.certified, element=self.element)
+
+
+def _to_scipy(m: torch.Tensor) -> sp.csr_matrix:
+    m = m.detach().cpu()
+    if m.layout == torch.sparse_csr:
+        arrays = (m.values().double().numpy(), m.col_indices().numpy(), m.crow_indices().numpy())
+        return sp.csr_matrix(arrays, shape=tuple(m.shape))
+    m = m.coalesce()
+    i = m.indices().numpy()
+    return sp.csr_matrix((m.values().double().numpy(), (i[0], i[1])), shape=tuple(m.shape))
 
 
 def _stiffness_and_mass(operator: Any) -> tuple[sp.csr_matrix, np.ndarray, float | None]:
-    """(-W, M, t_eff) of a symmetric LocalizedLBO or a CotanLaplacian; t_eff None for cotan."""
-
-    def to_scipy(m: torch.Tensor) -> sp.csr_matrix:
-        m = m.detach().cpu()
-        if m.layout == torch.sparse_csr:
-            arrays = (m.values().double().numpy(), m.col_indices().numpy(), m.crow_indices().numpy())
-            return sp.csr_matrix(arrays, shape=tuple(m.shape))
-        m = m.coalesce()
-        i = m.indices().numpy()
-        return sp.csr_matrix((m.values().double().numpy(), (i[0], i[1])), shape=tuple(m.shape))
-
+    """(-W, M, t_eff) of a symmetric LocalizedLBO or a CotanLaplacian; t_eff None without a kernel time."""
     if isinstance(operator, LocalizedLBO):
         if not getattr(operator, "symmetric", False):
             raise TypeError(
-                "eigs needs a symmetrizable operator: build it with torch_lbo.diffusion_operator(...) or LocalizedLBO(..., method='eq14-symmetric')"
+                f"eigs needs a symmetric operator (this is method={operator.method!r}): pass the mesh, "
+                "eigs(vertices, faces, k=k), for the high-order basis, or torch_lbo.diffusion_operator(...)"
             )
         mass = operator.M.detach().cpu().double().numpy()
-        t_eff = float((mass * operator.t.cpu().numpy()).sum() / mass.sum())
-        return -to_scipy(operator.W), mass, t_eff
+        t_eff = None
+        if operator.t is not None:
+            t_eff = float((mass * operator.t.cpu().numpy()).sum() / mass.sum())
+        return -_to_scipy(operator.W), mass, t_eff
     if isinstance(operator, CotanLaplacian):
         mass = operator.mass.detach().cpu().double().numpy()
-        return -(sp.diags(mass) @ to_scipy(operator.matrix)).tocsr(), mass, None
-    raise TypeError(f"`operator` must be a symmetric LocalizedLBO or a CotanLaplacian, got {type(operator).__name__}")
+        return -(sp.diags(mass) @ _to_scipy(operator.matrix)).tocsr(), mass, None
+    raise TypeError(
+        "`operator` must be a symmetric LocalizedLBO or a CotanLaplacian (or pass a mesh: "
+        f"eigs(vertices, faces, k=k)), got {type(operator).__name__}"
+    )
 
 
-def _m_orthonormalize(vecs: np.ndarray, mass: np.ndarray) -> np.ndarray:
-    """Columns made M-orthonormal to rounding (ARPACK's are only to its tolerance)."""
-    gram = vecs.T @ (mass[:, None] * vecs)
-    chol = np.linalg.cholesky((gram + gram.T) / 2)
-    return np.linalg.solve(chol, vecs.T).T
+def _is_operator(x: Any) -> bool:
+    return isinstance(x, (LocalizedLBO, CotanLaplacian, SparseOperator))
 
 
-def _shift_invert(a: sp.csr_matrix, m: sp.csc_matrix, sigma: float, bar) -> Any:
-    """(A - sigma M)^-1 as a LinearOperator over one sparse LU, counting solves on ``bar``."""
-    from scipy.sparse.linalg import LinearOperator, splu
-
-    lu = splu((a - sigma * m).tocsc())
-
-    def solve(x):
-        bar.update(1)
-        return lu.solve(np.asarray(x, dtype=np.float64))
-
-    return LinearOperator(a.shape, matvec=solve, dtype=np.float64)
+def _check_k(k: Any, n: int) -> int:
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k < n:
+        raise ValueError(f"`k` must be an integer in [1, {n - 1}], got {k!r}")
+    return int(k)
 
 
 def eigs(
-    operator: Any,
-    k: int,
+    source: Any,
+    faces: Any = None,
+    k: int | None = None,
     *,
+    element: str = "p2",
     heat_correction: bool = True,
     tol: float = 1e-10,
     progress: bool | None = None,
 ) -> Eigenbasis:
-    """The k smallest eigenpairs of -Delta from a symmetrizable operator.
+    """The k smallest eigenpairs of -Delta: of a mesh (high order) or of an operator's pencil.
 
-    Solves -W psi = lambda M psi by ARPACK in shift-invert mode around a small negative shift
-    (so that -W - sigma M is positive definite and factorizes), falling back to LOBPCG, and for
-    small meshes to a dense solver, if ARPACK fails.
+    ``eigs(vertices, faces, k=k)`` (or ``eigs(mesh, k=k)`` for a trimesh / LoadedMesh) solves
+    isoparametric quadratic elements on the mesh (edge nodes placed on the surface by local fits,
+    :mod:`torch_lbo.fem`): eigenvalue errors O(h^3) on any triangulation, 45-1,000x below cotan's
+    at the same vertices (docs/spectral.md). Eigenvectors are returned at the vertices,
+    orthonormal in ``mass`` (the integral of each vertex's hat function). ``element="p1"`` gives
+    the linear basis of :func:`torch_lbo.diffusion_operator` instead.
+
+    ``eigs(operator, k)`` returns the operator's own basis: a symmetric LocalizedLBO (W psi =
+    -lambda M psi) or a CotanLaplacian.
+
+    Every result is certified: the returned values are the k smallest of the pencil, whatever
+    multiplicity k cuts through (Sylvester's inertia of an LDL^T factorization at a shift above
+    them; more pairs are asked for until it agrees). If that fails a RuntimeWarning says so and
+    ``certified`` is False.
 
     Parameters
     ----------
-    operator : a symmetric LocalizedLBO (``method="eq14-symmetric"``, :func:`torch_lbo.diffusion_operator`), or CotanLaplacian
-    k : int, number of eigenpairs (1 <= k < V)
+    source : (V, 3) vertices (array or tensor), a mesh object, or an operator
+    faces : (F, 3) faces (with vertices), or k (with an operator: ``eigs(op, k)``)
+    k : int, number of eigenpairs, 1 <= k < V
+    element : ``"p2"`` (default) or ``"p1"`` (the compact linear operator), for a mesh
     heat_correction : bool
-        The localized operator is a finite-time difference quotient of the heat semigroup,
-        L ~ (e^{t Delta} - I) / t, so its eigenvalues are mu = (1 - e^{-t lambda}) / t rather than
-        lambda (an O(t lambda) bias: 4.6% at lambda = 30 on a 10k-vertex unit sphere). With the
-        correction, lambda = -ln(1 - t mu) / t with t the mass-weighted mean of t_x, which is
-        exact for a uniform t on a flat surface. Ignored for the cotangent Laplacian.
+        For eq. (14)'s symmetric operator only, a finite-time difference quotient of the heat
+        semigroup, L ~ (e^{t Delta} - I) / t, whose eigenvalues are mu = (1 - e^{-t lambda}) / t:
+        lambda = -ln(1 - t mu) / t with t the mass-weighted mean of t_x is returned (exact for a
+        uniform t on a flat surface). Ignored for operators without a kernel time.
     tol : float, ARPACK tolerance
     progress : bool or None
-        A tqdm counter of ARPACK's shift-invert solves (ARPACK gives no total to count towards);
-        None shows it for k >= 100.
+        A tqdm counter of the shift-invert solves; None shows it for k >= 100.
 
     Returns
     -------
     Eigenbasis
-        ``evals, evecs = eigs(...)`` unpacks it; ``.mass`` and ``.raw_evals`` stay attributes.
+        ``evals, evecs = eigs(...)`` unpacks it; ``.mass``, ``.raw_evals``, ``.certified`` stay attributes.
     """
-    a, mass, t_eff = _stiffness_and_mass(operator)
-    n = a.shape[0]
-    if not isinstance(k, (int, np.integer)) or not 1 <= k < n:
-        raise ValueError(f"`k` must be an integer in [1, {n - 1}], got {k!r}")
-    m = sp.diags(mass).tocsc()
-    start = time.perf_counter()
-    scale = float(np.abs(a.diagonal() / mass).max())
-    sigma = -1e-8 * scale
-    from scipy.sparse.linalg import eigsh
     from tqdm.auto import tqdm
 
-    try:
-        disable = (k < 100) if progress is None else not progress
-        # Lanczos can stop before it has every copy of a multiple eigenvalue (the sphere's are
-        # (2l+1)-fold): ask for a margin of extra pairs with a wide Krylov space, from a fixed
-        # start vector so that the result is reproducible, and keep the first k.
-        k_solve = min(n - 1, k + max(10, k // 5))
-        ncv = min(n, max(2 * k_solve + 1, 40))
-        v0 = np.random.default_rng(0).standard_normal(n)
-        with tqdm(desc=f"eigs (k={k})", unit="solve", disable=disable, leave=False) as bar:
-            opinv = _shift_invert(a, m, sigma, bar)
-            vals, vecs = eigsh(a.tocsc(), k=k_solve, M=m, sigma=sigma, which="LM", tol=tol, OPinv=opinv, ncv=ncv, v0=v0)
-    except (RuntimeError, ValueError, np.linalg.LinAlgError) as exc:  # ARPACK no convergence, singular factor
-        log.warning("eigsh shift-invert failed (%s); falling back", exc)
-        if n <= 3000:
-            from scipy.linalg import eigh
+    if _is_operator(source):
+        if k is None:
+            k = faces
+        elif faces is not None:
+            raise TypeError("eigs(operator, k): pass k once (positionally or as k=)")
+        return _operator_eigs(source, k, heat_correction, tol, progress)
+    if k is None:
+        raise TypeError("eigs(vertices, faces, k=k): `k` is required")
+    if element not in ("p2", "p1"):
+        raise ValueError(f"`element` must be 'p2' or 'p1', got {element!r}")
+    if element == "p1":
+        from .module import diffusion_operator
 
-            vals, vecs = eigh(a.toarray(), np.diag(mass), subset_by_index=[0, k - 1])
-        else:
-            from scipy.sparse.linalg import lobpcg
+        return _operator_eigs(diffusion_operator(source, faces), k, heat_correction, tol, progress)
+    from .fem.basis import p2_eigenbasis
+    from .mesh.checks import check_mesh, mesh_arrays
 
-            x0 = np.random.default_rng(0).standard_normal((n, k))
-            vals, vecs = lobpcg(a, x0, B=m, largest=False, tol=1e-8, maxiter=2000)
-    order = np.argsort(vals)[:k]
-    vals, vecs = vals[order], vecs[:, order]
-    vals = np.maximum(vals, 0.0)  # -W is positive semi-definite: negatives are rounding
-    vecs = _m_orthonormalize(vecs, mass)
+    v, f = check_mesh(*mesh_arrays(source, faces))
+    k = _check_k(k, v.shape[0])
+    start = time.perf_counter()
+    disable = (k < 100) if progress is None else not progress
+    with tqdm(desc=f"eigs P2 (k={k})", unit="solve", disable=disable, leave=False) as bar:
+        basis = p2_eigenbasis(v, f, k, tol=tol, bar=bar)
+    log.info("eigs: %d P2 eigenpairs of a %d-vertex mesh in %.2f s", k, v.shape[0], time.perf_counter() - start)
+    vals = torch.from_numpy(basis.values)
+    return Eigenbasis(
+        vals, torch.from_numpy(basis.vectors), torch.from_numpy(basis.weights), vals.clone(), basis.certified, "p2"
+    )
+
+
+def _operator_eigs(operator: Any, k: Any, heat_correction: bool, tol: float, progress: bool | None) -> Eigenbasis:
+    """The operator's own basis (:func:`eigs` with an operator)."""
+    from tqdm.auto import tqdm
+
+    from .fem.pencil import smallest_eigenpairs
+
+    a, mass, t_eff = _stiffness_and_mass(operator)
+    n = a.shape[0]
+    k = _check_k(k, n)
+    start = time.perf_counter()
+    disable = (k < 100) if progress is None else not progress
+    with tqdm(desc=f"eigs (k={k})", unit="solve", disable=disable, leave=False) as bar:
+        solution = smallest_eigenpairs(a, sp.diags(mass).tocsc(), k, tol=tol, bar=bar)
+    vals = np.maximum(solution.values, 0.0)  # -W is positive semi-definite: negatives are rounding
     raw = vals.copy()
     if heat_correction and t_eff is not None:
         arg = t_eff * vals
@@ -183,11 +209,18 @@ def eigs(
         if bad.any():
             warnings.warn(
                 f"{int(bad.sum())} eigenvalue(s) are near the operator's ceiling 1/t: left uncorrected",
-                stacklevel=2,
+                stacklevel=3,
             )
         vals = np.where(bad, vals, -np.log1p(-np.minimum(arg, 0.99)) / t_eff)
     log.info("eigs: %d eigenpairs of a %d-vertex operator in %.2f s", k, n, time.perf_counter() - start)
-    return Eigenbasis(torch.from_numpy(vals), torch.from_numpy(vecs), torch.from_numpy(mass), torch.from_numpy(raw))
+    return Eigenbasis(
+        torch.from_numpy(vals),
+        torch.from_numpy(solution.vectors),
+        torch.from_numpy(mass),
+        torch.from_numpy(raw),
+        solution.certified,
+        "operator",
+    )
 
 
 def hks(evals: torch.Tensor, evecs: torch.Tensor, times: torch.Tensor) -> torch.Tensor:

@@ -99,14 +99,35 @@ class SparseOperator(torch.nn.Module):
             self._bounded = cached
         return cached
 
+    @property
+    def stable_time(self) -> float:
+        """The largest explicit step h for which f + h L f cannot grow: 2 / max_x sum_y |L_xy|.
+
+        Every eigenvalue of L lies in a Gershgorin disc, so |lambda| <= max_x sum_y |L_xy| = rho,
+        and for a bounded spectrum (real lambda in [-rho, 0]: symmetric W, positive kernels)
+        |1 + h lambda| <= 1 whenever h <= 2 / rho. For a graph Laplacian (cotan on the intrinsic
+        Delaunay triangulation) rho = 2 max |L_xx|, so h = 1 / max |L_xx|.
+        """
+        cached = getattr(self, "_stable_time", None)
+        if cached is None:
+            rows = self._row_of_entries().cpu()
+            sums = torch.zeros(self.shape[0], dtype=torch.float64).index_add_(
+                0, rows, self.values.detach().double().cpu().abs()
+            )
+            rho = float(sums.max()) if sums.numel() else 0.0
+            cached = 2.0 / rho if rho > 0 else float("inf")
+            self._stable_time = cached
+        return cached
+
     def check_bounded(self, consumer: str) -> None:
         """Raise a ValueError naming the fix when this operator could blow ``consumer`` up."""
         if not self.spectrum_bounded:
             raise ValueError(
                 f"{consumer} needs an operator whose spectrum cannot grow, but this {type(self).__name__} has "
                 "negative weights (a consistent pointwise operator: its eigenvalues can have positive real "
-                "parts, e.g. at boundaries). Use torch_lbo.diffusion_operator(vertices, faces) (eq. (14), "
-                "symmetric) or LocalizedLBO(vertices, faces, method='eq14-symmetric') for diffusions, energies and spectra"
+                "parts, e.g. at boundaries). Use torch_lbo.diffusion_operator(vertices, faces) (the intrinsic "
+                "Delaunay Laplacian, symmetric, ~7 entries per row) for diffusions and energies, and "
+                "torch_lbo.spectral.eigs(vertices, faces, k=k) for eigenbases"
             )
 
     @property

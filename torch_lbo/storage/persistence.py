@@ -25,7 +25,7 @@ import torch
 from .._version import __version__
 from ..mesh.checks import check_mesh
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "READABLE_VERSIONS", "cache_key", "read_state", "write_state"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "READABLE_VERSIONS", "atomic_save", "cache_key", "read_state", "write_state"]
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +36,9 @@ FORMAT_VERSION = 3
 READABLE_VERSIONS = (2, 3)
 
 
-def _atomic_save(obj: Any, path: Path) -> None:
+def atomic_save(obj: Any, path: Path) -> None:
+    """``torch.save(obj)`` to ``path`` through a temporary file and a rename: a reader never sees
+    a partial file, and an interrupted write leaves none behind."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
@@ -58,7 +60,7 @@ def write_state(state: dict[str, Any], path: str | Path) -> None:
         "library_version": __version__,
         "state": {k: (v.detach().cpu() if isinstance(v, torch.Tensor) else v) for k, v in state.items()},
     }
-    _atomic_save(record, Path(path))
+    atomic_save(record, Path(path))
 
 
 def _state_from_version2(record: dict[str, Any]) -> dict[str, Any]:

@@ -1,0 +1,403 @@
+"""The compact diffusion operator, the P2 elements, the certified eigensolver and the high-order basis."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import torch
+import trimesh
+from numpy.testing import assert_allclose
+from scipy.linalg import eigh
+
+import torch_lbo
+from torch_lbo.baselines import CotanLaplacian
+from torch_lbo.fem.nodes import edge_nodes
+from torch_lbo.fem.p2 import _element_matrices, p2_matrices, p2_mesh, vertex_quadrature
+from torch_lbo.fem.pencil import count_below, nested_dissection, smallest_eigenpairs
+from torch_lbo.spectral import eigs
+
+
+def sphere_spectrum(k):
+    l = np.concatenate([[l] * (2 * l + 1) for l in range(20)])[:k]
+    return l * (l + 1.0)
+
+
+def icosphere(sub):
+    m = trimesh.creation.icosphere(subdivisions=sub)
+    return np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
+
+
+def random_sphere(n, seed=0):
+    p = np.random.default_rng(seed).normal(size=(n, 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    h = trimesh.convex.convex_hull(p)
+    return np.asarray(h.vertices), np.asarray(h.faces, dtype=np.int64)
+
+
+def flat_square(n=9, seed=0):
+    """A jittered lattice triangulation of [0, 1]^2 at z = 0."""
+    g = np.linspace(0, 1, n)
+    x, y = np.meshgrid(g, g)
+    pts = np.stack([x.ravel(), y.ravel()], 1)
+    inner = (pts > 0).all(1) & (pts < 1).all(1)
+    pts[inner] += np.random.default_rng(seed).uniform(-0.3, 0.3, (inner.sum(), 2)) / (n - 1)
+    from scipy.spatial import Delaunay
+
+    f = Delaunay(pts).simplices.astype(np.int64)
+    return np.c_[pts, np.zeros(len(pts))], f
+
+
+def hemisphere(n=1500, ring=60, seed=0):
+    """Random points on the upper unit hemisphere with a regular ring on the equator (its boundary)."""
+    p = np.random.default_rng(seed).normal(size=(n, 3))
+    p[:, 2] = np.abs(p[:, 2]) + 0.05
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    a = np.linspace(0, 2 * np.pi, ring, endpoint=False)
+    pts = np.concatenate([p, np.c_[np.cos(a), np.sin(a), np.zeros(ring)]])
+    h = trimesh.convex.convex_hull(pts)
+    v, f = np.asarray(h.vertices), np.asarray(h.faces, dtype=np.int64)
+    f = f[~(np.abs(v[f][..., 2]) < 1e-12).all(1)]  # drop the flat bottom
+    return v, f
+
+
+# --- the compact diffusion operator --------------------------------------------------------
+
+
+@pytest.mark.parametrize("mesh", ["regular", "random", "needles", "nonmanifold", "two_components", "open"], ids=str)
+def test_intrinsic_operator_is_a_bounded_symmetric_graph_laplacian(mesh, needle_mesh):
+    if mesh == "regular":
+        v, f = icosphere(2)
+    elif mesh == "random":
+        v, f = random_sphere(400)
+    elif mesh == "needles":
+        v, f = needle_mesh
+        v, f = np.asarray(v), np.asarray(f)
+    elif mesh == "nonmanifold":  # a fin: a third sheet on one edge of a sphere
+        v, f = icosphere(2)
+        a, b = f[0, 0], f[0, 1]
+        tip = 0.5 * (v[a] + v[b]) * 1.6
+        v = np.vstack([v, tip])
+        f = np.vstack([f, [a, b, len(v) - 1]])
+    elif mesh == "two_components":
+        v1, f1 = icosphere(2)
+        v, f = np.vstack([v1, v1 + 3.0]), np.vstack([f1, f1 + len(v1)])
+    else:
+        v, f = hemisphere(300, 30)
+    op = torch_lbo.diffusion_operator(v, f)
+    assert op.method == "intrinsic-delaunay" and op.symmetric and op.role == "diffusion"
+    w = op.W.to_dense()
+    assert torch.equal(w, w.T)
+    off = w - torch.diag(w.diagonal())
+    assert (off >= 0).all(), "intrinsic Delaunay cotan weights are non-negative"
+    assert (w.sum(1).abs() <= 1e-10 * w.diagonal().abs().max()).all()
+    assert (op.M > 0).all()
+    lam = eigh(-w.numpy(), np.diag(op.M.numpy()), eigvals_only=True)
+    assert lam.min() >= -1e-10 * lam.max(), f"negative eigenvalue {lam.min()} on {mesh}"
+    assert op.nnz / op.shape[0] <= 10
+    # L = M^-1 W, and it annihilates constants
+    x = torch.randn(op.shape[0], 2, dtype=torch.float64)
+    assert_allclose(op(x).numpy(), (w @ x / op.M[:, None]).numpy(), rtol=1e-12, atol=1e-12)
+    assert op(torch.ones(op.shape[0], dtype=torch.float64)).abs().max() < 1e-8 * w.diagonal().abs().max()
+
+
+def test_intrinsic_spectrum_beats_or_matches_cotan_on_random_points():
+    v, f = random_sphere(1000)
+    exact = sphere_spectrum(25)[1:]
+    ours = eigs(torch_lbo.diffusion_operator(v, f), 25).evals.numpy()[1:]
+    cot = eigs(CotanLaplacian(v, f), 25).evals.numpy()[1:]
+    e_ours, e_cot = np.abs(ours / exact - 1).max(), np.abs(cot / exact - 1).max()
+    assert e_ours <= 1.1 * e_cot, (e_ours, e_cot)
+
+
+def test_stable_time_bounds_the_spectrum():
+    v, f = random_sphere(300)
+    op = torch_lbo.diffusion_operator(v, f)
+    lam_max = eigh(-op.W.to_dense().numpy(), np.diag(op.M.numpy()), eigvals_only=True).max()
+    h = op.stable_time
+    assert h * lam_max <= 2.0 + 1e-12
+    assert h * lam_max > 0.5, "the bound should not be loose by more than 4x on a mesh"
+
+
+def test_explicit_diffusion_is_stable_for_every_time():
+    from torch_lbo.nn import LaplacianDiffusion
+
+    v, f = random_sphere(300)
+    op = torch_lbo.diffusion_operator(v, f)
+    x = torch.randn(op.shape[0], 3, dtype=torch.float64)
+    m = op.M[:, None]
+    norm0 = (m * x * x).sum().sqrt()
+    for t in (1e-5, 1e-3, 1e-1, 10.0):
+        layer = LaplacianDiffusion(3, init_time=t, max_steps=8)
+        if t > 8 * op.stable_time:
+            with pytest.warns(RuntimeWarning, match="clamped"):
+                y = layer(x, op)
+        else:
+            y = layer(x, op)
+        assert (m * y * y).sum().sqrt() <= norm0 * (1 + 1e-12), f"explicit diffusion grew at t={t}"
+    # below the stable step the layer is the plain step f + t L f
+    layer = LaplacianDiffusion(3, init_time=0.5 * op.stable_time)
+    assert_allclose(layer(x, op).detach().numpy(), (x + layer.time[None] * op(x)).detach().numpy(), rtol=1e-12)
+
+
+# --- P2 elements ----------------------------------------------------------------------------
+
+
+def _naive_element(x):
+    """Element matrices by explicit loops over the rule's points (the reference for the einsums)."""
+    from torch_lbo.fem.p2 import _BARY, _WEIGHTS
+
+    k, m = np.zeros((6, 6)), np.zeros((6, 6))
+    for (l0, l1, l2), wq in zip(_BARY, _WEIGHTS, strict=True):
+        n = [l0 * (2 * l0 - 1), l1 * (2 * l1 - 1), l2 * (2 * l2 - 1), 4 * l0 * l1, 4 * l1 * l2, 4 * l2 * l0]
+        # d/dxi1 (L1 direction) and d/dxi2 (L2 direction), L0 = 1 - L1 - L2
+        dn = [
+            [-(4 * l0 - 1), -(4 * l0 - 1)],
+            [4 * l1 - 1, 0.0],
+            [0.0, 4 * l2 - 1],
+            [4 * (l0 - l1), -4 * l1],
+            [4 * l2, 4 * l1],
+            [-4 * l2, 4 * (l0 - l2)],
+        ]
+        dn = np.array(dn)
+        jac = x.T @ dn  # (3, 2)
+        g = jac.T @ jac
+        da = np.sqrt(np.linalg.det(g)) * wq
+        gi = np.linalg.inv(g)
+        for a in range(6):
+            for b in range(6):
+                k[a, b] += dn[a] @ gi @ dn[b] * da
+                m[a, b] += n[a] * n[b] * da
+    return k, m
+
+
+def test_element_matrices_match_a_naive_loop():
+    rng = np.random.default_rng(3)
+    corners = rng.normal(size=(3, 3))
+    mids = 0.5 * (corners[[0, 1, 2]] + corners[[1, 2, 0]]) + 0.05 * rng.normal(size=(3, 3))  # curved
+    x = np.concatenate([corners, mids])
+    k, m = _element_matrices(x[None])
+    kn, mn = _naive_element(x)
+    assert_allclose(k[0], kn, rtol=1e-12, atol=1e-12, err_msg="stiffness")
+    assert_allclose(m[0], mn, rtol=1e-12, atol=1e-12, err_msg="mass")
+
+
+def test_p2_is_exact_on_quadratics_of_a_flat_mesh():
+    v, f = flat_square()
+    mesh = p2_mesh(v, f)  # on a plane the height fits put every edge node on the chord
+    assert_allclose(mesh.nodes[:, 2], 0.0, atol=1e-12)
+    assert_allclose(mesh.nodes[len(v) :], 0.5 * (v[mesh.edges.edges[:, 0]] + v[mesh.edges.edges[:, 1]]), atol=1e-12)
+    k, m = p2_matrices(mesh)
+    x, y = mesh.nodes[:, 0], mesh.nodes[:, 1]
+    one = np.ones_like(x)
+    assert_allclose(one @ m @ one, 1.0, rtol=1e-12, err_msg="area")
+    assert_allclose(k @ one, 0.0, atol=1e-12, err_msg="constants are in the kernel")
+    assert_allclose(x @ k @ x, 1.0, rtol=1e-12, err_msg="int |grad x|^2")
+    assert_allclose(x @ k @ y, 0.0, atol=1e-12)
+    q = x**2  # P2 holds x^2 exactly: int |grad x^2|^2 = int 4 x^2 = 4/3
+    assert_allclose(q @ k @ q, 4.0 / 3.0, rtol=1e-12, err_msg="int |grad x^2|^2")
+    assert_allclose(q @ m @ one, 1.0 / 3.0, rtol=1e-12, err_msg="int x^2")
+    w = vertex_quadrature(mesh, m)
+    assert (w > 0).all()
+    assert_allclose(w.sum(), 1.0, rtol=1e-12)
+    assert_allclose(w @ v[:, 0], 0.5, rtol=1e-12, err_msg="hat weights integrate linear functions")
+
+
+def test_edge_nodes_converge_to_the_sphere_at_fourth_order():
+    errs = []
+    for sub in (2, 3, 4):
+        v, f = icosphere(sub)
+        nodes = edge_nodes(v, f)
+        assert nodes.fitted.all()
+        errs.append(np.abs(np.linalg.norm(nodes.points, axis=1) - 1).max())
+    rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert (rates > 3.5).all(), (errs, rates)
+    v, f = random_sphere(2000)
+    chord = np.abs(
+        np.linalg.norm(0.5 * (v[edge_nodes(v, f).edges[:, 0]] + v[edge_nodes(v, f).edges[:, 1]]), axis=1) - 1
+    )
+    assert np.abs(np.linalg.norm(edge_nodes(v, f).points, axis=1) - 1).max() < 0.05 * chord.max()
+
+
+# --- the certified eigensolver --------------------------------------------------------------
+
+
+def test_nested_dissection_is_a_permutation():
+    v, f = icosphere(3)
+    mesh = p2_mesh(v, f)
+    k, m = p2_matrices(mesh)
+    perm = nested_dissection(k + m, mesh.nodes, leaf=16)
+    assert np.array_equal(np.sort(perm), np.arange(k.shape[0]))
+
+
+def test_count_below_is_the_inertia():
+    v, f = random_sphere(500)
+    op = torch_lbo.diffusion_operator(v, f)
+    a = sp.csr_matrix(-op.W.to_dense().numpy())
+    b = sp.diags(op.M.numpy())
+    lam = eigh(a.toarray(), b.toarray(), eigvals_only=True)
+    for tau in (0.5 * (lam[3] + lam[4]), 0.5 * (lam[30] + lam[31]), 57.3):
+        assert count_below(a, b, tau) == int((lam < tau).sum())
+        mesh_perm = nested_dissection(a + b, v)
+        assert count_below(a, b, tau, mesh_perm) == int((lam < tau).sum())
+
+
+@pytest.fixture(scope="module")
+def pencils():
+    """(name, operator) of the acceptance: cotan, the compact W and eq. (14) on two icospheres and
+    a random-point sphere (eq. (14) on the 642-vertex icosphere only: its build is the slow part)."""
+    out = []
+    for name, (v, f) in {"ico642": icosphere(3), "random700": random_sphere(700)}.items():
+        out.append((f"{name}-cotan", CotanLaplacian(v, f)))
+        out.append((f"{name}-intrinsic", torch_lbo.diffusion_operator(v, f)))
+    v, f = icosphere(3)
+    out.append(("ico642-eq14", torch_lbo.diffusion_operator(v, f, method="eq14-symmetric")))
+    return out
+
+
+def test_eigs_returns_the_k_smallest_for_every_k(pencils):
+    from torch_lbo.spectral import _stiffness_and_mass
+
+    for name, op in pencils:
+        a, mass, _ = _stiffness_and_mass(op)
+        dense = eigh(a.toarray(), np.diag(mass), eigvals_only=True)
+        for k in range(1, 61):
+            basis = eigs(op, k, heat_correction=False)
+            assert basis.certified
+            assert_allclose(
+                basis.evals.numpy(), np.maximum(dense[:k], 0), rtol=1e-8, atol=1e-8 * dense[k], err_msg=f"{name}, k={k}"
+            )
+
+
+@pytest.mark.slow
+def test_eigs_returns_the_k_smallest_for_every_k_2562():
+    from torch_lbo.spectral import _stiffness_and_mass
+
+    v, f = icosphere(4)
+    for op in (CotanLaplacian(v, f), torch_lbo.diffusion_operator(v, f)):
+        a, mass, _ = _stiffness_and_mass(op)
+        dense = eigh(a.toarray(), np.diag(mass), eigvals_only=True)
+        for k in range(1, 61):
+            assert_allclose(
+                eigs(op, k).evals.numpy(), np.maximum(dense[:k], 0), rtol=1e-8, atol=1e-8 * dense[k], err_msg=f"k={k}"
+            )
+
+
+def test_pencil_solver_against_dense_with_a_consistent_mass():
+    v, f = icosphere(2)
+    mesh = p2_mesh(v, f)
+    k, m = p2_matrices(mesh)
+    dense = eigh(k.toarray(), m.toarray(), eigvals_only=True)
+    for kk in (1, 4, 9, 16, 24, 25, 31, 36, 48, 60):
+        sol = smallest_eigenpairs(k, m, kk, coords=mesh.nodes)
+        assert sol.certified and sol.solver == "lanczos"
+        assert_allclose(sol.values, dense[:kk], rtol=1e-8, atol=1e-8 * dense[kk], err_msg=f"k={kk}")
+        gram = sol.vectors.T @ (m @ sol.vectors)
+        assert_allclose(gram, np.eye(kk), atol=1e-10)
+
+
+# --- the high-order basis -------------------------------------------------------------------
+
+
+def test_p2_basis_on_the_sphere():
+    v, f = random_sphere(1200)
+    basis = eigs(v, f, k=49)
+    assert basis.element == "p2" and basis.certified
+    evals, evecs = basis  # unpacks as before
+    exact = sphere_spectrum(49)
+    err = np.abs(evals.numpy()[1:] / exact[1:] - 1).max()
+    assert err < 3e-3, err
+    cot = eigs(CotanLaplacian(v, f), 49).evals.numpy()
+    assert err < np.abs(cot[1:] / exact[1:] - 1).max() / 20, "P2 should be >20x more accurate than cotan"
+    gram = evecs.T @ (basis.mass[:, None] * evecs)
+    assert_allclose(gram.numpy(), np.eye(49), atol=1e-10, err_msg="M-orthonormal in basis.mass")
+    assert_allclose(basis.mass.sum().item(), 4 * np.pi, rtol=1e-3)
+    # each cluster l spans the degree-l spherical harmonics: project the linear ones (l = 1)
+    x = torch.from_numpy(v)
+    coef = evecs[:, :4].T @ (basis.mass[:, None] * x)
+    residual = x - evecs[:, :4] @ coef
+    assert (residual.norm(dim=0) / x.norm(dim=0)).max() < 2.5e-2  # O(h^2): 1.1e-3 rad at 10k (benchmark)
+
+
+def test_p2_convergence_on_an_ellipsoid():
+    """No closed form: the error against a finer P2 solve falls >= 8x per 4x vertices."""
+    scale = np.array([1.5, 1.0, 0.6])
+    vals = []
+    for sub in (2, 3, 5):
+        v, f = icosphere(sub)
+        vals.append(eigs(v * scale, f, k=16).evals.numpy()[1:])
+    ref = vals[-1]
+    e1, e2 = (np.abs(x / ref - 1).max() for x in vals[:2])
+    assert e1 / e2 >= 8, (e1, e2)
+
+
+def test_p2_neumann_on_a_hemisphere():
+    """Neumann eigenvalues of the hemisphere: l(l+1) with multiplicity l + 1."""
+    v, f = hemisphere()
+    basis = eigs(v, f, k=10)
+    exact = np.array([0, 2, 2, 6, 6, 6, 12, 12, 12, 12.0])
+    assert_allclose(basis.evals.numpy(), exact, atol=3e-3 * 12)
+    cot = eigs(CotanLaplacian(v, f), 10).evals.numpy()
+    assert np.abs(basis.evals.numpy() - exact).max() < np.abs(cot - exact).max() / 5
+
+
+def test_eigs_call_forms_and_errors():
+    v, f = icosphere(2)
+    m = trimesh.Trimesh(v, f, process=False)
+    assert_allclose(eigs(m, k=5).evals.numpy(), eigs(v, f, k=5).evals.numpy())
+    p1 = eigs(v, f, k=5, element="p1")
+    assert p1.element == "operator"
+    assert_allclose(p1.evals.numpy(), eigs(torch_lbo.diffusion_operator(v, f), 5).evals.numpy())
+    op = torch_lbo.diffusion_operator(v, f)
+    assert_allclose(eigs(op, k=5).evals.numpy(), eigs(op, 5).evals.numpy())
+    with pytest.raises(TypeError, match="`k` is required"):
+        eigs(v, f)
+    with pytest.raises(ValueError, match="`element`"):
+        eigs(v, f, k=3, element="p3")
+    with pytest.raises(ValueError, match=r"`k` must be an integer in \[1, 161\]"):
+        eigs(v, f, k=162)
+    with pytest.raises(TypeError, match="symmetric operator"):
+        eigs(torch_lbo.LocalizedLBO(v, f), 5)
+    basis = eigs(v, f, k=5).to(torch.float32)
+    assert basis.evecs.dtype == torch.float32 and basis.element == "p2"
+
+
+def test_eigenbasis_cache_and_dataset_precompute(tmp_path):
+    from concurrent.futures import ThreadPoolExecutor
+
+    from torch_lbo.cache import cached_eigenbasis, eigenbasis_path, load_eigenbasis
+    from torch_lbo.datasets import precompute_eigenbases
+
+    v, f = icosphere(2)
+    basis = cached_eigenbasis(v, f, 6, cache_dir=tmp_path)
+    path = eigenbasis_path(v, f, 6, tmp_path)
+    assert path.is_file() and basis.element == "p2"
+    again = load_eigenbasis(path)
+    assert torch.equal(again.evecs, basis.evecs) and again.certified
+    path.write_bytes(b"not a basis")
+    with pytest.raises(ValueError, match="not an eigenbasis file"):
+        load_eigenbasis(path)
+    assert torch.equal(cached_eigenbasis(v, f, 6, cache_dir=tmp_path).evals, basis.evals)  # rewritten
+    v2, f2 = random_sphere(200)
+    with ThreadPoolExecutor(2) as pool:
+        paths = precompute_eigenbases([(v, f), (v2, f2)], tmp_path, 6, executor=pool, progress=False)
+    assert paths[0] == path and load_eigenbasis(paths[1]).evecs.shape == (len(v2), 6)
+
+
+def test_boundary_edge_nodes_lie_on_the_rim():
+    """On a cap z > 0.3 the rim is a small circle: its edge nodes follow it (O(h^4)), not the lift."""
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(4000, 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    p = p[p[:, 2] > 0.32][:800]
+    a = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    rho = np.sqrt(1 - 0.3**2)
+    pts = np.concatenate([p, np.c_[rho * np.cos(a), rho * np.sin(a), np.full(40, 0.3)]])
+    h = trimesh.convex.convex_hull(pts)
+    v, f = np.asarray(h.vertices), np.asarray(h.faces, dtype=np.int64)
+    f = f[~(np.abs(v[f][..., 2] - 0.3) < 1e-12).all(1)]
+    nodes = edge_nodes(v, f)
+    on_rim = (np.abs(v[nodes.edges][..., 2] - 0.3) < 1e-12).all(1)
+    rim = nodes.points[on_rim]
+    off = np.abs(np.hypot(rim[:, 0], rim[:, 1]) - rho) + np.abs(rim[:, 2] - 0.3)
+    chord = 0.5 * (v[nodes.edges[on_rim, 0]] + v[nodes.edges[on_rim, 1]])
+    chord_off = np.abs(np.hypot(chord[:, 0], chord[:, 1]) - rho)
+    assert off.max() < 1e-2 * chord_off.max(), (off.max(), chord_off.max())  # 4.6e-3 measured

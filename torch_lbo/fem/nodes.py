@@ -1,0 +1,210 @@
+"""Edge nodes on the surface for the quadratic elements, placed by local height fits.
+
+A P2 element needs a sixth node on each edge, on the surface near the edge's midpoint. The
+chord midpoint is O(h^2) off the surface, which makes the elements linear in disguise; the
+isoparametric rate (eigenvalue error O(h^3) from the geometry, Demlow 2009) needs the node
+O(h^3)-close. Each vertex x fits a height function z = p(u, v) of degree 3 (no constant: it
+passes through x) to its surface stencil in a tangent frame around its normal, by weighted
+least squares; the node of edge (x, y) is the mean of the two fits' points above the chord
+midpoint, each O(h^4) from the surface. A vertex whose stencil cannot carry the fit (too few
+neighbours, a poorly conditioned fit, a crease) gives instead the cubic Hermite estimate from
+the vertex normals, and an edge whose lift would exceed half its length keeps the chord midpoint.
+Nodes of boundary edges go on the boundary curve instead (:func:`_boundary_nodes`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..mesh.geometry import monomial_exponents, unique_edges, vertex_normals
+from ..neighbourhoods.surface import SurfaceGraph, stencil_arrays
+
+__all__ = ["EdgeNodes", "edge_nodes", "height_fits"]
+
+# Stencil size of the height fits: the vertex and 19 neighbours (about two rings), for 9 unknowns.
+_STENCIL = 20
+# A fit whose normal matrix is worse conditioned than this (in stencil-radius units) is not used.
+_MAX_CONDITION = 1e8
+# A boundary loop turning by more than this at a vertex has a corner there (a crease of the rim).
+_MAX_TURN = np.radians(40.0)
+# Neighbours whose normal turns more than ~84 degrees from the vertex's are not on its sheet.
+_MIN_NORMAL_DOT = 0.1
+
+
+class EdgeNodes:
+    """The edges (E, 2) (``edges[:, 0] < edges[:, 1]``), their nodes (E, 3) on the surface, and
+    ``fitted`` (E,) bool: both end vertices' height fits placed the node (else the Hermite
+    estimate or the chord midpoint did)."""
+
+    def __init__(self, edges: np.ndarray, points: np.ndarray, fitted: np.ndarray):
+        self.edges = edges
+        self.points = points
+        self.fitted = fitted
+
+
+def _tangent_frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit tangents (V, 3) each, orthogonal to the normals and to each other."""
+    helper = np.where(np.abs(normals[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    e1 = np.cross(normals, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    return e1, np.cross(normals, e1)
+
+
+def height_fits(vertices: np.ndarray, faces: np.ndarray, degree: int = 3, stencil: int = _STENCIL):
+    """Per-vertex height functions over the tangent plane of the vertex normal.
+
+    Returns
+    -------
+    normals, e1, e2 : (V, 3) each, the frames (normal from :func:`vertex_normals`)
+    coef : (V, N) coefficients of the monomials ``monomial_exponents(degree, constant=False)`` in
+        (u / s, v / s), with s (V,) the stencil radius (returned as ``scale``)
+    scale : (V,)
+    ok : (V,) bool, the fit is usable (enough neighbours, conditioned, finite)
+    """
+    n = vertices.shape[0]
+    normals = vertex_normals(vertices, faces)
+    e1, e2 = _tangent_frames(normals)
+    graph = SurfaceGraph(vertices, faces, normals)
+    cols, dist = stencil_arrays(graph, np.arange(n, dtype=np.int64), stencil, min_normal_dot=_MIN_NORMAL_DOT)
+    valid = cols < n
+    rel = vertices[np.where(valid, cols, 0)] - vertices[:, None, :]
+    scale = np.where(valid, dist, 0.0).max(axis=1)
+    scale = np.where(scale > 0, scale, 1.0)
+    u = np.einsum("vki,vi->vk", rel, e1) / scale[:, None]
+    v = np.einsum("vki,vi->vk", rel, e2) / scale[:, None]
+    z = np.einsum("vki,vi->vk", rel, normals) / scale[:, None]
+    expo = monomial_exponents(degree, constant=False)
+    design = u[..., None] ** expo[:, 0] * v[..., None] ** expo[:, 1]  # (V, k, N)
+    rho = np.where(valid, dist / scale[:, None], 2.0)
+    weight = np.clip(1.0 - rho**2 / 1.21, 0.0, None) ** 2  # smooth, zero just past the stencil
+    gram = np.einsum("vkn,vk,vkm->vnm", design, weight, design)
+    rhs = np.einsum("vkn,vk,vk->vn", design, weight, z)
+    eig = np.linalg.eigvalsh(gram)
+    # the vertex itself (rel = 0) adds nothing: the fit passes through it by construction
+    enough = (weight > 0).sum(axis=1) >= expo.shape[0] + 3
+    ok = enough & np.isfinite(eig).all(axis=1) & (eig[:, 0] > eig[:, -1] / _MAX_CONDITION)
+    coef = np.zeros((n, expo.shape[0]))
+    if ok.any():
+        coef[ok] = np.linalg.solve(gram[ok], rhs[ok][..., None])[..., 0]
+    ok &= np.isfinite(coef).all(axis=1)
+    return normals, e1, e2, coef, scale, ok, expo
+
+
+def _lift(vertices, frames, edges, side: int, point: np.ndarray) -> np.ndarray:
+    """The point of vertex ``edges[:, side]``'s height fit above ``point`` (E, 3)."""
+    normals, e1, e2, coef, scale, _, expo = frames
+    x = edges[:, side]
+    d = point - vertices[x]
+    s = scale[x][:, None]
+    u = np.einsum("ei,ei->e", d, e1[x])[:, None] / s
+    v = np.einsum("ei,ei->e", d, e2[x])[:, None] / s
+    height = (coef[x] * (u ** expo[:, 0] * v ** expo[:, 1])).sum(axis=1) * s[:, 0]
+    return vertices[x] + u * s * e1[x] + v * s * e2[x] + height[:, None] * normals[x]
+
+
+def edge_nodes(vertices: np.ndarray, faces: np.ndarray, degree: int = 3) -> EdgeNodes:
+    """A node on the surface for every edge of the mesh (module docstring).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float64, faces : (F, 3) int64, checked
+    degree : the height fits' degree (2 gives O(h^3) nodes, 3 O(h^4))
+
+    Returns
+    -------
+    EdgeNodes
+    """
+    edges = unique_edges(faces)
+    frames = height_fits(vertices, faces, degree)
+    normals, ok = frames[0], frames[5]
+    a, b = edges[:, 0], edges[:, 1]
+    chord = vertices[b] - vertices[a]
+    mid = 0.5 * (vertices[a] + vertices[b])
+    # cubic Hermite between the two vertices with tangents the chord projected on each tangent plane
+    hermite = (
+        mid
+        + (
+            np.einsum("ei,ei->e", chord, normals[b])[:, None] * normals[b]
+            - np.einsum("ei,ei->e", chord, normals[a])[:, None] * normals[a]
+        )
+        / 8.0
+    )
+    from_a, from_b = _lift(vertices, frames, edges, 0, mid), _lift(vertices, frames, edges, 1, mid)
+    both, only_a, only_b = ok[a] & ok[b], ok[a] & ~ok[b], ~ok[a] & ok[b]
+    points = hermite.copy()
+    points[both] = 0.5 * (from_a[both] + from_b[both])
+    points[only_a] = from_a[only_a]
+    points[only_b] = from_b[only_b]
+    on_rim = _boundary_nodes(vertices, faces, edges, points)
+    wild = ~np.isfinite(points).all(axis=1) | (
+        np.linalg.norm(points - mid, axis=1) > 0.5 * np.linalg.norm(chord, axis=1)
+    )
+    points[wild] = mid[wild]
+    return EdgeNodes(edges, points, (both | on_rim) & ~wild)
+
+
+def _boundary_nodes(vertices: np.ndarray, faces: np.ndarray, edges: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Move the nodes of boundary edges onto the boundary curve, in place; (E,) bool of those moved.
+
+    A node lifted along the surface normal leaves a curved boundary by O(h^2) (a small circle's
+    chord midpoint lifts inward), which costs the eigenvalues O(h^2). On a manifold boundary loop
+    the node of edge (a, b) is instead the cubic through the loop's p, a, b, q (chord-length
+    parameters, Lagrange form) at the middle of (a, b): O(h^4) from the boundary curve; at a
+    corner (a turn over 40 degrees) the quadratic through the smooth side's three points, and
+    between two corners the surface lift. Boundary vertices with more than two boundary edges (non-manifold rims) keep the lift.
+    """
+    n = vertices.shape[0]
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    key, count = np.unique(e[:, 0] * n + e[:, 1], return_counts=True)
+    rim_key = key[count == 1]
+    edge_key = edges[:, 0] * n + edges[:, 1]
+    is_rim = np.isin(edge_key, rim_key)
+    moved = np.zeros(len(edges), dtype=bool)
+    if not is_rim.any():
+        return moved
+    rim = edges[is_rim]
+    degree = np.bincount(rim.ravel(), minlength=n)
+    # each rim vertex's two rim neighbours (for degree-2 vertices)
+    src, dst = np.concatenate([rim[:, 0], rim[:, 1]]), np.concatenate([rim[:, 1], rim[:, 0]])
+    order = np.argsort(src, kind="stable")
+    src, dst = src[order], dst[order]
+    start = np.searchsorted(src, np.arange(n))
+    two = degree == 2
+    nbr = np.full((n, 2), -1, dtype=np.int64)
+    nbr[two, 0] = dst[start[two]]
+    nbr[two, 1] = dst[start[two] + 1]
+    a, b = rim[:, 0], rim[:, 1]
+    ok = (degree[a] == 2) & (degree[b] == 2)
+    p = np.where(nbr[a, 0] == b, nbr[a, 1], nbr[a, 0])
+    q = np.where(nbr[b, 0] == a, nbr[b, 1], nbr[b, 0])
+    ok &= (p >= 0) & (q >= 0) & (p != b) & (q != a) & (p != q)
+    if not ok.any():
+        return moved
+    a, b, p, q = a[ok], b[ok], p[ok], q[ok]
+    x = [vertices[i] for i in (p, a, b, q)]
+    seg = [x[i + 1] - x[i] for i in range(3)]
+    length = [np.linalg.norm(d, axis=1) for d in seg]
+    # a corner (the loop turns by more than _MAX_TURN at a or b) is a crease of the boundary:
+    # interpolate only across the smooth side, and not at all across two corners
+    smooth_a = (seg[0] * seg[1]).sum(1) > np.cos(_MAX_TURN) * length[0] * length[1]
+    smooth_b = (seg[1] * seg[2]).sum(1) > np.cos(_MAX_TURN) * length[1] * length[2]
+    t = np.zeros((len(a), 4))
+    t[:, 1] = length[0]
+    t[:, 2] = t[:, 1] + length[1]
+    t[:, 3] = t[:, 2] + length[2]
+    s = 0.5 * (t[:, 1] + t[:, 2])
+    use = np.stack([smooth_a, np.ones_like(smooth_a), np.ones_like(smooth_a), smooth_b], 1)  # (R, 4)
+    node = np.zeros((len(a), 3))
+    for i in range(4):
+        basis = np.where(use[:, i], 1.0, 0.0)
+        for j in range(4):
+            if j != i:
+                basis *= np.where(use[:, j], (s - t[:, j]) / (t[:, i] - t[:, j]), 1.0)
+        node += basis[:, None] * x[i]
+    curve = smooth_a | smooth_b
+    ok[np.flatnonzero(ok)[~curve]] = False
+    node = node[curve]
+    where = np.flatnonzero(is_rim)[ok]
+    points[where] = node
+    moved[where] = True
+    return moved

@@ -1,0 +1,236 @@
+"""The k smallest eigenpairs of a sparse symmetric pencil A x = lambda B x, certified.
+
+A is symmetric positive semi-definite, B symmetric positive definite (diagonal or not). Lanczos
+in shift-invert mode can skip a member of a multiple eigenvalue (the sphere's are (2l+1)-fold),
+so every answer is checked by Sylvester's law of inertia: the number of eigenvalues below a
+shift tau equals the number of negative pivots of an LDL^T factorization of A - tau B. The
+result is returned only when that count equals the number of eigenvalues found below tau;
+otherwise more pairs are asked for, and in the end a dense solve (small pencils) or a warning.
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = ["PencilSolution", "count_below", "nested_dissection", "smallest_eigenpairs"]
+
+log = logging.getLogger(__name__)
+
+# Pencils up to this size are solved densely (exact, and faster than Lanczos with its checks).
+_DENSE_MAX = 400
+# Eigenvalues closer than this (relative to the largest of the k) are one cluster: the
+# certificate's shift goes above the whole cluster that the k-th eigenvalue belongs to.
+_CLUSTER_RTOL = 1e-7
+
+
+@dataclass
+class PencilSolution:
+    """Eigenvalues (k,) ascending, eigenvectors (n, k) B-orthonormal, and how they were certified.
+
+    ``certified`` is True when the inertia count at ``shift`` equals the eigenvalues found below
+    it (or the solve was dense); ``solver`` names what ran ("dense", "lanczos").
+    """
+
+    values: np.ndarray
+    vectors: np.ndarray
+    certified: bool
+    shift: float
+    solver: str
+
+
+def nested_dissection(adjacency: sp.spmatrix, coords: np.ndarray, leaf: int = 64) -> np.ndarray:
+    """A fill-reducing ordering (n,) of a mesh-like sparse matrix by geometric nested dissection.
+
+    The nodes are split at the median of their widest coordinate; the nodes of the lower half
+    with a neighbour in the upper half form the separator, ordered last, and both halves are
+    ordered the same way first. On surface meshes this gives a factor as sparse as minimum
+    degree orderings at a fraction of their time (SuperLU's MMD takes 6 s on a 41k-node P2
+    matrix, this 0.15 s, and the factor solves 5x faster than COLAMD's, docs/spectral.md).
+    """
+    adj = sp.csr_matrix(adjacency)
+    out: list[np.ndarray] = []
+    todo = [np.arange(adj.shape[0])]  # a stack of pieces; each pushes (sep, upper, lower), so
+    while todo:  # lower is ordered first, then upper, then the separator
+        idx = todo.pop()
+        if isinstance(idx, tuple):  # a separator, placed once both halves are done
+            out.append(idx[0])
+            continue
+        if idx.size <= leaf:
+            out.append(idx)
+            continue
+        c = coords[idx]
+        axis = int(np.argmax(c.max(axis=0) - c.min(axis=0)))
+        lower = c[:, axis] <= np.median(c[:, axis])
+        if lower.all() or not lower.any():
+            out.append(idx)
+            continue
+        lo, hi = idx[lower], idx[~lower]
+        touches = np.diff(adj[lo][:, hi].indptr) > 0
+        todo.extend([(lo[touches],), hi, lo[~touches]])
+    return np.concatenate(out)
+
+
+def _factor(matrix: sp.spmatrix, perm: np.ndarray | None):
+    """A sparse LU of ``matrix`` with diagonal pivoting in the order ``perm`` (SuperLU's minimum
+    degree when None), and whether it is an LDL^T (no pivot left the diagonal)."""
+    from scipy.sparse.linalg import splu
+
+    if perm is None:
+        lu = splu(
+            sp.csc_matrix(matrix), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
+        )
+        return lu, np.array_equal(lu.perm_r, lu.perm_c)
+    m = sp.csr_matrix(matrix)[perm][:, perm].tocsc()
+    lu = splu(m, permc_spec="NATURAL", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    return lu, np.array_equal(lu.perm_r, lu.perm_c)
+
+
+def count_below(a: sp.spmatrix, b: sp.spmatrix, tau: float, perm: np.ndarray | None = None) -> int | None:
+    """The number of eigenvalues of A x = lambda B x below ``tau`` (Sylvester's inertia).
+
+    From the negative pivots of a sparse LU of A - tau B with symmetric (diagonal) pivoting,
+    which is then an LDL^T factorization (in the order ``perm``, e.g. :func:`nested_dissection`);
+    None when the factorization had to pivot off the diagonal or hit a zero pivot (the count is
+    then unknown: move tau).
+    """
+    try:
+        lu, symmetric = _factor(a - tau * b, perm)
+    except RuntimeError:  # exactly singular
+        return None
+    d = lu.U.diagonal()
+    if not symmetric or not np.all(np.isfinite(d)) or np.any(d == 0):
+        return None
+    return int((d < 0).sum())
+
+
+def _orthonormalize(vecs: np.ndarray, b: sp.spmatrix) -> np.ndarray:
+    """Columns made B-orthonormal to rounding (ARPACK's are only to its tolerance)."""
+    gram = vecs.T @ (b @ vecs)
+    chol = np.linalg.cholesky((gram + gram.T) / 2)
+    return np.linalg.solve(chol, vecs.T).T
+
+
+def _dense(a, b, k) -> PencilSolution:
+    from scipy.linalg import eigh
+
+    vals, vecs = eigh(a.toarray(), b.toarray(), subset_by_index=[0, k - 1])
+    return PencilSolution(vals, vecs, True, float("nan"), "dense")
+
+
+def _cut(vals: np.ndarray, k: int) -> int | None:
+    """The end j >= k of the cluster holding the k-th value: vals[:j] is closed under clusters;
+    None when the returned values do not reach past the cluster."""
+    top = vals[k - 1]
+    tol = _CLUSTER_RTOL * max(abs(top), abs(vals[-1]), 1e-300)
+    for j in range(k, vals.size):
+        if vals[j] - top > tol:
+            return j
+    return None
+
+
+def smallest_eigenpairs(
+    a: sp.spmatrix,
+    b: sp.spmatrix,
+    k: int,
+    *,
+    tol: float = 1e-10,
+    bar=None,
+    max_tries: int = 4,
+    dense_max: int = _DENSE_MAX,
+    coords: np.ndarray | None = None,
+) -> PencilSolution:
+    """The k smallest eigenpairs of A x = lambda B x, certified by inertia.
+
+    Parameters
+    ----------
+    a : (n, n) sparse, symmetric positive semi-definite
+    b : (n, n) sparse, symmetric positive definite
+    k : int, 1 <= k < n
+    tol : ARPACK's relative tolerance
+    bar : a tqdm bar counting shift-invert solves, or None
+    max_tries : Lanczos runs, each asking for more pairs than the last, before the fallback
+    dense_max : pencils up to this size are solved densely
+    coords : (n, 3) positions of the unknowns, for a nested-dissection ordering of the factors
+        (much faster than SuperLU's own orderings on meshes); None uses those
+
+    Returns
+    -------
+    PencilSolution
+    """
+    from scipy.sparse.linalg import LinearOperator, eigsh, splu
+
+    n = a.shape[0]
+    if n <= dense_max:
+        return _dense(a, b, k)
+    a = sp.csc_matrix(a)
+    b = sp.csc_matrix(b)
+    scale = float(np.abs(a.diagonal() / b.diagonal()).max())
+    sigma = -1e-8 * scale  # A - sigma B is positive definite: one factor, no pivoting trouble
+    perm = None if coords is None else nested_dissection(a + b, np.asarray(coords, dtype=np.float64))
+    if perm is None:
+        lu = splu((a - sigma * b).tocsc())
+        inverse = None
+    else:
+        lu, _ = _factor(a - sigma * b, perm)
+        inverse = np.empty_like(perm)
+        inverse[perm] = np.arange(n)
+
+    def solve(x):
+        if bar is not None:
+            bar.update(1)
+        x = np.asarray(x, dtype=np.float64)
+        if inverse is None:
+            return lu.solve(x)
+        return lu.solve(x[perm])[inverse]
+
+    opinv = LinearOperator(a.shape, matvec=solve, dtype=np.float64)
+    extra = max(10, k // 10)
+    rng = np.random.default_rng(0)
+    vals = vecs = None
+    for attempt in range(max_tries):
+        k_solve = min(n - 1, k + extra)
+        # 1.5 k Lanczos vectors: ARPACK's default 2k costs more in orthogonalization than it saves
+        ncv = min(n, max(k_solve + k_solve // 2, k_solve + 20, 40))
+        try:
+            vals, vecs = eigsh(
+                a, k=k_solve, M=b, sigma=sigma, which="LM", tol=tol, OPinv=opinv, ncv=ncv, v0=rng.standard_normal(n)
+            )
+        except (RuntimeError, ValueError, np.linalg.LinAlgError) as exc:  # ARPACK did not converge
+            log.warning("eigsh shift-invert failed (%s), attempt %d", exc, attempt + 1)
+            extra *= 2
+            continue
+        order = np.argsort(vals)
+        vals, vecs = vals[order], vecs[:, order]
+        j = _cut(vals, k)
+        if j is None:  # the k-th cluster reaches the last value returned: ask for more
+            if k_solve == n - 1:
+                break
+            extra *= 2
+            continue
+        tau = 0.5 * (vals[j - 1] + vals[j])
+        count = count_below(a, b, tau, perm)
+        if count is None:  # a pivot off the diagonal: try a nearby shift
+            tau = vals[j - 1] + 0.25 * (vals[j] - vals[j - 1])
+            count = count_below(a, b, tau, perm)
+        if count == j:
+            vecs = _orthonormalize(vecs[:, :k], b)
+            return PencilSolution(vals[:k], vecs, True, float(tau), "lanczos")
+        log.info("eigs: %s eigenvalues below %.6g, %d found: asking for more", count, tau, j)
+        extra = extra * 2 + (0 if count is None else max(count - j, 0))
+    if n <= 5000:
+        return _dense(a, b, k)
+    if vals is None:
+        raise RuntimeError(f"eigs: ARPACK failed on this {n}-unknown pencil in {max_tries} tries")
+    warnings.warn(
+        f"eigs: the {k} smallest eigenpairs of this {n}-unknown pencil could not be certified "
+        f"(Lanczos missed eigenvalues after {max_tries} tries); the result may skip some",
+        RuntimeWarning,
+        stacklevel=3,
+    )
+    vecs = _orthonormalize(vecs[:, :k], b)
+    return PencilSolution(vals[:k], vecs, False, float("nan"), "lanczos")
