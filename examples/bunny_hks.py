@@ -2,8 +2,9 @@
 
     python examples/bunny_hks.py [--quick] [--k 60] [--out bunny_hks.png]
 
-Symmetric localized operator, its first k eigenpairs, HKS at 4 log-spaced times; prints the
-eigenvalues and the HKS range, and writes a picture when matplotlib is installed.
+The mesh's high-order (P2) eigenbasis, its first k eigenpairs at the vertices, HKS at 4
+log-spaced times; prints the eigenvalues and the HKS range, and writes a picture when matplotlib
+is installed.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from pathlib import Path
 
 import torch
 
-from torch_lbo import LocalizedLBO, load_mesh
+from torch_lbo import load_mesh
 from torch_lbo.plotting import picture_path, pyplot
 from torch_lbo.spectral import eigs, hks
 
@@ -28,8 +29,7 @@ def main(argv: list[str] | None = None) -> torch.Tensor:
     args = ap.parse_args(argv)
     k = 20 if args.quick else args.k
     v, f = load_mesh(BUNNY)
-    op = LocalizedLBO(v, f, method="eq14-symmetric", progress=False)
-    basis = eigs(op, k)
+    basis = eigs(v, f, k=k)  # the high-order (P2) basis at the vertices
     times = torch.logspace(-1.5, 0.5, 4, dtype=torch.float64) / basis.evals[1]
     sig = hks(basis.evals, basis.evecs, times)  # (V, 4)
     print(f"bunny: {len(v)} vertices, first eigenvalues {[round(x, 3) for x in basis.evals[:6].tolist()]}")

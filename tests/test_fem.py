@@ -401,3 +401,17 @@ def test_boundary_edge_nodes_lie_on_the_rim():
     chord = 0.5 * (v[nodes.edges[on_rim, 0]] + v[nodes.edges[on_rim, 1]])
     chord_off = np.abs(np.hypot(chord[:, 0], chord[:, 1]) - rho)
     assert off.max() < 1e-2 * chord_off.max(), (off.max(), chord_off.max())  # 4.6e-3 measured
+
+
+def test_compact_operator_takes_zero_area_faces_the_others_refuse():
+    v, f = icosphere(2)
+    a, b = f[0, 0], f[0, 1]
+    v = np.vstack([v, 0.5 * (v[a] + v[b])])  # a collinear triangle (a, mid, b) hanging on edge (a, b)
+    f = np.vstack([f, [a, len(v) - 1, b]])
+    with pytest.raises(ValueError, match="zero-area"):
+        torch_lbo.LocalizedLBO(v, f)
+    op = torch_lbo.diffusion_operator(v, f)
+    assert (op.M > 0).all() and torch.isfinite(op.W.to_dense()).all()
+    lam = eigh(-op.W.to_dense().numpy(), np.diag(op.M.numpy()), eigvals_only=True)
+    assert lam.min() >= -1e-10 * lam.max()
+    assert eigs(op, 10).certified

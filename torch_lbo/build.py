@@ -96,7 +96,7 @@ def build_operator(vertices: Any, faces: Any = None, options: BuildOptions | Non
     """
     start = time.perf_counter()
     options = BuildOptions.create() if options is None else options
-    v, f = check_mesh(*mesh_arrays(vertices, faces))
+    v, f = check_mesh(*mesh_arrays(vertices, faces), allow_flat=options.record.accepts_flat_faces)
     n = v.shape[0]
     row_idx = check_rows(options.rows, n)
     all_rows = row_idx is None

@@ -59,6 +59,7 @@ class Method:
     options : the method-specific options it accepts (beyond rows, dtype, progress, workers,
         max_memory)
     reference : where the method comes from
+    accepts_flat_faces : the builder handles zero-area triangles (the mesh checks let them through)
     """
 
     name: str
@@ -71,6 +72,7 @@ class Method:
     bytes_per_entry: int
     options: tuple[str, ...]
     reference: str
+    accepts_flat_faces: bool = False
 
     def load_builder(self) -> Callable[..., RowWeights]:
         """The builder function (imported on first use)."""
@@ -158,6 +160,7 @@ METHODS: dict[str, Method] = {
             64,
             (),
             "Sharp & Crane, A Laplacian for nonmanifold triangle meshes, SGP 2020 (robust-laplacian); docs/spectral.md",
+            accepts_flat_faces=True,
         ),
     )
 }

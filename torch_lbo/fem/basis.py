@@ -57,7 +57,8 @@ def p2_eigenbasis(vertices: np.ndarray, faces: np.ndarray, k: int, *, tol: float
     """
     mesh = p2_mesh(vertices, faces)
     stiffness, mass = p2_matrices(mesh)
-    solution = smallest_eigenpairs(stiffness, mass, k, tol=tol, bar=bar, coords=mesh.nodes)
+    weyl = 4.0 * np.pi * k / float(mass.sum())  # Weyl's law: N(lambda) ~ area * lambda / (4 pi)
+    solution = smallest_eigenpairs(stiffness, mass, k, tol=tol, bar=bar, coords=mesh.nodes, lambda_k_estimate=weyl)
     weights = vertex_quadrature(mesh, mass)
     at_vertices = _loewdin(solution.vectors[: mesh.n_vertices], weights)
     values = np.maximum(solution.values, 0.0)  # K is positive semi-definite: negatives are rounding

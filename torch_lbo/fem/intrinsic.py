@@ -78,20 +78,18 @@ def build_intrinsic(
             f"the intrinsic triangulation gives {bad.size} vertex(es) no area (first: {bad[:5].tolist()}): "
             "remove unreferenced vertices and zero-area faces"
         )
-    sub = w[rows]
+    sub = w  # every row (checked above), in order
     indptr = sub.indptr.astype(np.int64)
     indices = sub.indices.astype(np.int32)
     stiffness = sub.data.astype(np.float64)
     row_of = np.repeat(np.arange(rows.size), np.diff(indptr))
-    values = stiffness / own_mass[rows][row_of]
-    # each row's reach: the longest chord to a neighbour
-    chord = np.linalg.norm(vertices[indices] - vertices[rows][row_of], axis=1)
-    radius = np.zeros(rows.size)
-    np.maximum.at(radius, row_of, chord)
+    values = stiffness / own_mass[row_of]
+    # each row's reach: the longest chord to a neighbour (every row holds its diagonal: no empty row)
+    chord = np.linalg.norm(vertices[indices] - vertices[row_of], axis=1)
+    radius = np.maximum.reduceat(chord, indptr[:-1])
     on_boundary = np.zeros(vertices.shape[0], dtype=bool)
     on_boundary[boundary_vertices(faces)] = True
-    reaches = np.zeros(rows.size, dtype=bool)
-    np.logical_or.at(reaches, row_of, on_boundary[indices])
+    reaches = np.logical_or.reduceat(on_boundary[indices], indptr[:-1])
     return RowWeights(
         indptr,
         indices,

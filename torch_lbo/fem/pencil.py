@@ -143,6 +143,7 @@ def smallest_eigenpairs(
     max_tries: int = 4,
     dense_max: int = _DENSE_MAX,
     coords: np.ndarray | None = None,
+    lambda_k_estimate: float | None = None,
 ) -> PencilSolution:
     """The k smallest eigenpairs of A x = lambda B x, certified by inertia.
 
@@ -157,6 +158,8 @@ def smallest_eigenpairs(
     dense_max : pencils up to this size are solved densely
     coords : (n, 3) positions of the unknowns, for a nested-dissection ordering of the factors
         (much faster than SuperLU's own orderings on meshes); None uses those
+    lambda_k_estimate : a guess of the k-th eigenvalue (e.g. Weyl's law, 4 pi k / area), for a
+        shift in the middle of the window when k >= 50 (with ``coords``)
 
     Returns
     -------
@@ -170,23 +173,34 @@ def smallest_eigenpairs(
     a = sp.csc_matrix(a)
     b = sp.csc_matrix(b)
     scale = float(np.abs(a.diagonal() / b.diagonal()).max())
-    sigma = -1e-8 * scale  # A - sigma B is positive definite: one factor, no pivoting trouble
     perm = None if coords is None else nested_dissection(a + b, np.asarray(coords, dtype=np.float64))
-    if perm is None:
-        lu = splu((a - sigma * b).tocsc())
-        inverse = None
-    else:
-        lu, _ = _factor(a - sigma * b, perm)
+    inverse = None
+    if perm is not None:
         inverse = np.empty_like(perm)
         inverse[perm] = np.arange(n)
+    # The shift: just below 0 (A - sigma B positive definite), or, given an estimate of lambda_k
+    # for a large k, half of it: the wanted window [0, lambda_k] is then symmetric about sigma and
+    # Lanczos needs ~25% fewer solves (an indefinite factor, in the LDL^T order). If that window
+    # misses eigenvalues the certificate says so and the next try goes back below 0.
+    mid = lambda_k_estimate is not None and k >= 50 and perm is not None and np.isfinite(lambda_k_estimate)
+    state = {}
+
+    def factor(sigma):
+        if perm is None:
+            state["lu"] = splu((a - sigma * b).tocsc())
+        else:
+            state["lu"], _ = _factor(a - sigma * b, perm)
+        state["sigma"] = sigma
+
+    factor(0.5 * float(lambda_k_estimate) if mid else -1e-8 * scale)
 
     def solve(x):
         if bar is not None:
             bar.update(1)
         x = np.asarray(x, dtype=np.float64)
         if inverse is None:
-            return lu.solve(x)
-        return lu.solve(x[perm])[inverse]
+            return state["lu"].solve(x)
+        return state["lu"].solve(x[perm])[inverse]
 
     opinv = LinearOperator(a.shape, matvec=solve, dtype=np.float64)
     extra = max(10, k // 10)
@@ -198,7 +212,15 @@ def smallest_eigenpairs(
         ncv = min(n, max(k_solve + k_solve // 2, k_solve + 20, 40))
         try:
             vals, vecs = eigsh(
-                a, k=k_solve, M=b, sigma=sigma, which="LM", tol=tol, OPinv=opinv, ncv=ncv, v0=rng.standard_normal(n)
+                a,
+                k=k_solve,
+                M=b,
+                sigma=state["sigma"],
+                which="LM",
+                tol=tol,
+                OPinv=opinv,
+                ncv=ncv,
+                v0=rng.standard_normal(n),
             )
         except (RuntimeError, ValueError, np.linalg.LinAlgError) as exc:  # ARPACK did not converge
             log.warning("eigsh shift-invert failed (%s), attempt %d", exc, attempt + 1)
@@ -221,6 +243,9 @@ def smallest_eigenpairs(
             vecs = _orthonormalize(vecs[:, :k], b)
             return PencilSolution(vals[:k], vecs, True, float(tau), "lanczos")
         log.info("eigs: %s eigenvalues below %.6g, %d found: asking for more", count, tau, j)
+        if state["sigma"] > 0:  # the window around a middle shift missed some: shift below 0
+            factor(-1e-8 * scale)
+            continue
         extra = extra * 2 + (0 if count is None else max(count - j, 0))
     if n <= 5000:
         return _dense(a, b, k)

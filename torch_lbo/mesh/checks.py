@@ -121,7 +121,7 @@ def _check_faces(faces: Any, n_vertices: int) -> np.ndarray:
     return np.ascontiguousarray(f)
 
 
-def check_mesh(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarray]:
+def check_mesh(vertices: Any, faces: Any, *, allow_flat: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Validate a triangle mesh and return it as contiguous float64 / int64 NumPy arrays.
 
     Parameters
@@ -129,6 +129,8 @@ def check_mesh(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarray]:
     vertices : (V, 3) float tensor or array; float16/bfloat16 are converted to float64 with a
         ``UserWarning`` (they were rounded to half precision before the operator sees them)
     faces : (F, 3) integer tensor or array, indices into ``vertices``
+    allow_flat : let zero-area (collinear) triangles through, for the builders that handle them
+        (``method="intrinsic-delaunay"``: robust-laplacian mollifies their edge lengths)
 
     Returns
     -------
@@ -162,7 +164,7 @@ def check_mesh(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarray]:
     # a needle/cap that makes A(p) and the geodesics meaningless at that face.
     scale = np.maximum((e1 * e1).sum(1), (e2 * e2).sum(1))
     flat = double_area <= 1e-12 * scale
-    if flat.any():
+    if flat.any() and not allow_flat:
         idx = np.flatnonzero(flat)
         raise ValueError(
             f"`faces` has {idx.size} zero-area (collinear) triangle(s), first: face {idx[0]} = "
