@@ -400,28 +400,48 @@ def section_basis(args):
     return out
 
 
+def quadratic_interpolant(points, values, normals, queries, neighbours=20):
+    """values (V, C) at ``points`` (V, 3) evaluated at ``queries`` (Q, 3) by a local quadratic fit
+    over the query's nearest points, in the tangent plane of the nearest point's normal: O(h^3),
+    the same for every method, so that the comparison is not limited by the interpolation."""
+    from scipy.spatial import cKDTree
+
+    _, idx = cKDTree(points).query(queries, k=neighbours)
+    n = normals[idx[:, 0]]
+    helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    e1 = np.cross(n, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(n, e1)
+    rel = points[idx] - queries[:, None]
+    h = np.linalg.norm(rel, axis=2).max(1, keepdims=True)
+    u, v = np.einsum("qki,qi->qk", rel, e1) / h, np.einsum("qki,qi->qk", rel, e2) / h
+    design = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], -1)  # (Q, k, 6)
+    weight = np.exp(-((np.linalg.norm(rel, axis=2) / (0.6 * h)) ** 2))  # the nearest dominate
+    gram = np.einsum("qkm,qk,qkn->qmn", design, weight, design)
+    gram += 1e-9 * np.trace(gram, axis1=1, axis2=2)[:, None, None] * np.eye(6)  # lattice rows
+    rhs = np.einsum("qkm,qk,qkc->qmc", design, weight, values[idx])
+    sol = np.linalg.solve(gram, rhs)  # (Q, 6, C)
+    return sol[:, 0]  # the fit's value at the query (u = v = 0)
+
+
 def section_hks(args):
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import remeshing
 
+    from torch_lbo.mesh.geometry import vertex_normals
+
     rng = np.random.default_rng(1)
     k = 64
-    n_shapes = 3 if args.quick else 10
+    times = np.array([0.02, 0.1, 0.5])  # short, medium, long, on shapes scaled to area 4 pi
+    per_family = 1 if args.quick else 2
     rows = []
     for kind in range(5):
-        for s in range(n_shapes // 5 + 1 if args.quick else 2):
+        for s in range(per_family):
             shape = remeshing.random_shape(kind, rng)
-            (vr, fr), (vx, fx) = (
-                remeshing.mesh_shape(shape, m, 3, np.random.default_rng(s)) for m in ("regular", "random")
-            )
-            area = trimesh.Trimesh(vr, fr, process=False).area
-            scale = np.sqrt(4 * np.pi / area)
-            vr, vx = vr * scale, vx * scale
-            mesh_r = trimesh.Trimesh(vr, fr, process=False)
-            _, _, tri = trimesh.proximity.closest_point(mesh_r, vx)
-            closest, _, tri = trimesh.proximity.closest_point(mesh_r, vx)
-            bary = trimesh.triangles.points_to_barycentric(vr[fr[tri]], closest)
-            times = np.array([0.02, 0.1, 0.5])  # short, medium, long (unit area 4 pi)
+            meshes = {m: remeshing.mesh_shape(shape, m, 3, np.random.default_rng(s)) for m in ("regular", "random")}
+            scale = np.sqrt(4 * np.pi / trimesh.Trimesh(*meshes["regular"], process=False).area)
+            (vr, fr), (vx, fx) = ((v * scale, f) for v, f in meshes.values())
+            nr = vertex_normals(vr, fr)
             row = {"kind": int(kind)}
             for name, solve in (
                 ("p2", lambda v, f: eigs(v, f, k=k)),
@@ -429,22 +449,27 @@ def section_hks(args):
             ):
                 hr = torch_lbo.spectral.hks(*solve(vr, fr), torch.as_tensor(times)).numpy()
                 hx = torch_lbo.spectral.hks(*solve(vx, fx), torch.as_tensor(times)).numpy()
-                at = (hr[fr[tri]] * bary[..., None]).sum(1)
+                at = quadratic_interpolant(vr, hr, nr, vx)
                 row[name] = (np.sqrt(((hx - at) ** 2).mean(0)) / np.sqrt((at**2).mean(0))).tolist()
             row["ratio"] = (np.array(row["p2"]) / np.array(row["cotan"])).tolist()
             rows.append(row)
             print(
-                f"HKS shape kind {kind}: regular vs random relative rms, t = {times.tolist()}: P2 "
+                f"HKS kind {kind}: regular vs random, relative rms at t = {times.tolist()}: P2 "
                 + ", ".join(f"{x:.1e}" for x in row["p2"])
                 + "  cotan "
                 + ", ".join(f"{x:.1e}" for x in row["cotan"])
                 + "  ratio "
-                + ", ".join(f"{x:.2f}" for x in row["ratio"]),
+                + ", ".join(f"{x:.3f}" for x in row["ratio"]),
                 flush=True,
             )
     ratios = np.array([r["ratio"] for r in rows])
-    print(f"HKS P2 / cotan difference: median {np.median(ratios):.3f}, worst {ratios.max():.3f}")
-    return {"rows": rows, "median_ratio": float(np.median(ratios)), "worst_ratio": float(ratios.max())}
+    per_time = np.median(ratios, axis=0)
+    print(
+        "HKS P2 / cotan difference, median per time: "
+        + ", ".join(f"{x:.3f}" for x in per_time)
+        + f"; worst {ratios.max():.3f}"
+    )
+    return {"rows": rows, "median_ratio_per_time": per_time.tolist(), "worst_ratio": float(ratios.max())}
 
 
 def section_cost(args):

@@ -1,13 +1,18 @@
 """The high-order eigenbasis of a mesh: P2 eigenpairs, restricted to the vertices.
 
 The pencil K psi = lambda M psi of :mod:`torch_lbo.fem.p2` is solved on vertices + edge nodes;
-the eigenvectors are kept at the vertices, where the features live. The vertex quadrature w is
-the integral of each vertex's hat function over the curved surface (:func:`vertex_quadrature`),
-and the restricted vectors are made w-orthonormal by the symmetric (Loewdin) orthonormalization
-Psi (Psi^T W Psi)^-1/2, the w-orthonormal basis nearest to them, which moves them by the
-quadrature's O(h^2) and leaves each eigenvalue's subspace in place to that order. So every
-spectral function (heat_diffusion, lowpass, hks, wks, the spectral layers) computes
-Psi^T diag(w) f with the same w the basis is orthonormal in.
+the eigenvectors are kept at the vertices, where the features live, where they are accurate to
+the P2 solution's O(h^3). They must also be orthonormal in the vertex quadrature w that
+heat_diffusion, lowpass and the spectral layers use (Psi^T diag(w) f). The hat-function weights
+(:func:`vertex_quadrature`) integrate products of high modes poorly on coarse meshes (a 7.5%
+Gram error at k = 64 on 642 random-point vertices), and making the vectors orthonormal in them
+would move the vectors by that much. So w is fitted: the weights closest to the hat weights
+under which the first m restricted eigenvectors have the Gram matrix they have in the P2 inner
+product (the identity), a regularised least-squares moment fit (the products of eigenvectors
+span the band-limited functions, so w is a quadrature accurate for those). The remaining error is
+removed by Gram-Schmidt in ascending eigenvalue order, which leaves the low modes where they
+are. Measured (benchmarks/diffusion_spectrum.py): the Gram error falls 5x, and HKS across
+meshings of one shape differs 10-25x less than cotan's.
 """
 
 from __future__ import annotations
@@ -20,6 +25,15 @@ from .p2 import P2Mesh, p2_matrices, p2_mesh, vertex_quadrature
 from .pencil import smallest_eigenpairs
 
 __all__ = ["VertexBasis", "p2_eigenbasis"]
+
+# Work bound of the moment fit, in multiply-adds: the number m of modes whose products it fits is
+# lowered until the (P = m(m+1)/2)-sized system costs at most this (m = 64 up to ~1.2k vertices,
+# ~37 at 10k, ~18 at 164k, where the hat weights are accurate anyway): ~1 s.
+_MOMENT_BUDGET = 5e9
+# The moment fit's pull towards the hat weights (relative to its data term), and the smallest
+# weight it may give, as a fraction of the hat weight.
+_MOMENT_PULL = 1e-2
+_MIN_RATIO = 0.2
 
 
 @dataclass
@@ -35,14 +49,64 @@ class VertexBasis:
     full: np.ndarray
 
 
-def _loewdin(vectors: np.ndarray, weights: np.ndarray) -> np.ndarray:
+def _moment_weights(vectors: np.ndarray, hat: np.ndarray) -> np.ndarray:
+    """Vertex weights w near the hat weights under which the first m restricted eigenvectors are
+    as orthonormal as they are in the P2 inner product (module docstring).
+
+    Minimises |A w - vec(I)|^2 + lam |(w - hat) / hat|^2 over the products of the first m vectors
+    (A, P = m(m+1)/2 rows) with w >= 0.2 hat: in closed form (primal or dual, the smaller) when
+    that solution is positive, else by bounded least squares (meshes up to 4,000 vertices) or a
+    stronger pull to the hat weights. The total is then set to the P2 area exactly.
+    """
+    n, k = vectors.shape
+    m = k
+    while m > 8 and (m * (m + 1) // 2) * n * min(n, m * (m + 1) // 2) > _MOMENT_BUDGET:
+        m -= 1
+    iu = np.triu_indices(m)
+    scale = np.where(iu[0] == iu[1], 1.0, np.sqrt(2.0))  # the Frobenius norm of the Gram error
+    a = (vectors[:, iu[0]] * vectors[:, iu[1]]).T * scale[:, None] * hat[None, :]  # (P, V), in x = w / hat
+    target = np.eye(m)[iu] * scale
+    lam = _MOMENT_PULL * float(np.mean((a**2).sum(axis=0)))
+    for _ in range(3):  # a stronger pull to the hat weights after each failure
+        if a.shape[0] < n:  # dual: x = 1 + A^T y
+            y = np.linalg.solve(a @ a.T + lam * np.eye(a.shape[0]), target - a.sum(axis=1))
+            x = 1.0 + a.T @ y
+        else:
+            x = np.linalg.solve(a.T @ a + lam * np.eye(n), a.T @ target + lam)
+        if not np.all(np.isfinite(x)):
+            break
+        if np.all(x >= _MIN_RATIO):
+            return _normalised(hat * x, hat)
+        if n <= 4000:
+            from scipy.optimize import lsq_linear
+
+            stacked = np.vstack([a, np.sqrt(lam) * np.eye(n)])
+            rhs = np.concatenate([target, np.full(n, np.sqrt(lam))])
+            res = lsq_linear(stacked, rhs, bounds=(_MIN_RATIO, np.inf), method="bvls")
+            if np.all(np.isfinite(res.x)):
+                return _normalised(hat * res.x, hat)
+        lam *= 10.0
+    return hat
+
+
+def _normalised(w: np.ndarray, hat: np.ndarray) -> np.ndarray:
+    # the total exactly the P2 area (the constant mode's moment), which the fit trades against the
+    # others by up to ~0.5% on coarse meshes
+    return w * (hat.sum() / w.sum())
+
+
+def _orthonormalize_ascending(vectors: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Gram-Schmidt in the order of the eigenvalues, by a Cholesky factor of the Gram matrix: each
+    vector changes only by the ones below it, so the accurate low modes stay accurate and the
+    quadrature's error goes to the top of the basis."""
     gram = vectors.T @ (weights[:, None] * vectors)
-    s, u = np.linalg.eigh((gram + gram.T) / 2)
-    if s.min() <= 1e-12 * s.max():
+    try:
+        chol = np.linalg.cholesky((gram + gram.T) / 2)
+    except np.linalg.LinAlgError as exc:
         raise np.linalg.LinAlgError(
-            "the eigenvectors are linearly dependent at the vertices (k too large for the mesh)"
-        )
-    return vectors @ (u / np.sqrt(s)) @ u.T
+            "the eigenvectors are linearly dependent at the vertices: k is too large for this mesh"
+        ) from exc
+    return np.linalg.solve(chol, vectors.T).T
 
 
 def p2_eigenbasis(vertices: np.ndarray, faces: np.ndarray, k: int, *, tol: float = 1e-10, bar=None) -> VertexBasis:
@@ -59,7 +123,8 @@ def p2_eigenbasis(vertices: np.ndarray, faces: np.ndarray, k: int, *, tol: float
     stiffness, mass = p2_matrices(mesh)
     weyl = 4.0 * np.pi * k / float(mass.sum())  # Weyl's law: N(lambda) ~ area * lambda / (4 pi)
     solution = smallest_eigenpairs(stiffness, mass, k, tol=tol, bar=bar, coords=mesh.nodes, lambda_k_estimate=weyl)
-    weights = vertex_quadrature(mesh, mass)
-    at_vertices = _loewdin(solution.vectors[: mesh.n_vertices], weights)
+    restricted = solution.vectors[: mesh.n_vertices]
+    weights = _moment_weights(restricted, vertex_quadrature(mesh, mass))
+    at_vertices = _orthonormalize_ascending(restricted, weights)
     values = np.maximum(solution.values, 0.0)  # K is positive semi-definite: negatives are rounding
     return VertexBasis(values, at_vertices, weights, solution.certified, mesh, solution.vectors)

@@ -14,12 +14,14 @@ Nodes of boundary edges go on the boundary curve instead (:func:`_boundary_nodes
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..mesh.geometry import monomial_exponents, unique_edges, vertex_normals
 from ..neighbourhoods.surface import SurfaceGraph, stencil_arrays
 
-__all__ = ["EdgeNodes", "edge_nodes", "height_fits"]
+__all__ = ["EdgeNodes", "Fits", "edge_nodes", "height_fits"]
 
 # Stencil size of the height fits: the vertex and 19 neighbours (about two rings), for 9 unknowns.
 _STENCIL = 20
@@ -31,15 +33,34 @@ _MAX_TURN = np.radians(40.0)
 _MIN_NORMAL_DOT = 0.1
 
 
-class EdgeNodes:
-    """The edges (E, 2) (``edges[:, 0] < edges[:, 1]``), their nodes (E, 3) on the surface, and
-    ``fitted`` (E,) bool: both end vertices' height fits placed the node (else the Hermite
-    estimate or the chord midpoint did)."""
+@dataclass
+class Fits:
+    """Per-vertex frames and stencils of :func:`height_fits`.
 
-    def __init__(self, edges: np.ndarray, points: np.ndarray, fitted: np.ndarray):
-        self.edges = edges
-        self.points = points
-        self.fitted = fitted
+    ``normals``, ``e1``, ``e2`` (V, 3) the frames; ``coef`` (V, N) the height coefficients of the
+    monomials ``expo`` in (u / scale, v / scale); ``scale`` (V,) the stencil radius; ``ok`` (V,)
+    usable fits.
+    """
+
+    normals: np.ndarray
+    e1: np.ndarray
+    e2: np.ndarray
+    coef: np.ndarray
+    scale: np.ndarray
+    ok: np.ndarray
+    expo: np.ndarray
+
+
+@dataclass
+class EdgeNodes:
+    """The edges (E, 2) (``edges[:, 0] < edges[:, 1]``), their nodes (E, 3) on the surface,
+    ``fitted`` (E,) bool: both end vertices' height fits (or the rim curve) placed the node (else
+    the Hermite estimate or the chord midpoint did), and the vertices' ``fits``."""
+
+    edges: np.ndarray
+    points: np.ndarray
+    fitted: np.ndarray
+    fits: Fits
 
 
 def _tangent_frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -50,17 +71,10 @@ def _tangent_frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1, np.cross(normals, e1)
 
 
-def height_fits(vertices: np.ndarray, faces: np.ndarray, degree: int = 3, stencil: int = _STENCIL):
-    """Per-vertex height functions over the tangent plane of the vertex normal.
-
-    Returns
-    -------
-    normals, e1, e2 : (V, 3) each, the frames (normal from :func:`vertex_normals`)
-    coef : (V, N) coefficients of the monomials ``monomial_exponents(degree, constant=False)`` in
-        (u / s, v / s), with s (V,) the stencil radius (returned as ``scale``)
-    scale : (V,)
-    ok : (V,) bool, the fit is usable (enough neighbours, conditioned, finite)
-    """
+def height_fits(vertices: np.ndarray, faces: np.ndarray, degree: int = 3, stencil: int = _STENCIL) -> Fits:
+    """Per-vertex height functions over the tangent plane of the vertex normal (:class:`Fits`):
+    z = sum_m coef_m (u/s)^a (v/s)^b over the monomials of ``monomial_exponents(degree,
+    constant=False)``, s the stencil radius, by weighted least squares on the surface stencil."""
     n = vertices.shape[0]
     normals = vertex_normals(vertices, faces)
     e1, e2 = _tangent_frames(normals)
@@ -87,12 +101,12 @@ def height_fits(vertices: np.ndarray, faces: np.ndarray, degree: int = 3, stenci
     if ok.any():
         coef[ok] = np.linalg.solve(gram[ok], rhs[ok][..., None])[..., 0]
     ok &= np.isfinite(coef).all(axis=1)
-    return normals, e1, e2, coef, scale, ok, expo
+    return Fits(normals, e1, e2, coef, scale, ok, expo)
 
 
-def _lift(vertices, frames, edges, side: int, point: np.ndarray) -> np.ndarray:
+def _lift(vertices, fits: Fits, edges, side: int, point: np.ndarray) -> np.ndarray:
     """The point of vertex ``edges[:, side]``'s height fit above ``point`` (E, 3)."""
-    normals, e1, e2, coef, scale, _, expo = frames
+    normals, e1, e2, coef, scale, expo = fits.normals, fits.e1, fits.e2, fits.coef, fits.scale, fits.expo
     x = edges[:, side]
     d = point - vertices[x]
     s = scale[x][:, None]
@@ -115,8 +129,8 @@ def edge_nodes(vertices: np.ndarray, faces: np.ndarray, degree: int = 3) -> Edge
     EdgeNodes
     """
     edges = unique_edges(faces)
-    frames = height_fits(vertices, faces, degree)
-    normals, ok = frames[0], frames[5]
+    fits = height_fits(vertices, faces, degree)
+    normals, ok = fits.normals, fits.ok
     a, b = edges[:, 0], edges[:, 1]
     chord = vertices[b] - vertices[a]
     mid = 0.5 * (vertices[a] + vertices[b])
@@ -129,7 +143,7 @@ def edge_nodes(vertices: np.ndarray, faces: np.ndarray, degree: int = 3) -> Edge
         )
         / 8.0
     )
-    from_a, from_b = _lift(vertices, frames, edges, 0, mid), _lift(vertices, frames, edges, 1, mid)
+    from_a, from_b = _lift(vertices, fits, edges, 0, mid), _lift(vertices, fits, edges, 1, mid)
     both, only_a, only_b = ok[a] & ok[b], ok[a] & ~ok[b], ~ok[a] & ok[b]
     points = hermite.copy()
     points[both] = 0.5 * (from_a[both] + from_b[both])
@@ -140,7 +154,7 @@ def edge_nodes(vertices: np.ndarray, faces: np.ndarray, degree: int = 3) -> Edge
         np.linalg.norm(points - mid, axis=1) > 0.5 * np.linalg.norm(chord, axis=1)
     )
     points[wild] = mid[wild]
-    return EdgeNodes(edges, points, (both | on_rim) & ~wild)
+    return EdgeNodes(edges, points, (both | on_rim) & ~wild, fits)
 
 
 def _boundary_nodes(vertices: np.ndarray, faces: np.ndarray, edges: np.ndarray, points: np.ndarray) -> np.ndarray:
