@@ -170,7 +170,7 @@ def section_spectrum(args):
             "p2_seconds": t_p2,
         }
         if args.eq14:
-            sym, t_sym = timed(torch_lbo.diffusion_operator, v, f, method="eq14-symmetric")
+            sym, t_sym = timed(torch_lbo.diffusion_operator, v, f, method="eq14-symmetric", progress=False)
             b = eigs(sym, 49)
             row.update(
                 eq14_raw=spectrum_error(b.raw_evals.numpy()),
@@ -273,7 +273,7 @@ def section_certify(args):
         ops = {
             "cotan": CotanLaplacian(v, f),
             "compact W": torch_lbo.diffusion_operator(v, f),
-            "eq14 symmetric": torch_lbo.diffusion_operator(v, f, method="eq14-symmetric"),
+            "eq14 symmetric": torch_lbo.diffusion_operator(v, f, method="eq14-symmetric", progress=False),
         }
         for oname, op in ops.items():
             a, mass, t_eff = _stiffness_and_mass(op)

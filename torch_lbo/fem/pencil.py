@@ -10,6 +10,7 @@ otherwise more pairs are asked for, and in the end a dense solve (small pencils)
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 import warnings
 from dataclasses import dataclass
@@ -21,6 +22,7 @@ __all__ = ["PencilSolution", "count_below", "nested_dissection", "smallest_eigen
 
 log = logging.getLogger(__name__)
 
+_HAVE_QDLDL = importlib.util.find_spec("qdldl") is not None
 # Pencils up to this size are solved densely (exact, and faster than Lanczos with its checks).
 _DENSE_MAX = 400
 # Eigenvalues closer than this (relative to the largest of the k) are one cluster: the
@@ -90,20 +92,60 @@ def _factor(matrix: sp.spmatrix, perm: np.ndarray | None):
     return lu, np.array_equal(lu.perm_r, lu.perm_c)
 
 
+class _Factorization:
+    """A symmetric factorization A = P L D L^T P^T without pivoting (which is what Sylvester's
+    count needs), with ``solve(x)`` and ``pivots()`` (the diagonal D, None when unknown).
+
+    QDLDL (the OSQP team's LDL^T with an AMD ordering, the ``qdldl`` package) when it is
+    installed: it stores only L and solves 2x faster than SuperLU's LU of the same matrix
+    (docs/spectral.md); otherwise SuperLU with diagonal pivoting in the order ``perm``.
+    """
+
+    def __init__(self, matrix: sp.spmatrix, perm: np.ndarray | None):
+        self._qdldl = None
+        try:
+            import qdldl
+        except ImportError:
+            qdldl = None
+        if qdldl is not None:
+            try:
+                self._qdldl = qdldl.Solver(sp.csc_matrix(matrix))
+            except (ValueError, RuntimeError):  # a zero pivot: SuperLU below says what it can
+                self._qdldl = None
+        if self._qdldl is None:
+            self._lu, self._symmetric = _factor(matrix, perm)
+            self._perm = perm
+            if perm is not None:
+                self._inverse = np.empty_like(perm)
+                self._inverse[perm] = np.arange(perm.size)
+
+    def solve(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float64)
+        if self._qdldl is not None:
+            return self._qdldl.solve(x)
+        if self._perm is None:
+            return self._lu.solve(x)
+        return self._lu.solve(x[self._perm])[self._inverse]
+
+    def pivots(self) -> np.ndarray | None:
+        if self._qdldl is not None:
+            return np.asarray(self._qdldl.factors()[1])
+        return self._lu.U.diagonal() if self._symmetric else None
+
+
 def count_below(a: sp.spmatrix, b: sp.spmatrix, tau: float, perm: np.ndarray | None = None) -> int | None:
     """The number of eigenvalues of A x = lambda B x below ``tau`` (Sylvester's inertia).
 
-    From the negative pivots of a sparse LU of A - tau B with symmetric (diagonal) pivoting,
-    which is then an LDL^T factorization (in the order ``perm``, e.g. :func:`nested_dissection`);
-    None when the factorization had to pivot off the diagonal or hit a zero pivot (the count is
-    then unknown: move tau).
+    From the negative pivots of an LDL^T factorization of A - tau B without pivoting
+    (:class:`_Factorization`; ``perm`` the SuperLU fallback's order, e.g. :func:`nested_dissection`);
+    None when the factorization met a zero pivot or, in SuperLU, had to pivot off the diagonal
+    (the count is then unknown: move tau).
     """
     try:
-        lu, symmetric = _factor(a - tau * b, perm)
+        d = _Factorization(a - tau * b, perm).pivots()
     except RuntimeError:  # exactly singular
         return None
-    d = lu.U.diagonal()
-    if not symmetric or not np.all(np.isfinite(d)) or np.any(d == 0):
+    if d is None or not np.all(np.isfinite(d)) or np.any(d == 0):
         return None
     return int((d < 0).sum())
 
@@ -165,7 +207,7 @@ def smallest_eigenpairs(
     -------
     PencilSolution
     """
-    from scipy.sparse.linalg import LinearOperator, eigsh, splu
+    from scipy.sparse.linalg import LinearOperator, eigsh
 
     n = a.shape[0]
     if n <= dense_max:
@@ -173,23 +215,17 @@ def smallest_eigenpairs(
     a = sp.csc_matrix(a)
     b = sp.csc_matrix(b)
     scale = float(np.abs(a.diagonal() / b.diagonal()).max())
-    perm = None if coords is None else nested_dissection(a + b, np.asarray(coords, dtype=np.float64))
-    inverse = None
-    if perm is not None:
-        inverse = np.empty_like(perm)
-        inverse[perm] = np.arange(n)
+    # SuperLU's own orderings are slow on meshes: the fallback factors in a nested-dissection order
+    perm = None if coords is None or _HAVE_QDLDL else nested_dissection(a + b, np.asarray(coords, dtype=np.float64))
     # The shift: just below 0 (A - sigma B positive definite), or, given an estimate of lambda_k
     # for a large k, half of it: the wanted window [0, lambda_k] is then symmetric about sigma and
     # Lanczos needs ~25% fewer solves (an indefinite factor, in the LDL^T order). If that window
     # misses eigenvalues the certificate says so and the next try goes back below 0.
-    mid = lambda_k_estimate is not None and k >= 50 and perm is not None and np.isfinite(lambda_k_estimate)
+    mid = lambda_k_estimate is not None and k >= 50 and np.isfinite(lambda_k_estimate)
     state = {}
 
     def factor(sigma):
-        if perm is None:
-            state["lu"] = splu((a - sigma * b).tocsc())
-        else:
-            state["lu"], _ = _factor(a - sigma * b, perm)
+        state["factor"] = _Factorization(a - sigma * b, perm)
         state["sigma"] = sigma
 
     factor(0.5 * float(lambda_k_estimate) if mid else -1e-8 * scale)
@@ -197,10 +233,7 @@ def smallest_eigenpairs(
     def solve(x):
         if bar is not None:
             bar.update(1)
-        x = np.asarray(x, dtype=np.float64)
-        if inverse is None:
-            return state["lu"].solve(x)
-        return state["lu"].solve(x[perm])[inverse]
+        return state["factor"].solve(x)
 
     opinv = LinearOperator(a.shape, matvec=solve, dtype=np.float64)
     extra = max(10, k // 10)
