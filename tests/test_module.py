@@ -195,3 +195,29 @@ def test_bitwise_identical_for_any_number_of_workers(backend):
         assert torch.equal(op.matrix.values(), ops[0].matrix.values())
     with pytest.raises(ValueError, match="`workers` must be an integer >= 1"):
         LocalizedLBO(m.vertices, m.faces, workers=0, method="eq14")
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32, torch.float16, torch.bfloat16])
+@pytest.mark.parametrize("shape", [(0, None, 3), (2, None, 0), (0, None, 0), (None, 0)])
+def test_empty_batches_and_channels(op_and_mesh, shape, dtype):
+    """Like torch's own ops: an empty (0, V, C) batch or (V, 0) channels give an empty result and a backward."""
+    op, v, _ = op_and_mesh
+    full = tuple(len(v) if s is None else s for s in shape)
+    f = torch.ones(full, dtype=dtype, requires_grad=True)
+    out = op(f)
+    assert out.shape == full and out.dtype == dtype
+    out.sum().backward()
+    assert f.grad.shape == full and f.grad.dtype == dtype
+    # a non-empty apply through the same cached pair still gives the operator's values
+    ones = torch.ones(len(v), 2, dtype=torch.float64)
+    assert op(ones).abs().max() < 1e-10  # zero row sums: L 1 = 0
+
+
+def test_empty_batch_on_the_compile_path(op_and_mesh):
+    op, v, _ = op_and_mesh
+    ready = LocalizedLBO.from_state_dict(op.state_dict()).compile_ready()
+    x = torch.randn(len(v), 0, dtype=torch.float64, requires_grad=True)
+    out = ready._gather_apply(x)
+    assert out.shape == (len(v), 0)
+    out.sum().backward()
+    assert x.grad.shape == (len(v), 0)

@@ -167,6 +167,16 @@ def test_transpose_is_built_on_the_first_backward_only():
     torch.testing.assert_close(x.grad, dense.T @ torch.ones(9, 3, dtype=torch.float64))
 
 
+def test_no_columns_give_empty_results_without_building_the_transpose():
+    coo, _ = random_coo(9, 7, 0.4, torch.float64)
+    pair = CSRPair.from_coo(coo)
+    x = torch.randn(7, 0, dtype=torch.float64, requires_grad=True)
+    out = csr_matmul(pair, x)
+    assert out.shape == (9, 0)
+    out.sum().backward()
+    assert x.grad.shape == (7, 0) and pair._AT is None
+
+
 def test_to_dtype_keeps_indices_and_values():
     coo, dense = random_coo(21, 17, 0.25, torch.float64)
     pair = CSRPair.from_coo(coo)

@@ -207,7 +207,8 @@ class SparseOperator(torch.nn.Module):
         Returns
         -------
         tensor of the same shape with R in place of V, in f's dtype and on f's device;
-        differentiable with respect to f.
+        differentiable with respect to f. An empty batch (B = 0) or no channels (C = 0) gives an
+        empty tensor of that shape, on every apply path (forward and backward).
         """
         if not isinstance(f, torch.Tensor):
             raise TypeError(f"`f` must be a torch.Tensor, got {type(f).__name__}")
@@ -224,4 +225,5 @@ class SparseOperator(torch.nn.Module):
         b, _, c = f.shape
         flat = f.permute(1, 0, 2).reshape(n, b * c)
         out = self._apply_2d(flat)
-        return out.reshape(-1, b, c).permute(1, 0, 2)
+        # R from the product itself (not -1: an empty batch, b * c = 0, leaves -1 undetermined)
+        return out.reshape(out.shape[0], b, c).permute(1, 0, 2)

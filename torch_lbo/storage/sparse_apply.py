@@ -217,6 +217,10 @@ class _CSRMatmul(torch.autograd.Function):
         # save_for_backward's version tracking has nothing to protect (nobody edits it in place).
         ctx.pair = pair
         A = pair.A
+        if x.shape[1] == 0:
+            # no columns (an empty batch or no channels): nothing to multiply, and cuSPARSE is not
+            # asked for a zero-width product
+            return x.new_zeros((A.shape[0], 0))
         if x.shape[1] == 1:
             # On CPU torch 2.13 (MKL) the matrix-vector kernel is ~2.5x faster than mm with one
             # column (8 ms against 21 ms on 100k rows x 10M entries, float32, one thread).
@@ -226,7 +230,10 @@ class _CSRMatmul(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_out: torch.Tensor):
         grad_x = None
-        if ctx.needs_input_grad[1]:
+        if ctx.needs_input_grad[1] and grad_out.shape[1] == 0:
+            # nothing to multiply: the transpose is not built for an empty gradient
+            grad_x = grad_out.new_zeros((ctx.pair.shape[1], 0))
+        elif ctx.needs_input_grad[1]:
             # Incoming gradients can be expanded (stride 0, from sum()) or transposed; the kernel
             # was measured up to ~20% slower on column-major input with K=128, and a row-major copy
             # of the dense (R, K) gradient costs less than that (a no-op when already contiguous).
@@ -246,8 +253,8 @@ def csr_matmul(pair: CSRPair, x: torch.Tensor) -> torch.Tensor:
 
     Returns
     -------
-    tensor of shape (R, K), or (R,) for 1-D ``x``, in ``x``'s dtype and on its device.
-    The backward to ``x`` costs one product with ``pair.AT``, about the cost of the forward.
+    tensor of shape (R, K), or (R,) for 1-D ``x``, in ``x``'s dtype and on its device
+    (K = 0 gives an empty (R, 0) tensor, on every device, forward and backward). The backward to ``x`` costs one product with ``pair.AT``, about the cost of the forward.
     No gradient flows to the operator's values.
     """
     if not isinstance(x, torch.Tensor):
