@@ -162,7 +162,7 @@ def test_non_manifold_edge_refused_for_exact_only():
     i = 40
     v2 = np.vstack([v, (v[i] + v[i + 1]) / 2 + [0, 0, 0.1]])
     f2 = np.vstack([f, [[i, i + 1, len(v)]]])  # a fin on an interior edge
-    with pytest.raises(ValueError, match=r"non-manifold edge.*\[40, 41\].*geodesic='heat' or 'euclidean'"):
+    with pytest.raises(ValueError, match=r"non-manifold edge.*\[40, 41\].*'heat' or 'euclidean'"):
         build(v2, f2, geodesic="exact")  # eq. (14): the local fit needs no manifold edges
     for backend in ("heat", "euclidean"):
         op = build(v2, f2, geodesic=backend)

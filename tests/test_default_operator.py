@@ -35,9 +35,9 @@ def test_kernel_options_without_method_select_eq14_with_a_deprecation_warning():
         assert LocalizedLBO(m, geodesic="euclidean").method == "eq14"
     with pytest.warns(DeprecationWarning, match="`symmetric=True` is deprecated: use method='eq14-symmetric'"):
         assert LocalizedLBO(m, symmetric=True, geodesic="euclidean").symmetric
-    with pytest.raises(ValueError, match="`t`, `geodesic` do not apply to method='fit'.*method='eq14'"):
+    with pytest.raises(ValueError, match="`t` and `geodesic` do not apply to method='fit'.*method='eq14'"):
         LocalizedLBO(m, method="fit", geodesic="exact", t=0.1)
-    with pytest.raises(ValueError, match="`order` do not apply to method='eq14'"):
+    with pytest.raises(ValueError, match="`order` does not apply to method='eq14'.*drop it"):
         LocalizedLBO(m, method="eq14", order=2)
     with pytest.raises(TypeError, match="unknown build option `geodesics`; did you mean `geodesic`"):
         LocalizedLBO(m, geodesics="exact")

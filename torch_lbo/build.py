@@ -25,7 +25,7 @@ import torch
 
 from .mesh.checks import check_mesh, check_rows, mesh_arrays
 from .mesh.geometry import lumped_mass
-from .methods import BuildOptions
+from .methods import BuildOptions, user_stacklevel
 
 __all__ = ["ATTRIBUTES", "BuiltOperator", "build_operator"]
 
@@ -72,16 +72,35 @@ class BuiltOperator:
     attributes: dict[str, Any] = field(default_factory=dict)
 
 
+def _fallback_remedy(method: str, reached: int) -> str:
+    """What to do about rows that fell back to degree ``reached`` (the lowest one reached)."""
+    if method == "fit" and reached >= 2:
+        return (
+            f"pass order={reached} to build that degree on every row without this warning, or use a finer mesh "
+            "of the surface where op.row_order is low to keep the higher degree"
+        )
+    if method == "fit":
+        return "use a finer or repaired mesh where op.row_order is 0 (positive kernels there, exact on constants only)"
+    if method == "eq14-quartic" and reached >= 2:
+        return (
+            "pass method='eq14-quadratic' to build degree 2 on every row, or use a finer mesh where op.row_order is low"
+        )
+    return "use the default method='fit', or a finer mesh where op.row_order is low"
+
+
 def _warn_fallbacks(row_order: np.ndarray, asked: int, method: str) -> None:
-    """One warning when many rows reproduce a lower degree than the method asks for."""
+    """One warning, at the caller's line, when many rows reproduce a lower degree than asked."""
     lower = int((row_order < asked).sum())
     if len(row_order) and lower > _FALLBACK_WARN * len(row_order):
         values, counts = np.unique(row_order, return_counts=True)
         detail = ", ".join(f"{c} at degree {v}" for v, c in zip(values.tolist(), counts.tolist(), strict=True))
+        reached = int(row_order[row_order >= 0].min()) if (row_order >= 0).any() else 0
         warnings.warn(
             f"method={method!r}: {lower} of {len(row_order)} rows ({lower / len(row_order):.0%}) fell back below "
-            f"degree {asked} ({detail}): the mesh is coarse or sharp for this operator there (op.row_order per row)",
-            stacklevel=4,
+            f"degree {asked} ({detail}): the mesh is too coarse or sharp there to resolve degree {asked} "
+            f"(op.row_order has each row's degree: a row is exact on the polynomials of its degree). To act on it: "
+            f"{_fallback_remedy(method, reached)}",
+            stacklevel=user_stacklevel(),
         )
 
 

@@ -16,6 +16,7 @@ from typing import Any
 
 import torch
 
+from .mesh.checks import as_path
 from .methods import BuildOptions
 from .module import LocalizedLBO
 from .spectral import Eigenbasis, eigs
@@ -37,12 +38,13 @@ log = logging.getLogger(__name__)
 
 
 def default_cache_dir() -> Path:
-    """``$TORCH_LBO_CACHE``, else ``~/.cache/torch_lbo``."""
-    return Path(os.environ.get("TORCH_LBO_CACHE", Path.home() / ".cache" / "torch_lbo"))
+    """``$TORCH_LBO_CACHE``, else ``~/.cache/torch_lbo`` (``~`` and variables in either expanded)."""
+    return as_path(os.environ.get("TORCH_LBO_CACHE") or "~/.cache/torch_lbo", "TORCH_LBO_CACHE")
 
 
 def _folder(cache_dir: str | Path | None) -> Path:
-    return Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
+    """The cache folder: ``cache_dir`` with ``~`` and environment variables expanded, or the default."""
+    return as_path(cache_dir, "cache_dir") if cache_dir is not None else default_cache_dir()
 
 
 def cache_path(vertices: Any, faces: Any, cache_dir: str | Path | None = None, **options: Any) -> Path:
@@ -87,7 +89,7 @@ def load_eigenbasis(path: str | Path) -> Eigenbasis:
     """The :class:`torch_lbo.spectral.Eigenbasis` in a file written by :func:`cached_eigenbasis`
     (or :func:`torch_lbo.datasets.precompute_eigenbases`); ValueError on a corrupt or foreign file."""
     try:
-        record = torch.load(Path(path), map_location="cpu", weights_only=True)
+        record = torch.load(as_path(path), map_location="cpu", weights_only=True)
         tensors = [record[n] for n in _BASIS_TENSORS]
         return Eigenbasis(*tensors, bool(record["certified"]), str(record["element"]))
     except (OSError, RuntimeError, KeyError, TypeError, EOFError, pickle.UnpicklingError) as exc:

@@ -45,18 +45,22 @@ def _demo(args: argparse.Namespace) -> int:
     if args.compare_paper and method != "eq14":
         operators["paper eq. (14)"] = {"method": "eq14", **kernel}
     if any(options["method"] == "fit" for options in operators.values()):
-        # the local fit's numba kernels compile on their first call (cached on disk after it):
-        # timed apart, so the build time below is the build's
-        start = time.perf_counter()
+        # the local fit's numba kernels compile on their first call (cached on disk after it), or
+        # load from numba's cache: timed apart, so the build time below is the build's
+        from .fit.build import kernel_compilations
+
+        start, before = time.perf_counter(), kernel_compilations()
         tiny = trimesh.creation.icosphere(subdivisions=1)
         LocalizedLBO(np.asarray(tiny.vertices), np.asarray(tiny.faces), progress=False)
-        compile_s = time.perf_counter() - start
-        if compile_s > 0.5:
-            print(f"compiled the local fit's kernels in {compile_s:.1f} s (once: numba caches them)")
+        first_s = time.perf_counter() - start
+        if kernel_compilations() > before:
+            print(f"compiled the local fit's kernels in {first_s:.1f} s (once: numba caches them on disk)")
+        elif first_s > 0.5:
+            print(f"loaded the local fit's compiled kernels from numba's cache in {first_s:.1f} s")
     maps = []
     for name, options in operators.items():
         start = time.perf_counter()
-        op = LocalizedLBO(v, f, progress=True, **options)
+        op = LocalizedLBO(v, f, **options)  # a progress bar only when the build lasts
         built = time.perf_counter() - start
         h = mean_curvature(v, f, operator=op).numpy()
         rel = np.abs(h * radius - 1.0)

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from .cache import cache_path, cached_eigenbasis, cached_operator, eigenbasis_path
+from .mesh.checks import as_path
 from .mesh.loading import load_mesh
 from .progress import progress_bar
 
@@ -28,8 +29,17 @@ _SUFFIXES = (".obj", ".ply", ".off", ".stl", ".glb", ".gltf")
 
 
 def mesh_files(directory: str | Path) -> list[Path]:
-    """Mesh files (by suffix) in a directory, recursively, sorted."""
-    return sorted(p for p in Path(directory).rglob("*") if p.suffix.lower() in _SUFFIXES)
+    """Mesh files (by suffix) in a directory, recursively, sorted (``~`` and variables expanded).
+
+    Raises
+    ------
+    NotADirectoryError
+        ``directory`` is not a folder (a plain ``rglob`` would silently find nothing).
+    """
+    folder = as_path(directory, "directory")
+    if not folder.is_dir():
+        raise NotADirectoryError(f"`directory` {str(directory)!r} is not a folder (expanded: {str(folder)!r})")
+    return sorted(p for p in folder.rglob("*") if p.suffix.lower() in _SUFFIXES)
 
 
 def _mesh(item: Any):
@@ -93,7 +103,7 @@ def precompute_operators(
     """
     items = mesh_files(meshes) if isinstance(meshes, (str, Path)) else list(meshes)
     options = {"workers": 1, "progress": False, **options}
-    return _run(items, _one, (str(cache_dir), options), executor, progress, "operators")
+    return _run(items, _one, (str(as_path(cache_dir, "cache_dir")), options), executor, progress, "operators")
 
 
 def precompute_eigenbases(
@@ -111,4 +121,5 @@ def precompute_eigenbases(
     :func:`torch_lbo.cache.load_eigenbasis`.
     """
     items = mesh_files(meshes) if isinstance(meshes, (str, Path)) else list(meshes)
-    return _run(items, _one_basis, (str(cache_dir), int(k), element), executor, progress, "eigenbases")
+    folder = str(as_path(cache_dir, "cache_dir"))
+    return _run(items, _one_basis, (folder, int(k), element), executor, progress, "eigenbases")

@@ -12,6 +12,8 @@ from __future__ import annotations
 import difflib
 import importlib
 import numbers
+import os
+import sys
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
@@ -30,6 +32,7 @@ __all__ = [
     "level_from_row_order",
     "row_order_from_level",
     "upgrade_attributes",
+    "user_stacklevel",
 ]
 
 #: The options of the heat-kernel methods (eq. (14) and its variants) only.
@@ -169,6 +172,34 @@ DEFAULT_DIFFUSION_METHOD = "intrinsic-delaunay"
 #: What ``LocalizedLBO(V, F)`` builds.
 DEFAULT_METHOD = "fit"
 
+# The folder of the package: frames in it are the library's, not the caller's.
+_PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__)) + os.sep
+
+
+def _is_internal(filename: str) -> bool:
+    """A frame of torch_lbo or of torch itself (``Module.__call__`` between a user and ``forward``)."""
+    if filename.startswith(_PACKAGE_DIR):
+        return True
+    torch = sys.modules.get("torch")
+    torch_dir = os.path.dirname(getattr(torch, "__file__", None) or "") if torch is not None else ""
+    return bool(torch_dir) and filename.startswith(torch_dir + os.sep)
+
+
+def user_stacklevel() -> int:
+    """The ``stacklevel`` for ``warnings.warn`` that points at the first caller outside torch_lbo.
+
+    Call it in the function that calls ``warnings.warn``: the warning then names the user's line
+    whatever path led there (``LocalizedLBO(...)``, ``cached_operator``, ``mean_curvature``, a
+    dataset tool), where a fixed count of frames would name the library's own line for all but one.
+    """
+    frame = sys._getframe(1)
+    level = 1
+    while frame.f_back is not None and _is_internal(frame.f_code.co_filename):
+        frame = frame.f_back
+        level += 1
+    return level
+
+
 # The deprecated ``correction=`` values and the methods they name.
 _CORRECTION_METHODS = {"gmls": "fit", None: "eq14", "quadratic": "eq14-quadratic", "quartic": "eq14-quartic"}
 
@@ -258,7 +289,7 @@ class BuildOptions:
                     f"{', '.join(f'`{k}`' for k in kernel_given)} selected eq. (14) without `method=`: "
                     "pass method='eq14' (a later release will refuse kernel options for the default 'fit')",
                     DeprecationWarning,
-                    stacklevel=4,
+                    stacklevel=user_stacklevel(),
                 )
         if method not in METHODS:
             close = difflib.get_close_matches(str(method), list(METHODS), n=1)
@@ -267,11 +298,7 @@ class BuildOptions:
         record = METHODS[method]
         foreign = [k for k in (*KERNEL_OPTIONS, "order") if k not in record.options and _given(k, options)]
         if foreign:
-            raise ValueError(
-                f"{', '.join(f'`{k}`' for k in foreign)} do not apply to method={method!r} (it takes "
-                f"{', '.join(f'`{k}`' for k in record.options) or 'none of the method options'}); "
-                + ("pass method='eq14' for the paper's heat-kernel operator" if method == "fit" else "")
-            )
+            raise ValueError(_foreign_options_message(foreign, method))
         if "geodesic" in record.options:
             options = {**_KERNEL_DEFAULTS, **{k: v for k, v in options.items() if v is not None}}
         made = cls(method=method, **options)
@@ -301,6 +328,26 @@ class BuildOptions:
         return {k: getattr(self, k) for k in keep}
 
 
+def _listed(names: list[str] | tuple[str, ...]) -> str:
+    """```a```, ```a` and `b```, ```a`, `b` and `c```."""
+    quoted = [f"`{n}`" for n in names]
+    return quoted[0] if len(quoted) == 1 else f"{', '.join(quoted[:-1])} and {quoted[-1]}"
+
+
+def _foreign_options_message(foreign: list[str], method: str) -> str:
+    """The error for options that ``method`` does not take, in the right number, with the fix."""
+    one = len(foreign) == 1
+    takes = _listed(METHODS[method].options) if METHODS[method].options else "none of the method options"
+    takers = [m for m in METHODS if all(k in METHODS[m].options for k in foreign)]
+    if method == "fit" and "eq14" in takers:
+        fix = "pass method='eq14' for the paper's heat-kernel operator"
+    elif takers:
+        fix = f"drop {'it' if one else 'them'}, or pass a method that takes {'it' if one else 'them'} ({', '.join(map(repr, takers))})"
+    else:
+        fix = f"drop {'it' if one else 'them'}"
+    return f"{_listed(foreign)} {'does' if one else 'do'} not apply to method={method!r} (it takes {takes}): {fix}"
+
+
 def _given(name: str, options: dict[str, Any]) -> bool:
     value = options.get(name)
     return value is not None and not (name == "order" and value == 4)
@@ -318,15 +365,21 @@ def _method_from_deprecated(method: str | None, options: dict[str, Any]) -> str 
             warnings.warn(
                 f"`correction={correction!r}` is deprecated: use method={replacement!r}",
                 DeprecationWarning,
-                stacklevel=4,
+                stacklevel=user_stacklevel(),
             )
             if method is not None and method != replacement:
                 raise ValueError(f"`correction={correction!r}` and `method={method!r}` disagree: pass `method` only")
             method = replacement
         else:
-            warnings.warn("`correction='auto'` is deprecated: leave it out", DeprecationWarning, stacklevel=4)
+            warnings.warn(
+                "`correction='auto'` is deprecated: leave it out", DeprecationWarning, stacklevel=user_stacklevel()
+            )
     if options.pop("symmetric", False):
-        warnings.warn("`symmetric=True` is deprecated: use method='eq14-symmetric'", DeprecationWarning, stacklevel=4)
+        warnings.warn(
+            "`symmetric=True` is deprecated: use method='eq14-symmetric'",
+            DeprecationWarning,
+            stacklevel=user_stacklevel(),
+        )
         if method not in (None, "eq14", "eq14-symmetric"):
             raise ValueError(
                 f"`symmetric=True` and method={method!r} do not combine: only eq. (14) has a symmetric variant"

@@ -43,10 +43,17 @@ class LocalizedLBO(SparseOperator):
       fallback). Fourth-order accurate on resolved surfaces, consistent up to the boundary, 28
       entries per row, no geodesics. Its weights can be negative and it is not symmetric: it is
       the operator for *pointwise* quantities (curvature, features), not for diffusions or
-      energies (those refuse it; see :func:`torch_lbo.diffusion_operator`);
+      energies (those refuse it; see :func:`torch_lbo.diffusion_operator`). Non-manifold edges
+      (3 or more triangles) are accepted with a warning naming the first: a row at one of their
+      vertices fits one surface through every sheet that meets there, so its value is no sheet's
+      Laplacian; the other rows see their own sheet (the stencil drops vertices whose normal does
+      not agree with the row's);
     - ``"eq14"``: the paper's eq. (14), exactly as the paper has it, with its parameter rules;
       ``"eq14-symmetric"`` its symmetrizable variant (diffusions, spectra); ``"eq14-quadratic"``
-      and ``"eq14-quartic"`` with moment-corrected weights.
+      and ``"eq14-quartic"`` with moment-corrected weights. With the default exact geodesics they
+      refuse non-manifold edges (a ``ValueError`` naming the first); the other ``geodesic``
+      backends accept them (the windows propagate onto every sheet at such an edge);
+    - ``"intrinsic-delaunay"``: the compact diffusion operator, see :func:`torch_lbo.diffusion_operator`.
 
     Eq. (14): for every row vertex x, over the vertices p of its geodesic ball d(p, x) <= r_x,
 
@@ -100,7 +107,8 @@ class LocalizedLBO(SparseOperator):
     dtype : torch.dtype
         dtype of the stored matrix (the build itself is always float64).
     progress : bool, optional
-        tqdm progress bar; by default shown for builds of 2,000 rows or more.
+        tqdm progress bar; by default (None) shown for builds of 2,000 rows or more once they have
+        run for a second (a shorter build shows none).
     order : int
         Polynomial order of ``"fit"`` (2..6; 4 by default).
     max_memory : float, optional
@@ -240,12 +248,14 @@ class LocalizedLBO(SparseOperator):
         return self.mass
 
     def save(self, path: str | Path) -> None:
-        """Write the operator to ``path`` atomically (see :mod:`torch_lbo.storage.persistence`)."""
+        """Write the operator to ``path`` atomically (see :mod:`torch_lbo.storage.persistence`; ``~`` and
+        environment variables are expanded)."""
         write_state(self.state_dict(), path)
 
     @classmethod
     def load(cls, path: str | Path) -> LocalizedLBO:
-        """Read an operator written by :meth:`save`; ``ValueError`` on a corrupt or foreign file."""
+        """Read an operator written by :meth:`save` (``~`` and environment variables in ``path`` are
+        expanded); ``ValueError`` on a corrupt or foreign file."""
         return cls.from_state_dict(read_state(path))
 
     def extra_repr(self) -> str:
@@ -280,7 +290,10 @@ def diffusion_operator(
     By default the intrinsic Delaunay Laplacian (``method="intrinsic-delaunay"``): L = M^-1 W with
     W symmetric negative semi-definite and M the positive lumped mass, on the one-ring (~7 entries
     per row), defined on obtuse, sliver and non-manifold meshes, so its spectrum cannot grow and an
-    explicit step or an energy costs what a cotan one does. ``method="eq14-symmetric"`` gives the
+    explicit step or an energy costs what a cotan one does. At a non-manifold edge (3 or more
+    triangles) every sheet that meets there is joined to the others through the edge (the
+    tufted cover of Sharp & Crane 2020), so heat flows between all of them; zero-area triangles
+    are accepted (robust-laplacian mollifies their edge lengths). ``method="eq14-symmetric"`` gives the
     paper's operator symmetrised (~300-700 entries per row; its eigenvalues want
     :func:`torch_lbo.spectral.eigs`' heat correction); distances are then chord lengths
     restricted to the surface unless ``geodesic=`` says otherwise. For the eigenbasis of a mesh,

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from .methods import user_stacklevel
 from .spectral import Eigenbasis, heat_diffusion
 from .storage.operator import SparseOperator
 
@@ -69,6 +70,13 @@ class LaplacianDiffusion(torch.nn.Module):
         # t = softplus(raw) keeps the time positive without clipping the gradient
         self.raw_time = torch.nn.Parameter(torch.full((channels,), float(np.log(np.expm1(init_time)))))
 
+    def extra_repr(self) -> str:
+        times = self.time.detach()
+        return (
+            f"channels={times.numel()}, time in [{float(times.min()):.3g}, {float(times.max()):.3g}], "
+            f"max_steps={self.max_steps}"
+        )
+
     @property
     def time(self) -> torch.Tensor:
         """(C,) the current diffusion times."""
@@ -92,7 +100,7 @@ class LaplacianDiffusion(torch.nn.Module):
                     f"LaplacianDiffusion: time {longest:.3g} exceeds {self.max_steps} stable explicit steps "
                     f"of {h:.3g}; clamped (raise max_steps, or diffuse spectrally with basis=)",
                     RuntimeWarning,
-                    stacklevel=2,
+                    stacklevel=user_stacklevel(),
                 )
                 self._warned = True
             t = t.clamp(max=steps * h)
@@ -158,6 +166,13 @@ class PackedOperator(SparseOperator):
         self._parts_bounded = all(op.spectrum_bounded for op in operators)
         if all(getattr(op, "mass", None) is not None for op in operators):
             self.register_buffer("mass", torch.cat([op.mass.detach().cpu().double() for op in operators]))
+
+    def extra_repr(self) -> str:
+        sizes = (self.offsets[1:] - self.offsets[:-1]).tolist()
+        shown = ", ".join(map(str, sizes[:8])) + (", ..." if len(sizes) > 8 else "")
+        return (
+            f"meshes={len(sizes)} (vertices {shown}), {super().extra_repr()}, spectrum_bounded={self.spectrum_bounded}"
+        )
 
     @property
     def spectrum_bounded(self) -> bool:

@@ -13,7 +13,7 @@ from ..geodesics import BACKENDS, TruncatedBalls, truncated_distances
 from ..memory import check_build_memory, estimate_entries
 from ..mesh.checks import check_manifold_edges
 from ..mesh.geometry import boundary_vertices, one_ring_areas, vertex_components, vertex_normals
-from ..methods import BuildOptions, RowWeights
+from ..methods import BuildOptions, RowWeights, user_stacklevel
 from .assembly import assemble, corrected_assemble, symmetric_assemble
 from .moments import log_levels
 from .parameters import METHOD_RULES, resolve_parameters
@@ -55,7 +55,7 @@ def build_eq14(
             f"eq. (14) with geodesic={geodesic!r} does not converge: its distances are a few percent short near "
             "the source (measured: 20% max error of H on the demo's 2,562-vertex sphere, 0.33 -> 0.11 under "
             "refinement on random-point spheres); use the default operator, or geodesic='exact'",
-            stacklevel=5,
+            stacklevel=user_stacklevel(),
         )
     if BACKENDS[geodesic].needs_manifold:
         check_manifold_edges(faces)

@@ -2,14 +2,31 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from ..memory import check_build_memory
-from ..methods import BuildOptions, RowWeights
+from ..methods import BuildOptions, RowWeights, user_stacklevel
+from ..neighbourhoods import _kernels as stencil_kernels
+from . import _kernels, scale
 from .parallel import fit_rows
 from .rows import SurfaceGraph, default_boundary_order, default_neighbours
 
-__all__ = ["build_fit"]
+__all__ = ["build_fit", "kernel_compilations"]
+
+
+def _warn_non_manifold(edges: np.ndarray, uses: np.ndarray) -> None:
+    """Say what the fit does at edges of 3 or more triangles (it accepts them)."""
+    warnings.warn(
+        f"`faces` has {len(edges)} non-manifold edge(s) shared by 3 or more triangles (first: edge "
+        f"{edges[0].tolist()}, {int(uses[0])} triangles): method='fit' builds them, but a row at one of their "
+        f"{len(np.unique(edges))} vertices fits one surface through every sheet that meets there, so its value is "
+        "no sheet's Laplacian (linear functions are not mapped to 0 there; op.row_order shows the fallback); "
+        "the other rows see their own sheet. Split or remove the extra sheets for values there",
+        UserWarning,
+        stacklevel=user_stacklevel(),
+    )
 
 
 def build_fit(
@@ -26,6 +43,8 @@ def build_fit(
     order = options.order
     # boundary rows get a larger stencil (the next even order): count them for the guard
     graph = SurfaceGraph(vertices, faces)
+    if len(graph.non_manifold):
+        _warn_non_manifold(graph.non_manifold, graph.non_manifold_uses)
     n_b = int(graph.on_boundary[rows].sum())
     k_in, k_b = default_neighbours(order), default_neighbours(default_boundary_order(order))
     check_build_memory((len(rows) - n_b) * float(k_in) + n_b * float(k_b), options.max_memory, options.method)
@@ -33,3 +52,15 @@ def build_fit(
         vertices, faces, rows, order, options.workers, options.progress, graph
     )
     return RowWeights(indptr, cols, vals, radius, np.diff(indptr), reaches, row_order=level)
+
+
+def kernel_compilations() -> int:
+    """How many of the local fit's numba kernels (the fits, the stencil search, the curvature
+    scale's) this process compiled rather than loaded from numba's on-disk cache; the CLI's demo
+    says "compiled" only when this is above 0."""
+    total = 0
+    for module in (_kernels, scale, stencil_kernels):
+        for obj in vars(module).values():
+            stats = getattr(obj, "stats", None)  # a numba dispatcher's compile statistics
+            total += sum(getattr(stats, "cache_misses", {}).values())
+    return total

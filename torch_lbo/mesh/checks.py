@@ -7,12 +7,26 @@ style of robust-laplacian ("`faces` should have shape (F,3), got (3,1024)").
 
 from __future__ import annotations
 
+import os
 import warnings
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["as_numpy", "check_mesh", "check_rows", "mesh_arrays"]
+from ..methods import user_stacklevel
+from .geometry import edge_uses
+
+__all__ = [
+    "as_numpy",
+    "as_path",
+    "check_manifold_edges",
+    "check_mesh",
+    "check_orientation",
+    "check_rows",
+    "mesh_arrays",
+    "non_manifold_edges",
+]
 
 
 def mesh_arrays(mesh_or_vertices: Any, faces: Any = None) -> tuple[Any, Any]:
@@ -57,20 +71,36 @@ def as_numpy(x: Any, name: str) -> np.ndarray:
         raise TypeError(f"`{name}` must be a tensor or array of numbers, got {type(x).__name__} ({exc})") from exc
 
 
+def as_path(path: Any, name: str = "path") -> Path:
+    """A path argument as a ``Path``, with ``~`` and environment variables (``$HOME``,
+    ``${SCRATCH}``, ``%USERPROFILE%``) expanded.
+
+    Raises
+    ------
+    TypeError
+        ``path`` is not a ``str`` or ``os.PathLike`` (the message names ``name``).
+    """
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"`{name}` must be a str or a path, got {type(path).__name__} ({path!r})")
+    return Path(os.path.expanduser(os.path.expandvars(os.fspath(path))))
+
+
 def _check_vertices(vertices: Any) -> np.ndarray:
     try:
         import torch
 
         if isinstance(vertices, torch.Tensor) and vertices.dtype in (torch.float16, torch.bfloat16):
             warnings.warn(
-                _HALF_WARNING.format(dtype=str(vertices.dtype).replace("torch.", "")), UserWarning, stacklevel=3
+                _HALF_WARNING.format(dtype=str(vertices.dtype).replace("torch.", "")),
+                UserWarning,
+                stacklevel=user_stacklevel(),
             )
             vertices = vertices.detach().to(torch.float64)
     except ImportError:  # pragma: no cover - torch is a hard dependency
         pass
     v = as_numpy(vertices, "vertices")
     if v.dtype == np.float16:
-        warnings.warn(_HALF_WARNING.format(dtype="float16"), UserWarning, stacklevel=3)
+        warnings.warn(_HALF_WARNING.format(dtype="float16"), UserWarning, stacklevel=user_stacklevel())
         v = v.astype(np.float64)
     if v.dtype == bool or not (np.issubdtype(v.dtype, np.floating) or np.issubdtype(v.dtype, np.integer)):
         raise TypeError(f"`vertices` must hold real numbers (float32/float64), got dtype {v.dtype}")
@@ -233,30 +263,57 @@ def _directed_edges(faces: np.ndarray) -> np.ndarray:
     return np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
 
 
-def check_manifold_edges(faces: np.ndarray) -> None:
+def non_manifold_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The edges shared by 3 or more triangles (sorted pairs, shape (N, 2), ascending) and how many
+    triangles share each, shape (N,)."""
+    edges, counts = edge_uses(faces)
+    bad = counts > 2
+    return edges[bad], counts[bad]
+
+
+def _non_manifold_text(edges: np.ndarray, counts: np.ndarray) -> str:
+    return (
+        f"`faces` has {len(edges)} non-manifold edge(s) shared by 3 or more triangles (first: edge "
+        f"{edges[0].tolist()}, {int(counts[0])} triangles)"
+    )
+
+
+def check_manifold_edges(
+    faces: np.ndarray,
+    why: str = "exact geodesics (geodesic='exact') need a manifold mesh",
+    fix: str = "use another geodesic backend: geodesic='windows', 'dgpc', 'heat' or 'euclidean'",
+) -> None:
     """Refuse edges shared by more than two triangles (fins, T-junction sheets).
 
     The exact geodesic code (MMP) assumes every edge has at most two faces and crashes the
-    process on such meshes, so :class:`LocalizedLBO` calls this for ``geodesic="exact"``.
+    process on such meshes, so eq. (14) calls this for ``geodesic="exact"``.
+
+    Parameters
+    ----------
+    faces : (F, 3) int64, checked
+    why : why a manifold mesh is needed, for the message
+    fix : what to do instead, for the message (after "Repair it (...), or")
     """
-    e = np.sort(_directed_edges(faces), axis=1)
-    uniq, counts = np.unique(e, axis=0, return_counts=True)
-    bad = counts > 2
-    if bad.any():
-        first = uniq[np.argmax(bad)]
+    edges, counts = non_manifold_edges(faces)
+    if len(edges):
         raise ValueError(
-            f"`faces` has {int(bad.sum())} non-manifold edge(s) shared by 3 or more triangles "
-            f"(first: edge {first.tolist()}, {int(counts[np.argmax(bad)])} triangles): exact geodesics need "
-            "a manifold mesh. Repair it (split or remove the extra sheets), or use geodesic='heat' or 'euclidean'"
+            f"{_non_manifold_text(edges, counts)}: {why}. Repair it (split or remove the extra sheets), or {fix}"
         )
 
 
 def check_orientation(faces: np.ndarray) -> None:
     """Refuse inconsistently oriented faces, where a signed curvature would flip sign.
 
-    Two triangles that share an edge must traverse it in opposite directions. The operator itself
-    does not depend on orientation; only :func:`torch_lbo.mean_curvature` calls this.
+    Two triangles that share an edge must traverse it in opposite directions; no orientation is
+    consistent across an edge of 3 or more triangles, so a non-manifold edge is refused first,
+    named as such. The operator itself does not depend on orientation; only
+    :func:`torch_lbo.mean_curvature` calls this.
     """
+    check_manifold_edges(
+        faces,
+        why="no orientation is consistent across such an edge, so the sign of H is undefined there",
+        fix="use mean_curvature_normal, which needs no orientation",
+    )
     d = _directed_edges(faces)
     uniq, counts = np.unique(d, axis=0, return_counts=True)
     bad = counts > 1

@@ -11,6 +11,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 __all__ = [
+    "edge_uses",
     "face_areas",
     "mean_edge_lengths",
     "lumped_mass",
@@ -100,15 +101,22 @@ def vertex_components(n_vertices: int, faces: np.ndarray) -> np.ndarray:
     return labels.astype(np.int64)
 
 
-def boundary_vertices(faces: np.ndarray) -> np.ndarray:
-    """Indices of the vertices on an edge that only one triangle uses, sorted, shape (B,)."""
+def edge_uses(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every undirected edge (sorted pairs, shape (E, 2), in ascending order) and the number of
+    triangles that use it, shape (E,): 1 on a boundary, 2 inside a manifold sheet, 3+ where
+    sheets meet (a non-manifold edge)."""
     faces = np.asarray(faces, dtype=np.int64)
     if faces.size == 0:
-        return np.zeros(0, dtype=np.int64)
+        return np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.int64)
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     e.sort(axis=1)
     # one int64 key per undirected edge: a 1-D sort, an order of magnitude faster than unique(axis=0)
     n = int(faces.max()) + 1
     uniq, counts = np.unique(e[:, 0] * n + e[:, 1], return_counts=True)
-    once = uniq[counts == 1]
-    return np.unique(np.concatenate([once // n, once % n]))
+    return np.stack([uniq // n, uniq % n], axis=1), counts
+
+
+def boundary_vertices(faces: np.ndarray) -> np.ndarray:
+    """Indices of the vertices on an edge that only one triangle uses, sorted, shape (B,)."""
+    edges, counts = edge_uses(faces)
+    return np.unique(edges[counts == 1])

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .checks import as_path
 from .readers import read_geometry
 
 __all__ = ["LoadedMesh", "load_mesh"]
@@ -63,6 +64,13 @@ class LoadedMesh:
 
     def __iter__(self):
         return iter((self.vertices, self.faces))
+
+    def __repr__(self) -> str:
+        changes = {k: v for k, v in self.report.items() if not k.startswith("loaded") and v}
+        return (
+            f"LoadedMesh({len(self.vertices)} vertices, {len(self.faces)} faces, "
+            f"from {len(self.vertex_map)} file vertices; changes: {changes or 'none'})"
+        )
 
 
 # --------------------------------------------------------------------------------------- readers
@@ -186,7 +194,7 @@ def load_mesh(path: str | Path, *, merge_tolerance: float = 0.0, allow_nonmanifo
 
     Parameters
     ----------
-    path : str or Path
+    path : str or Path (``~`` and environment variables are expanded)
         OBJ and PLY (with faces or triangle strips) are read here; any other format trimesh reads
         (OFF, STL, GLB/GLTF, ...) through trimesh, scenes concatenated. Materials and textures are
         never loaded, so no imaging package is needed.
@@ -196,9 +204,10 @@ def load_mesh(path: str | Path, *, merge_tolerance: float = 0.0, allow_nonmanifo
         A merge that would make an edge non-manifold, a vertex a bowtie or two windings disagree
         (sheets that only touch) is undone and counted as ``unmerged_vertices``.
     allow_nonmanifold : bool
-        Edges with 3 or more triangles that the file itself has are refused by default (the
-        default exact geodesics need a manifold mesh); True keeps them, for ``geodesic='heat'``
-        or ``'euclidean'``.
+        Edges with 3 or more triangles that the file itself has are refused by default (eq. (14)'s
+        exact geodesics and a signed :func:`torch_lbo.mean_curvature` need a manifold mesh); True
+        keeps them, for the operators that accept them (``method="fit"``, ``diffusion_operator``,
+        eq. (14) with ``geodesic`` other than ``"exact"``).
 
     Returns
     -------
@@ -211,7 +220,7 @@ def load_mesh(path: str | Path, *, merge_tolerance: float = 0.0, allow_nonmanifo
     FileNotFoundError, ValueError
         Missing file, unreadable file, a file without usable triangles, or non-manifold edges.
     """
-    path = Path(path)
+    path = as_path(path)
     if not path.is_file():
         raise FileNotFoundError(f"`path` {str(path)!r} is not a file")
     if not (merge_tolerance >= 0 and np.isfinite(merge_tolerance)):
@@ -251,9 +260,10 @@ def load_mesh(path: str | Path, *, merge_tolerance: float = 0.0, allow_nonmanifo
         a, b = first[nm[0]]
         raise ValueError(
             f"{str(path)!r} has {len(nm)} non-manifold edge(s) shared by 3 or more triangles in the file itself "
-            f"(first: between vertices {a} and {b} of the file): the default exact geodesics need a manifold mesh. "
-            "Split or remove the extra sheets, or load with allow_nonmanifold=True and build with "
-            "geodesic='heat' or 'euclidean'"
+            f"(first: between vertices {a} and {b} of the file): eq. (14)'s exact geodesics and a signed "
+            "mean_curvature need a manifold mesh. Split or remove the extra sheets, or load with "
+            "allow_nonmanifold=True: the default operator (method='fit') and diffusion_operator accept it "
+            "(their docstrings say what they do at such edges)"
         )
 
     present = np.zeros(n_lab, dtype=bool)

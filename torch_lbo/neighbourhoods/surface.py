@@ -12,7 +12,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..mesh.checks import check_arrays, check_rows
-from ..mesh.geometry import boundary_vertices, vertex_normals
+from ..mesh.geometry import edge_uses, vertex_normals
 from ._kernels import stencil_columns
 
 __all__ = ["SurfaceGraph", "stencil_arrays", "surface_neighbours"]
@@ -31,7 +31,8 @@ class SurfaceGraph:
     """The per-mesh arrays of the stencil search, computed once and shared by every block of rows.
 
     ``normals`` (V, 3), ``adjacency`` (the edge graph with self loops, CSR), ``pos32`` and ``nrm32``
-    (V, 3) float32 positions (centred) and normals for the selection, ``on_boundary`` (V,) bool.
+    (V, 3) float32 positions (centred) and normals for the selection, ``on_boundary`` (V,) bool,
+    ``non_manifold`` (N, 2) the edges of 3 or more triangles and ``non_manifold_uses`` (N,) how many.
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | None = None):
@@ -47,8 +48,10 @@ class SurfaceGraph:
         self.pos32 = np.ascontiguousarray(v - v.mean(0), dtype=np.float32)
         self.nrm32 = np.ascontiguousarray(self.normals, dtype=np.float32)
         self.stamp = np.full(n, -1, dtype=np.int64)  # the search's workspace (reset after each row)
+        edges, uses = edge_uses(f)  # one pass for the boundary and the non-manifold edges
         self.on_boundary = np.zeros(n, dtype=bool)
-        self.on_boundary[boundary_vertices(f)] = True
+        self.on_boundary[edges[uses == 1].ravel()] = True
+        self.non_manifold, self.non_manifold_uses = edges[uses > 2], uses[uses > 2]
 
 
 def surface_neighbours(

@@ -76,6 +76,12 @@ class SparseOperator(torch.nn.Module):
         """Number of stored entries (diagonal included)."""
         return self.values.numel()
 
+    def extra_repr(self) -> str:
+        """``shape``, ``nnz``, the stored dtype and device (what ``print(op)`` shows)."""
+        if "values" not in self._buffers:  # a subclass printed before it registered its buffers
+            return ""
+        return f"shape={self.shape}, nnz={self.nnz}, dtype={self.values.dtype}, device={self.values.device}"
+
     @property
     def spectrum_bounded(self) -> bool:
         """Whether e^{t L} cannot grow: safe to drive diffusions, energies and eigenbases.

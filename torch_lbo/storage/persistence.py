@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from .._version import __version__
-from ..mesh.checks import check_mesh
+from ..mesh.checks import as_path, check_mesh
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "READABLE_VERSIONS", "atomic_save", "cache_key", "read_state", "write_state"]
 
@@ -53,14 +53,15 @@ def atomic_save(obj: Any, path: Path) -> None:
 
 
 def write_state(state: dict[str, Any], path: str | Path) -> None:
-    """Write an operator's ``state_dict`` to ``path`` atomically (tensors moved to the CPU)."""
+    """Write an operator's ``state_dict`` to ``path`` atomically (tensors moved to the CPU; ``~`` and
+    environment variables in ``path`` are expanded)."""
     record = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "library_version": __version__,
         "state": {k: (v.detach().cpu() if isinstance(v, torch.Tensor) else v) for k, v in state.items()},
     }
-    atomic_save(record, Path(path))
+    atomic_save(record, as_path(path))
 
 
 def _state_from_version2(record: dict[str, Any]) -> dict[str, Any]:
@@ -77,8 +78,9 @@ def _state_from_version2(record: dict[str, Any]) -> dict[str, Any]:
 
 
 def read_state(path: str | Path) -> dict[str, Any]:
-    """The ``state_dict`` stored by :func:`write_state`; clear errors on bad files."""
-    path = Path(path)
+    """The ``state_dict`` stored by :func:`write_state`; clear errors on bad files (``~`` and
+    environment variables in ``path`` are expanded)."""
+    path = as_path(path)
     if not path.is_file():
         raise FileNotFoundError(f"`path` {str(path)!r} is not a file")
     try:

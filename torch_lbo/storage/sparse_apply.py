@@ -113,6 +113,13 @@ class CSRPair:
         self._AT = AT
         self._T: CSRPair | None = None
 
+    def __repr__(self) -> str:
+        built = "built" if self._AT is not None else "not built yet"
+        return (
+            f"CSRPair(shape={self.shape}, nnz={self.nnz}, dtype={self.dtype}, device={self.device}, "
+            f"index dtype={self.A.crow_indices().dtype}, transpose {built})"
+        )
+
     @property
     def AT(self) -> torch.Tensor:
         """The transpose, built on first access and kept."""
