@@ -180,3 +180,25 @@ def test_inconsistent_orientation(small_sphere):
     # the operator and the mean curvature normal do not depend on orientation
     assert torch.equal(build(v, g).matrix.to_dense(), build(v, f).matrix.to_dense())
     assert torch.allclose(mean_curvature_normal(v, g, method="eq14"), mean_curvature_normal(v, f, method="eq14"))
+
+
+def test_describe_mesh_counts_what_it_sees():
+    from torch_lbo.mesh.report import describe_mesh
+
+    # two triangles joined at vertex 0 only (a bowtie), plus an unreferenced vertex and a repeated index
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0], [3, 3, 3.0]])
+    f = np.array([[0, 1, 2], [0, 3, 4], [1, 1, 2]])
+    r = describe_mesh(v, f)
+    assert r.non_manifold_vertices.tolist() == [0] and r.components == 1
+    assert r.repeated_index_faces.tolist() == [2] and r.unreferenced_vertices.tolist() == [5]
+    assert len(r.non_manifold_edges) == 0 and r.consistently_oriented
+    # a closed sphere: no boundary, one component; two spheres: two components
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=1)
+    two = describe_mesh(np.vstack([m.vertices, m.vertices + 3]), np.vstack([m.faces, m.faces + len(m.vertices)]))
+    assert (two.components, two.boundary_loops, two.boundary_edges) == (2, 0, 0)
+    # a sphere with two faces removed far apart: two boundary loops of 3 edges each
+    faces = np.delete(m.faces, [0, int(np.argmin(m.vertices[m.faces[:, 0], 2]))], axis=0)
+    holes = describe_mesh(m.vertices, faces)
+    assert (holes.boundary_loops, holes.boundary_edges) == (2, 6)

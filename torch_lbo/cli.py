@@ -1,15 +1,22 @@
-"""Command line: ``torch-lbo demo`` (and the subcommands later issues add)."""
+"""Command line: ``torch-lbo demo | paper-tables | fit-parameters | curvature | operator | check``.
+
+The parser is built without importing torch (``torch-lbo --help`` stays fast); a subcommand's
+options and the registries behind their choices are only filled in for the command being run.
+The commands on a user's mesh file live in :mod:`torch_lbo.experiments.user_mesh`.
+"""
 
 from __future__ import annotations
 
 import argparse
 import logging
 import sys
+import textwrap
 import time
 from pathlib import Path
 
 import numpy as np
 
+from .mesh.checks import as_path
 from .methods import DEFAULT_METHOD, METHODS
 from .plotting import picture_path, pyplot
 
@@ -70,7 +77,9 @@ def _demo(args: argparse.Namespace) -> int:
         )
         print(f"  relative error  max {rel.max():.3%}   mean {rel.mean():.3%}   median {np.median(rel):.3%}")
         maps.append((name, h, rel))
-    path = picture_path(args.out, "torch_lbo_demo.png")
+    path = picture_path(
+        None if args.out is None else (str(as_path(args.out, "--out")) if args.out else ""), "torch_lbo_demo.png"
+    )
     if path is None:
         return 0
     plt = pyplot()
@@ -102,7 +111,7 @@ def _paper_tables(args: argparse.Namespace) -> int:
         print(text + "\n")
         if not args.out:
             continue
-        out = Path(args.out)
+        out = as_path(args.out, "--out")
         out.mkdir(parents=True, exist_ok=True)
         stem = f"table{table}" + ("_mesh1" if table == 2 and args.points == "mesh1" else "")
         _atomic_write(out / f"{stem}.md", text + "\n")
@@ -152,6 +161,64 @@ def _atomic_write(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
+def _mesh_command(args: argparse.Namespace) -> int:
+    from .experiments import user_mesh
+
+    run = {"curvature": user_mesh.run_curvature, "operator": user_mesh.run_operator, "check": user_mesh.run_check}
+    return run[args.command](args)
+
+
+# The commands on a user's mesh: (help line, description with an example, whether it builds).
+_MESH_COMMANDS = {
+    "curvature": (
+        "per-vertex signed mean curvature of a mesh file, as .npy, .csv or .ply",
+        "Builds the operator (--method, default the local fit) on the mesh that torch_lbo.load_mesh "
+        "reads from MESH and writes the signed mean curvature H = s |L x| / 2 of every vertex "
+        "(+1/R on a sphere of radius R with outward faces): .npy (float64) or .csv (a header, one "
+        "value per line), one value per vertex of the file (NaN where load_mesh dropped one), or "
+        ".ply, the mesh as loaded with a 'mean_curvature' vertex property.\n\n"
+        "example: torch-lbo curvature bunny.ply --out H.npy",
+    ),
+    "operator": (
+        "build the operator of a mesh file and save it (the cache's format)",
+        "Builds LocalizedLBO(--method, --order) on the mesh that torch_lbo.load_mesh reads from MESH, "
+        "saves it with op.save (load it with torch_lbo.LocalizedLBO.load) and prints its shape, "
+        "entries per row, build time and the rows that fell back to a lower degree (row_order).\n\n"
+        "example: torch-lbo operator bunny.ply --out bunny_op.pt --method intrinsic-delaunay",
+    ),
+    "check": (
+        "report what the library sees in a mesh file and what each operator will do with it",
+        "Reads MESH (any format torch_lbo.load_mesh reads) and reports vertices, faces, connected "
+        "components, boundary loops, non-manifold edges (with the first) and vertices, orientation, "
+        "degenerate and duplicate faces, unreferenced vertices, what load_mesh changes, and what each "
+        "method of torch_lbo.METHODS does with the mesh: the checks its builder runs before any work "
+        "(no operator is built, so it is fast on any mesh). Exit status 0 when every method accepts "
+        "the mesh as load_mesh returns it, 1 otherwise.\n\n"
+        "example: torch-lbo check scan.obj",
+    ),
+}
+
+
+def _mesh_parser_options(parser: argparse.ArgumentParser, command: str) -> None:
+    parser.add_argument(
+        "mesh", metavar="MESH", help="a mesh file: OBJ, PLY, OFF, STL, GLB/GLTF, ... (~ and $VARS expanded)"
+    )
+    if command == "check":
+        return
+    from .geodesics import BACKENDS
+
+    suffixes = ".npy, .csv or .ply" if command == "curvature" else ".pt"
+    parser.add_argument("--out", required=True, help=f"the file to write ({suffixes})")
+    parser.add_argument(
+        "--method",
+        default=DEFAULT_METHOD,
+        choices=list(METHODS),
+        help="the operator: " + "; ".join(f"{k}: {m.description}" for k, m in METHODS.items()),
+    )
+    parser.add_argument("--order", type=int, default=None, choices=[2, 3, 4, 5, 6], help="the local fit's order (4)")
+    parser.add_argument("--geodesic", default=None, choices=list(BACKENDS), help="eq. (14)'s distances (exact)")
+
+
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The CLI's parser; a subcommand's options (and the registries behind their choices, which
     import torch) are only filled in for ``command``, so that ``torch-lbo --help`` stays fast."""
@@ -163,6 +230,14 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     )
     tables = sub.add_parser("paper-tables", help="reproduce the paper's Tables 1 and 2 (paper values beside ours)")
     fit = sub.add_parser("fit-parameters", help="the Section 5 fitting of t = beta d^gamma on B0-B2")
+    for name, (short, description) in _MESH_COMMANDS.items():
+        wrapped = "\n\n".join(textwrap.fill(p, 92) for p in description.split("\n\n"))
+        mesh_parser = sub.add_parser(
+            name, help=short, description=wrapped, formatter_class=argparse.RawDescriptionHelpFormatter
+        )
+        mesh_parser.set_defaults(run=_mesh_command)
+        if command == name:
+            _mesh_parser_options(mesh_parser, name)
     if command == "demo":
         from .eq14.parameters import PRESETS
         from .geodesics import BACKENDS

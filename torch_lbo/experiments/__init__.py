@@ -4,7 +4,8 @@
 - :mod:`.meshes`: the paper's regular and unstructured grids, refinement, lifting;
 - :mod:`.paper`: Tables 1 and 2 as printed, their meshes, points and metric;
 - :mod:`.tables`: the registry of methods and the table runner (and its Markdown);
-- :mod:`.fitting`: the Section 5 fitting of t = beta d^gamma.
+- :mod:`.fitting`: the Section 5 fitting of t = beta d^gamma;
+- :mod:`.user_mesh`: the CLI's commands on a user's mesh file (``curvature``, ``operator``, ``check``).
 """
 
 from __future__ import annotations

@@ -23,6 +23,9 @@ import torch
 
 from .checks import as_path
 from .readers import read_geometry
+from .report import bad_edges as _bad_edges
+from .report import face_defects as _clean
+from .report import vertex_fans as _fans
 
 __all__ = ["LoadedMesh", "load_mesh"]
 
@@ -74,55 +77,6 @@ class LoadedMesh:
 
 
 # --------------------------------------------------------------------------------------- readers
-
-
-def _clean(faces: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Masks (over ``faces``) of repeated-index, zero-area (as check_mesh judges) and duplicate faces."""
-    repeated = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
-    e1 = pos[faces[:, 1]] - pos[faces[:, 0]]
-    e2 = pos[faces[:, 2]] - pos[faces[:, 0]]
-    double_area = np.linalg.norm(np.cross(e1, e2), axis=1)
-    flat = ~repeated & (double_area <= 1e-12 * np.maximum((e1 * e1).sum(1), (e2 * e2).sum(1)))
-    ok = ~(repeated | flat)
-    dup = np.zeros(len(faces), dtype=bool)
-    idx = np.flatnonzero(ok)
-    if idx.size:
-        _, keep = np.unique(np.sort(faces[idx], axis=1), axis=0, return_index=True)
-        dup[idx] = True
-        dup[idx[keep]] = False
-    return repeated, flat, dup
-
-
-def _bad_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Undirected edges (sorted pairs) with 3+ faces, and directed edges used by 2+ faces."""
-    d = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    u, cu = np.unique(np.sort(d, axis=1), axis=0, return_counts=True)
-    dd, cd = np.unique(d, axis=0, return_counts=True)
-    return u[cu > 2], dd[cd > 1]
-
-
-def _fans(faces: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per vertex, how many edge-connected fans of faces surround it; and each corner's fan id."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    nf = len(faces)
-    corner_v = faces.ravel()  # corner 3*f + j holds faces[f, j]
-    he_a = np.concatenate([3 * np.arange(nf) + j for j in range(3)])  # half-edge from corner j to j+1
-    he_b = np.concatenate([3 * np.arange(nf) + (j + 1) % 3 for j in range(3)])
-    va, vb = corner_v[he_a], corner_v[he_b]
-    swap = va > vb
-    lo_c, hi_c = np.where(swap, he_b, he_a), np.where(swap, he_a, he_b)  # corners of the smaller/larger vertex
-    key = np.minimum(va, vb) * np.int64(n) + np.maximum(va, vb)
-    order = np.argsort(key, kind="stable")
-    same = key[order][1:] == key[order][:-1]
-    i, j = order[:-1][same], order[1:][same]
-    rows = np.concatenate([lo_c[i], hi_c[i]])
-    cols = np.concatenate([lo_c[j], hi_c[j]])
-    g = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(3 * nf, 3 * nf))
-    _, comp = connected_components(g, directed=False)
-    pairs = np.unique(np.stack([corner_v, comp], axis=1), axis=0)
-    return np.bincount(pairs[:, 0], minlength=n), comp
 
 
 def _safe_labels(f_file: np.ndarray, pos: np.ndarray, group: np.ndarray) -> tuple[np.ndarray, int]:
