@@ -19,10 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from ..mesh.checks import as_path, check_manifold_edges, check_mesh, check_orientation
+from ..mesh.checks import as_path, check_arrays, check_manifold_edges, check_mesh, check_orientation
 from ..mesh.loading import LoadedMesh, load_mesh
 from ..mesh.readers import read_geometry
-from ..mesh.report import MeshReport, describe_mesh
+from ..mesh.report import MeshReport, describe_mesh, face_defects
 from ..methods import METHODS, BuildOptions
 
 __all__ = ["OUTPUT_SUFFIXES", "method_verdicts", "run_check", "run_curvature", "run_operator", "write_values"]
@@ -183,9 +183,17 @@ def method_verdicts(
     named = faces if numbers is None else numbers[faces]
     out = {}
     nm = len(report.non_manifold_edges)
+    door: dict[bool, ValueError | None] = {}  # check_mesh's verdict, once per allow_flat
+    for flat in {m.accepts_flat_faces for m in METHODS.values()}:
+        try:
+            check_mesh(vertices, faces, allow_flat=flat)
+            door[flat] = None
+        except ValueError as exc:
+            door[flat] = exc
     for name, record in METHODS.items():
         try:
-            check_mesh(vertices, faces, allow_flat=record.accepts_flat_faces)
+            if door[record.accepts_flat_faces] is not None:
+                raise door[record.accepts_flat_faces]
             geodesic = BuildOptions.create(method=name).geodesic
             if geodesic is not None:
                 from ..geodesics import BACKENDS
@@ -217,6 +225,20 @@ def _first(items: np.ndarray, what: str, show: Callable[[Any], str] = str) -> st
     return f"{len(items)}" + (f" (first: {what} {show(items[0])})" if len(items) else "")
 
 
+def _file_defects(vertices: np.ndarray, faces: np.ndarray) -> dict[str, tuple[np.ndarray, str]]:
+    """The defects of a file's arrays as they are (what check_mesh refuses, what load_mesh drops)."""
+    v, f = check_arrays(vertices, faces)
+    repeated, flat, dup = face_defects(f, v)
+    used = np.zeros(len(v), dtype=bool)
+    used[f.ravel()] = True
+    return {
+        "degenerate faces, repeated index": (np.flatnonzero(repeated), "face"),
+        "degenerate faces, zero area": (np.flatnonzero(flat), "face"),
+        "duplicate faces": (np.flatnonzero(dup), "face"),
+        "unreferenced vertices": (np.flatnonzero(~used), "vertex"),
+    }
+
+
 def run_check(args) -> int:
     """``torch-lbo check MESH``: what the library sees in the file; 1 when a builder refuses it."""
     path = as_path(args.mesh, "MESH")
@@ -228,16 +250,14 @@ def run_check(args) -> int:
     print(f"{path}")
     raw_v, raw_f, _ = read_geometry(path)
     try:
-        raw = describe_mesh(raw_v, raw_f)
+        defects = _file_defects(raw_v, raw_f)
     except (TypeError, ValueError) as exc:
-        raw = None
+        defects = None
         print(f"  the file's arrays as they are: {_first_line(exc)}")
-    if raw is not None:
-        print(f"  in the file: {raw.n_vertices} vertices, {raw.n_faces} faces")
-        print(f"    degenerate faces, repeated index: {_first(raw.repeated_index_faces, 'face')}")
-        print(f"    degenerate faces, zero area: {_first(raw.zero_area_faces, 'face')}")
-        print(f"    duplicate faces: {_first(raw.duplicate_faces, 'face')}")
-        print(f"    unreferenced vertices: {_first(raw.unreferenced_vertices, 'vertex')}")
+    if defects is not None:
+        print(f"  in the file: {len(raw_v)} vertices, {len(raw_f)} faces")
+        for what, (items, unit) in defects.items():
+            print(f"    {what}: {_first(items, unit)}")
     changes = {k: c for k, c in mesh.report.items() if not k.startswith("loaded") and c}
     text = ", ".join(f"{k.replace('_', ' ')} {c}" for k, c in changes.items()) or "nothing to change"
     print(f"  load_mesh: {text}")
@@ -270,16 +290,7 @@ def run_check(args) -> int:
         print("  torch-lbo curvature (signed H): accepts")
     except ValueError as exc:
         print(f"  torch-lbo curvature (signed H): refuses: {_first_line(exc)}")
-    if (
-        raw is not None
-        and len(raw_f)
-        and (
-            len(raw.repeated_index_faces)
-            + len(raw.zero_area_faces)
-            + len(raw.duplicate_faces)
-            + len(raw.unreferenced_vertices)
-        )
-    ):
+    if defects is not None and any(len(items) for items, _ in defects.values()):
         print(
             "  the file's arrays passed directly (without load_mesh) are refused by the builders that do not take them:"
         )

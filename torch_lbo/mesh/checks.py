@@ -314,13 +314,15 @@ def check_orientation(faces: np.ndarray) -> None:
         why="no orientation is consistent across such an edge, so the sign of H is undefined there",
         fix="use mean_curvature_normal, which needs no orientation",
     )
-    d = _directed_edges(faces)
-    uniq, counts = np.unique(d, axis=0, return_counts=True)
+    d = _directed_edges(faces).astype(np.int64)
+    n = np.int64(d.max()) + 1
+    uniq, counts = np.unique(d[:, 0] * n + d[:, 1], return_counts=True)  # one int64 key per directed edge
     bad = counts > 1
     if bad.any():
+        first = uniq[np.argmax(bad)]
         raise ValueError(
             f"`faces` are not consistently oriented ({int(bad.sum())} edge(s) traversed twice in the same "
-            f"direction, first: {uniq[np.argmax(bad)].tolist()}): the sign of H would be arbitrary. Fix the "
+            f"direction, first: {[int(first // n), int(first % n)]}): the sign of H would be arbitrary. Fix the "
             "winding (e.g. trimesh's `trimesh.repair.fix_winding(mesh)`), or use mean_curvature_normal, "
             "which needs no orientation"
         )

@@ -15,7 +15,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from .checks import check_arrays
-from .geometry import edge_uses, vertex_components
+from .geometry import edge_uses
 
 __all__ = ["MeshReport", "bad_edges", "describe_mesh", "face_defects", "vertex_fans"]
 
@@ -32,18 +32,26 @@ def face_defects(faces: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.nda
     dup = np.zeros(len(faces), dtype=bool)
     idx = np.flatnonzero(ok)
     if idx.size:
-        _, keep = np.unique(np.sort(faces[idx], axis=1), axis=0, return_index=True)
+        key = np.sort(faces[idx], axis=1)
+        n = np.int64(faces.max()) + 1
+        if n < 2**21:  # one int64 per triangle: a 1-D sort, an order of magnitude faster
+            key = (key[:, 0] * n + key[:, 1]) * n + key[:, 2]
+        _, keep = np.unique(key, axis=0, return_index=True)
         dup[idx] = True
         dup[idx[keep]] = False
     return repeated, flat, dup
 
 
 def bad_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Undirected edges (sorted pairs) with 3+ faces, and directed edges used by 2+ faces."""
-    d = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    u, cu = np.unique(np.sort(d, axis=1), axis=0, return_counts=True)
-    dd, cd = np.unique(d, axis=0, return_counts=True)
-    return u[cu > 2], dd[cd > 1]
+    """Undirected edges (sorted pairs) with 3+ faces, and directed edges used by 2+ faces (both in
+    ascending order)."""
+    d = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(np.int64)
+    n = np.int64(d.max()) + 1 if d.size else np.int64(1)
+    # one int64 key per edge: 1-D sorts, an order of magnitude faster than unique(axis=0)
+    u, cu = np.unique(d.min(1) * n + d.max(1), return_counts=True)
+    dd, cd = np.unique(d[:, 0] * n + d[:, 1], return_counts=True)
+    u, dd = u[cu > 2], dd[cd > 1]
+    return np.stack([u // n, u % n], 1), np.stack([dd // n, dd % n], 1)
 
 
 def vertex_fans(faces: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -119,9 +127,10 @@ def describe_mesh(vertices, faces) -> MeshReport:
     repeated, flat, dup = face_defects(f, v)
     used = np.zeros(n, dtype=bool)
     used[f.ravel()] = True
-    labels = vertex_components(n, f)
     good = ~repeated  # a face repeating an index has no edges, fan structure or orientation of its own
     edges, uses = edge_uses(f[good])
+    adjacency = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    labels = connected_components(adjacency, directed=False)[1]
     boundary = edges[uses == 1]
     if len(boundary):
         inside = np.unique(boundary)
