@@ -107,3 +107,8 @@ def test_a_broken_block_fails_with_its_page_and_line(tmp_path):
     assert [line for line, _ in blocks] == [4, 10]
     with pytest.raises(AssertionError, match=r"block 2 \(line 10\) fails at line 11: ZeroDivisionError"):
         run_blocks("page.md", blocks)
+
+
+def test_a_marked_block_is_skipped_and_reported():
+    blocks = [(3, "x = 1\n"), (7, "# doc-test: skip (needs CUDA)\nx.cuda()\n"), (12, "assert x == 1\n")]
+    assert run_blocks("page.md", blocks) == ["page.md block 2 (line 7): needs CUDA"]
