@@ -76,6 +76,12 @@ class SparseOperator(torch.nn.Module):
         """Number of stored entries (diagonal included)."""
         return self.values.numel()
 
+    def extra_repr(self) -> str:
+        """``shape``, ``nnz``, the stored dtype and device (what ``print(op)`` shows)."""
+        if "values" not in self._buffers:  # a subclass printed before it registered its buffers
+            return ""
+        return f"shape={self.shape}, nnz={self.nnz}, dtype={self.values.dtype}, device={self.values.device}"
+
     @property
     def spectrum_bounded(self) -> bool:
         """Whether e^{t L} cannot grow: safe to drive diffusions, energies and eigenbases.
@@ -207,7 +213,8 @@ class SparseOperator(torch.nn.Module):
         Returns
         -------
         tensor of the same shape with R in place of V, in f's dtype and on f's device;
-        differentiable with respect to f.
+        differentiable with respect to f. An empty batch (B = 0) or no channels (C = 0) gives an
+        empty tensor of that shape, on every apply path (forward and backward).
         """
         if not isinstance(f, torch.Tensor):
             raise TypeError(f"`f` must be a torch.Tensor, got {type(f).__name__}")
@@ -224,4 +231,5 @@ class SparseOperator(torch.nn.Module):
         b, _, c = f.shape
         flat = f.permute(1, 0, 2).reshape(n, b * c)
         out = self._apply_2d(flat)
-        return out.reshape(-1, b, c).permute(1, 0, 2)
+        # R from the product itself (not -1: an empty batch, b * c = 0, leaves -1 undetermined)
+        return out.reshape(out.shape[0], b, c).permute(1, 0, 2)
