@@ -27,6 +27,8 @@ with the mesh scaled to area 4 pi) and the operator of the explicit diffusions i
 - ``default``: features from the library's default operator (GMLS local fit), diffusion from
   ``torch_lbo.diffusion_operator`` (the compact intrinsic Delaunay Laplacian, with our
   circumcentric mass; the local fit may not drive diffusions);
+- ``default-eq14`` (ablation): the default operator's features with eq. (14) symmetric diffusion
+  (the default family before issue #22);
 - ``default-cotan`` (ablation, ``--operators default-cotan``): the default operator's features
   with the cotan diffusion;
 - ``none``: no operator: the same network with L = 0 (per-vertex MLPs and area pooling) on the
@@ -60,7 +62,7 @@ from torch_lbo.storage.operator import SparseOperator
 MESHINGS = ("regular", "jittered", "random", "anisotropic")
 OPERATORS = ("none", "cotan", "robust", "eq14", "default")
 #: ablation, not run by default: the default operator's features with the cotan diffusion
-EXTRA = ("default-cotan",)
+EXTRA = ("default-cotan", "default-eq14")
 CLASSES = ("sphere", "ellipsoid", "bumps3", "bumps5", "torus")
 
 
@@ -318,10 +320,12 @@ def build_operators(v: np.ndarray, f: np.ndarray, op_names) -> tuple[dict, dict]
             (feat_op, t1), (diff_op, t2) = timed("robust", lambda: RobustLaplacian(v, f)), (None, 0.0)
         elif name == "eq14":
             (feat_op, t1), (diff_op, t2) = timed("eq14", eq14), (None, 0.0)
-        elif name in ("default", "default-cotan"):
+        elif name in ("default", "default-cotan", "default-eq14"):
             (feat_op, t1) = timed("default", lambda: torch_lbo.LocalizedLBO(v, f, progress=False, workers=1))
             if name == "default":
                 (diff_op, t2) = timed("diffusion", diffusion)
+            elif name == "default-eq14":
+                (diff_op, t2) = timed("eq14", eq14)
             else:
                 (diff_op, t2) = timed("cotan", lambda: CotanLaplacian(v, f))
         else:
@@ -366,10 +370,12 @@ def make_dataset(n_per_class: int, size: int, op_names, rng: np.random.Generator
 
 
 class Net(torch.nn.Module):
-    def __init__(self, n_in: int, width: int, n_out: int, blocks: int, pool: bool) -> None:
+    def __init__(self, n_in: int, width: int, n_out: int, blocks: int, pool: bool, max_steps: int = 32) -> None:
         super().__init__()
         self.lift = torch.nn.Linear(n_in, width)
-        self.blocks = torch.nn.ModuleList([DiffusionBlock(width, width, init_time=0.01) for _ in range(blocks)])
+        self.blocks = torch.nn.ModuleList(
+            [DiffusionBlock(width, width, init_time=0.01, max_steps=max_steps) for _ in range(blocks)]
+        )
         self.head = torch.nn.Linear(width, n_out)
         self.pool = pool
 
@@ -420,7 +426,14 @@ def train_one(data: dict, name: str, task: str, seed: int, args) -> dict:
     train = make_batches(data["items"]["regular"][: data["n_train"]], name, args.batch)
     tests = {m: make_batches([it for it in data["items"][m] if not it["train"]], name, 16) for m in MESHINGS}
     n_in = train[0][0].shape[1]
-    net = Net(n_in, args.width, len(CLASSES) if task == "cls" else 1, args.blocks, pool=task == "cls").double()
+    net = Net(
+        n_in,
+        args.width,
+        len(CLASSES) if task == "cls" else 1,
+        args.blocks,
+        pool=task == "cls",
+        max_steps=args.max_steps,
+    ).double()
     opt = torch.optim.Adam(net.parameters(), lr=args.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, args.epochs)
     t0 = time.perf_counter()
@@ -506,6 +519,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--lr", type=float, default=5e-3)
     ap.add_argument("--operators", default=",".join(OPERATORS))
+    ap.add_argument(
+        "--max-steps", type=int, default=32, help="explicit substeps per diffusion at most (LaplacianDiffusion)"
+    )
     ap.add_argument("--out", help="write the results as JSON here")
     ap.add_argument("--plot", help="write the figure (PNG) here")
     args = ap.parse_args(argv)
