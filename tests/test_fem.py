@@ -415,3 +415,10 @@ def test_compact_operator_takes_zero_area_faces_the_others_refuse():
     lam = eigh(-op.W.to_dense().numpy(), np.diag(op.M.numpy()), eigvals_only=True)
     assert lam.min() >= -1e-10 * lam.max()
     assert eigs(op, 10).certified
+
+
+def test_eigenbasis_repr_is_short():
+    v, f = icosphere(2)
+    text = repr(eigs(v, f, k=4))
+    assert text.startswith("Eigenbasis(k=4, vertices=162") and "element='p2'" in text and "certified=True" in text
+    assert len(text) < 200

@@ -52,6 +52,14 @@ class Eigenbasis:
     certified: bool = True
     element: str = "operator"
 
+    def __repr__(self) -> str:
+        k, n = self.evals.numel(), self.evecs.shape[0]
+        span = f"{float(self.evals[0]):.4g} .. {float(self.evals[-1]):.4g}" if k else "empty"
+        return (
+            f"Eigenbasis(k={k}, vertices={n}, evals {span}, element={self.element!r}, "
+            f"certified={self.certified}, dtype={self.evecs.dtype})"
+        )
+
     def __iter__(self):
         return iter((self.evals, self.evecs))
 
