@@ -1,0 +1,96 @@
+"""The default operator at the resolutions learning uses (issue #23): the first measurement.
+
+    PYTHONPATH=. python benchmarks/coarse.py [--levels 3 4] [--out results.json]
+
+Mean curvature |L x| / 2 against the exact |H| (from the implicit surface, by autograd), error
+relative to max |H|, rms and max, on a sphere, an ellipsoid (1.5, 1, 0.6) and a torus (R 1,
+r 0.45), each meshed regular / jittered / random-point (the remeshing benchmark's meshings) at
+icosphere levels 3 and 4 (~640 and ~2,560 vertices). Peers in the same run: cotan (mixed Voronoi
+mass), robust-laplacian, ``diffusion_operator`` (intrinsic Delaunay, ours) and eq. (14) (window
+geodesics). For the default, the share of rows at each order (``op.row_order``). The pass rule is
+issue #23's: default rms <= 1.5x the best peer's rms and max <= 2x the best peer's max.
+Fallback reasons are not reported yet (the fit does not record them): that is the next step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import torch_lbo
+from torch_lbo.baselines import CotanLaplacian
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import remeshing  # noqa: E402  (the meshings and the exact curvature)
+
+SHAPES = {
+    "sphere": {"kind": "radial", "axes": np.ones(3), "bumps": None},
+    "ellipsoid": {"kind": "radial", "axes": np.array([1.5, 1.0, 0.6]), "bumps": None},
+    "torus": {"kind": "torus", "R": 1.0, "r": 0.45},
+}
+
+
+def errors(op, v, exact):
+    lx = op(torch.as_tensor(v, dtype=torch.float64)).detach().numpy()
+    got = 0.5 * np.linalg.norm(lx, axis=1)
+    err = np.abs(got - np.abs(exact)) / np.abs(exact).max()
+    return float(np.sqrt((err**2).mean())), float(err.max())
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--levels", type=int, nargs="+", default=[3, 4])
+    ap.add_argument("--out")
+    args = ap.parse_args(argv)
+    warnings.filterwarnings("ignore", message=".*fell back.*")
+    rows = []
+    for sname, shape in SHAPES.items():
+        for meshing in ("regular", "jittered", "random"):
+            for level in args.levels:
+                v, f = remeshing.mesh_shape(shape, meshing, level, np.random.default_rng(level))
+                exact = remeshing.exact_mean_curvature(shape, v)
+                ops = {
+                    "default": torch_lbo.LocalizedLBO(v, f, progress=False),
+                    "cotan": CotanLaplacian(v, f),
+                    "robust": remeshing.RobustLaplacian(v, f),
+                    "intrinsic": torch_lbo.diffusion_operator(v, f),
+                    "eq14": torch_lbo.LocalizedLBO(v, f, method="eq14", geodesic="windows", progress=False),
+                }
+                res = {name: errors(op, v, exact) for name, op in ops.items()}
+                peers = {k: r for k, r in res.items() if k != "default"}
+                best_rms = min(r[0] for r in peers.values())
+                best_max = min(r[1] for r in peers.values())
+                d_rms, d_max = res["default"]
+                orders = Counter(ops["default"].row_order.numpy().tolist())
+                share = {int(k): round(c / len(v), 3) for k, c in sorted(orders.items())}
+                ok = d_rms <= 1.5 * best_rms and d_max <= 2 * best_max
+                row = {
+                    "surface": sname,
+                    "meshing": meshing,
+                    "vertices": len(v),
+                    "errors": res,
+                    "default_orders": share,
+                    "pass": ok,
+                }
+                rows.append(row)
+                peer_text = "  ".join(f"{k} {r[0]:.1e}/{r[1]:.1e}" for k, r in peers.items())
+                print(
+                    f"{sname:9s} {meshing:8s} {len(v):5d}  default {d_rms:.1e}/{d_max:.1e} "
+                    f"(orders {share})  {peer_text}  {'pass' if ok else 'FAIL'}",
+                    flush=True,
+                )
+    print(f"{sum(r['pass'] for r in rows)} of {len(rows)} cells pass")
+    if args.out:
+        Path(args.out).write_text(json.dumps(rows, indent=1))
+    return rows
+
+
+if __name__ == "__main__":
+    main()
