@@ -31,8 +31,6 @@ __all__ = [
     "load_eigenbasis",
 ]
 
-# The fields of an eigenbasis file (torch.save of a dict): its tensors and plain facts.
-_BASIS_TENSORS = ("evals", "evecs", "mass", "raw_evals")
 
 log = logging.getLogger(__name__)
 
@@ -90,7 +88,7 @@ def load_eigenbasis(path: str | Path) -> Eigenbasis:
     (or :func:`torch_lbo.datasets.precompute_eigenbases`); ValueError on a corrupt or foreign file."""
     try:
         record = torch.load(as_path(path), map_location="cpu", weights_only=True)
-        tensors = [record[n] for n in _BASIS_TENSORS]
+        tensors = [record[n] for n in Eigenbasis.TENSORS]
         return Eigenbasis(*tensors, bool(record["certified"]), str(record["element"]))
     except (OSError, RuntimeError, KeyError, TypeError, EOFError, pickle.UnpicklingError) as exc:
         raise ValueError(f"{str(path)!r} is not an eigenbasis file ({type(exc).__name__}: {exc})") from exc
@@ -110,7 +108,7 @@ def cached_eigenbasis(
         except ValueError as exc:
             log.warning("ignoring a bad eigenbasis file (%s); recomputing", exc)
     basis = eigs(vertices, faces, k=k, element=element)
-    record = {n: getattr(basis, n) for n in _BASIS_TENSORS}
+    record = {n: getattr(basis, n) for n in Eigenbasis.TENSORS}
     record.update(certified=basis.certified, element=basis.element)
     atomic_save(record, path)
     return basis

@@ -45,6 +45,9 @@ class Eigenbasis:
     Unpacks like scipy's ``eigsh`` (and LaPy's, DiffusionNet's) result: ``evals, evecs = eigs(...)``.
     """
 
+    #: The tensor fields, in constructor order (what ``to`` moves and the cache stores).
+    TENSORS = ("evals", "evecs", "mass", "raw_evals")
+
     evals: torch.Tensor
     evecs: torch.Tensor
     mass: torch.Tensor
@@ -71,7 +74,7 @@ class Eigenbasis:
 
     def to(self, *args, **kwargs) -> Eigenbasis:
         """A copy with every tensor moved/cast by ``torch.Tensor.to(*args, **kwargs)``."""
-        moved = (getattr(self, n).to(*args, **kwargs) for n in ("evals", "evecs", "mass", "raw_evals"))
+        moved = (getattr(self, n).to(*args, **kwargs) for n in self.TENSORS)
         return Eigenbasis(*moved, certified=self.certified, element=self.element)
 
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .p2 import P2Mesh, p2_matrices, p2_mesh, vertex_quadrature
-from .pencil import smallest_eigenpairs
+from .pencil import orthonormalize, smallest_eigenpairs
 
 __all__ = ["VertexBasis", "p2_eigenbasis"]
 
@@ -105,15 +105,13 @@ def _normalised(w: np.ndarray, hat: np.ndarray) -> np.ndarray:
 def _orthonormalize_ascending(vectors: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """Gram-Schmidt in the order of the eigenvalues, by a Cholesky factor of the Gram matrix: each
     vector changes only by the ones below it, so the accurate low modes stay accurate and the
-    quadrature's error goes to the top of the basis."""
-    gram = vectors.T @ (weights[:, None] * vectors)
+    quadrature's error goes to the top of the basis (:func:`orthonormalize` in column order)."""
     try:
-        chol = np.linalg.cholesky((gram + gram.T) / 2)
+        return orthonormalize(vectors, weights)
     except np.linalg.LinAlgError as exc:
         raise np.linalg.LinAlgError(
             "the eigenvectors are linearly dependent at the vertices: k is too large for this mesh"
         ) from exc
-    return np.linalg.solve(chol, vectors.T).T
 
 
 def p2_eigenbasis(vertices: np.ndarray, faces: np.ndarray, k: int, *, tol: float = 1e-10, bar=None) -> VertexBasis:

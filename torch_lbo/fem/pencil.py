@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["PencilSolution", "count_below", "nested_dissection", "smallest_eigenpairs"]
+__all__ = ["PencilSolution", "count_below", "nested_dissection", "orthonormalize", "smallest_eigenpairs"]
 
 log = logging.getLogger(__name__)
 
@@ -150,9 +150,12 @@ def count_below(a: sp.spmatrix, b: sp.spmatrix, tau: float, perm: np.ndarray | N
     return int((d < 0).sum())
 
 
-def _orthonormalize(vecs: np.ndarray, b: sp.spmatrix) -> np.ndarray:
-    """Columns made B-orthonormal to rounding (ARPACK's are only to its tolerance)."""
-    gram = vecs.T @ (b @ vecs)
+def orthonormalize(vecs: np.ndarray, b: sp.spmatrix | np.ndarray) -> np.ndarray:
+    """Columns made B-orthonormal to rounding (ARPACK's are only to its tolerance): Gram-Schmidt in
+    column order, by a Cholesky factor of the Gram matrix, so each column changes only by the ones
+    before it. ``b`` is a sparse matrix or the (n,) diagonal of one."""
+    bv = b[:, None] * vecs if isinstance(b, np.ndarray) and b.ndim == 1 else b @ vecs
+    gram = vecs.T @ bv
     chol = np.linalg.cholesky((gram + gram.T) / 2)
     return np.linalg.solve(chol, vecs.T).T
 
@@ -273,7 +276,7 @@ def smallest_eigenpairs(
             tau = vals[j - 1] + 0.25 * (vals[j] - vals[j - 1])
             count = count_below(a, b, tau, perm)
         if count == j:
-            vecs = _orthonormalize(vecs[:, :k], b)
+            vecs = orthonormalize(vecs[:, :k], b)
             return PencilSolution(vals[:k], vecs, True, float(tau), "lanczos")
         log.info("eigs: %s eigenvalues below %.6g, %d found: asking for more", count, tau, j)
         if state["sigma"] > 0:  # the window around a middle shift missed some: shift below 0
@@ -290,5 +293,5 @@ def smallest_eigenpairs(
         RuntimeWarning,
         stacklevel=3,
     )
-    vecs = _orthonormalize(vecs[:, :k], b)
+    vecs = orthonormalize(vecs[:, :k], b)
     return PencilSolution(vals[:k], vecs, False, float("nan"), "lanczos")
