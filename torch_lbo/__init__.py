@@ -28,6 +28,8 @@ _EXPORTS = {
     "load_mesh": ".mesh.loading",
     "localized_lbo": ".module",
     "mean_curvature": ".curvature",
+    "TangentGradient": ".module",
+    "tangent_gradient": ".module",
     "mean_curvature_normal": ".curvature",
 }
 _SUBMODULES = ("spectral",)
@@ -39,6 +41,7 @@ __all__ = [
     "LoadedMesh",
     "LocalizedLBO",
     "OperatorTooLarge",
+    "TangentGradient",
     "__version__",
     "diffusion_operator",
     "load_mesh",
@@ -46,6 +49,7 @@ __all__ = [
     "mean_curvature",
     "mean_curvature_normal",
     "spectral",
+    "tangent_gradient",
 ]
 
 

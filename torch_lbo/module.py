@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from .build import ATTRIBUTES, BuiltOperator, build_operator
+from .mesh.checks import check_mesh, mesh_arrays
 from .methods import (
     DEFAULT_DIFFUSION_METHOD,
     METHODS,
@@ -25,11 +26,18 @@ from .methods import (
     row_order_from_level,
     upgrade_attributes,
 )
-from .storage.operator import SparseOperator
+from .storage.operator import CSROperator, SparseOperator
 from .storage.persistence import read_state, write_state
 from .storage.sparse_apply import csr_tensor
 
-__all__ = ["LocalizedLBO", "SparseOperator", "diffusion_operator", "localized_lbo"]
+__all__ = [
+    "LocalizedLBO",
+    "SparseOperator",
+    "TangentGradient",
+    "diffusion_operator",
+    "localized_lbo",
+    "tangent_gradient",
+]
 
 
 class LocalizedLBO(SparseOperator):
@@ -307,3 +315,72 @@ def diffusion_operator(
     if "geodesic" in METHODS[method].options:
         options.setdefault("geodesic", "euclidean")
     return LocalizedLBO(vertices, faces, method=method, **options)
+
+
+def tangent_frames(normals: np.ndarray) -> np.ndarray:
+    """(V, 3, 3) frames, rows (basisX, basisY, normal), from unit normals (V, 3): basisX the x axis
+    (the y axis where |n_x| >= 0.9) projected on the tangent plane, basisY = normal x basisX
+    (DiffusionNet's rule, so that its models see the same frames)."""
+    n = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    cand = np.where((np.abs(n[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    bx = cand - np.einsum("vd,vd->v", cand, n)[:, None] * n
+    bx /= np.linalg.norm(bx, axis=1, keepdims=True)
+    return np.stack([bx, np.cross(n, bx), n], axis=1)
+
+
+class TangentGradient(torch.nn.Module):
+    r"""The local fit's tangent gradient at the vertices: ``grad(f)`` of vertex values, as a Module.
+
+    From the default operator's stencils and fit (:mod:`torch_lbo.fit.gradient`): exact for
+    polynomials of degree <= ``order`` in each row's chart on a surface the chart fits exactly
+    (any polynomial of degree <= order on a plane), O(h^order) on smooth surfaces.
+
+    Attributes: ``frames`` (V, 3, 3), rows basisX, basisY, normal (:func:`tangent_frames` of the
+    fitted surface's normals, or of ``normals``); ``grad_x``, ``grad_y`` (SparseOperators (V, V)),
+    the components of the gradient along basisX and basisY; ``row_order`` (V,) int8, the order
+    each row used (order, 2, 1; -1 for a vertex without neighbours).
+
+    ``grad(f)``: f (V,), (V, C) or (B, V, C) -> (V, 2), (V, C, 2) or (B, V, C, 2), the components
+    in the frames; ``grad.ambient(f)`` the same as 3-vectors (..., 3). Both differentiable in f.
+    """
+
+    frames: torch.Tensor
+    row_order: torch.Tensor
+
+    def __init__(
+        self, vertices: Any, faces: Any = None, *, order: int = 4, normals: Any = None, dtype=torch.float64
+    ) -> None:
+        super().__init__()
+        from .fit.gradient import fit_gradient
+
+        v, f = check_mesh(*mesh_arrays(vertices, faces))
+        indptr, cols, values, fitted, level = fit_gradient(v, f, order=order)
+        if normals is not None:
+            normals = np.asarray(normals.detach().cpu() if isinstance(normals, torch.Tensor) else normals, float)
+            if normals.shape != v.shape or not np.isfinite(normals).all():
+                raise ValueError(f"`normals` must be finite and of shape {v.shape}, got {normals.shape}")
+        frames = tangent_frames(fitted if normals is None else normals)
+        row = np.repeat(np.arange(len(v)), np.diff(indptr))
+        self.grad_x = CSROperator(indptr, cols, np.einsum("ed,ed->e", values, frames[row, 0]), len(v), dtype)
+        self.grad_y = CSROperator(indptr, cols, np.einsum("ed,ed->e", values, frames[row, 1]), len(v), dtype)
+        self.register_buffer("frames", torch.as_tensor(frames).to(dtype))
+        self.register_buffer("row_order", torch.as_tensor(level))
+        self.order = int(order)
+
+    def forward(self, f: torch.Tensor) -> torch.Tensor:
+        return torch.stack([self.grad_x(f), self.grad_y(f)], dim=-1)
+
+    def ambient(self, f: torch.Tensor) -> torch.Tensor:
+        """The gradient as 3-vectors: (..., V, [C,] 3) = g_x basisX + g_y basisY."""
+        g = self(f)
+        shape = (-1, 2, 3) if f.dim() == 1 else (-1, 1, 2, 3)
+        basis = self.frames[:, :2].to(g.dtype).reshape(shape)
+        return (g.unsqueeze(-1) * basis).sum(-2)
+
+    def extra_repr(self) -> str:
+        return f"vertices={self.grad_x.n_vertices}, nnz={self.grad_x.nnz}, order={self.order}"
+
+
+def tangent_gradient(vertices: Any, faces: Any = None, **options: Any) -> TangentGradient:
+    """One call for :class:`TangentGradient` ``(vertices, faces, **options)``."""
+    return TangentGradient(vertices, faces, **options)

@@ -14,7 +14,7 @@ import torch
 
 from .sparse_apply import CSRPair, csr_matmul, csr_tensor, index_dtype_for
 
-__all__ = ["HALF_DTYPES", "SparseOperator"]
+__all__ = ["HALF_DTYPES", "CSROperator", "SparseOperator"]
 
 #: Feature dtypes applied through float32 and returned in their own dtype: the CPU sparse kernels
 #: (MKL) have no half-precision path, and a float32 accumulation is what a half-precision user
@@ -233,3 +233,20 @@ class SparseOperator(torch.nn.Module):
         out = self._apply_2d(flat)
         # R from the product itself (not -1: an empty batch, b * c = 0, leaves -1 undetermined)
         return out.reshape(out.shape[0], b, c).permute(1, 0, 2)
+
+
+class CSROperator(SparseOperator):
+    """A SparseOperator from CSR arrays as they are (no method, no mass): e.g. one component of
+    :class:`torch_lbo.TangentGradient`. ``values`` is stored in ``dtype``."""
+
+    def __init__(
+        self, indptr: np.ndarray, cols: np.ndarray, values: np.ndarray, n_vertices: int, dtype=torch.float64
+    ) -> None:
+        super().__init__()
+        rows = np.arange(len(indptr) - 1, dtype=np.int64)
+        self._register_csr(indptr, cols, torch.as_tensor(np.asarray(values)).to(dtype), rows, n_vertices)
+
+    @property
+    def spectrum_bounded(self) -> bool:
+        """False: a first-order operator (a gradient component) has no spectrum to bound."""
+        return False

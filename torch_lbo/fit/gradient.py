@@ -1,0 +1,216 @@
+r"""The local fit's tangent gradient: rows of grad f at the vertices, from the Laplacian's stencils.
+
+For each row x, on the same stencil as the Laplacian's (the k nearest vertices through the
+surface, :mod:`torch_lbo.neighbourhoods`), with the same weights (1 - d/eps)^4 and weighted-PCA
+frame (a, b, n): one weighted least-squares fit of the height z = h(u, v) and of the data f in
+the monomials of degree <= m. With the chart X(u, v) = x + u a + v b + h(u, v) n, its tangent
+vectors X_u = a + h_u n, X_v = b + h_v n and metric g_ij = X_i . X_j at the origin,
+
+    grad f(x) = sum_ij g^ij f_j X_i,      (f_u, f_v) = e_{u,v}^T M^-1 P^T Phi f,
+
+so the row's weights are G_p = sum_ij g^ij (Phi P M^-1 e_j)_p X_i, a 3-vector per stencil vertex
+(the tangent gradient in ambient coordinates; its component along the fitted normal is 0). It is
+exact for every f that is a polynomial of degree <= m in the row's chart on a surface the chart
+fits exactly (e.g. polynomials of degree <= m on a plane), and converges like h^m on smooth
+surfaces (the first derivative of an order-m fit; docs/gradient.md).
+
+Order per row (``level``): m where the order-m weights are finite and stable (sum_p |G_p| eps
+below ``max_stability``) and the order-m height fit resolves the stencil (the Laplacian's
+resolution test, :mod:`torch_lbo.fit.group`); else order 2 on the 14 nearest of the stencil; else
+order 1 (the tangent plane); -1 for a vertex without neighbours (zero row).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..mesh.checks import check_arrays, check_rows
+from ..mesh.geometry import monomial_exponents
+from ..neighbourhoods.surface import SurfaceGraph, stencil_arrays
+from .group import default_neighbours
+
+__all__ = ["fit_gradient", "fit_frames"]
+
+#: the Laplacian's default thresholds (fit.rows.fit_operator): stability bound and resolution ratio
+_MAX_STABILITY = 1e4
+_RESOLVED = 0.3
+
+
+def fit_frames(pts: np.ndarray, wt: np.ndarray, normal0: np.ndarray) -> np.ndarray:
+    """(R, 3, 3) weighted-PCA frames (rows a, b, n) of stencils ``pts`` (R, k, 3) with weights ``wt``
+    (R, k): n the direction of least weighted spread, oriented like ``normal0`` (R, 3), a that of
+    the largest, b = n x a (the frame of the local fit's kernels, :mod:`torch_lbo.fit._kernels`)."""
+    sw = wt.sum(1)
+    sw = np.where(sw > 0, sw, 1.0)
+    centre = np.einsum("rk,rkd->rd", wt, pts) / sw[:, None]
+    d = pts - centre[:, None, :]
+    cov = np.einsum("rk,rki,rkj->rij", wt, d, d)
+    cov = np.where(np.isfinite(cov), cov, 0.0)
+    _, vec = np.linalg.eigh(cov)
+    n = vec[:, :, 0]
+    n = np.where((np.einsum("rd,rd->r", n, normal0) < 0)[:, None], -n, n)
+    a = vec[:, :, 2]
+    b = np.cross(n, a)
+    return np.stack([a, b, n], axis=1)
+
+
+def _design(uu: np.ndarray, vv: np.ndarray, expo: np.ndarray) -> np.ndarray:
+    """(R, k, N) monomials u^a v^b of the exponents ``expo`` (N, 2) at the stencil points."""
+    return uu[..., None] ** expo[:, 0] * vv[..., None] ** expo[:, 1]
+
+
+def _solve_fit(pmat, wt, z, nm):
+    """Order-``nm``-monomial weighted fit on each row: the height coefficients (R, N) and the
+    weights (R, k, 2) of f_u and f_v (per unit of the scaled coordinates); NaN rows where the normal
+    matrix is singular. Jacobi-scaled normal equations with a tiny ridge, as the Laplacian's kernel."""
+    p = pmat[:, :, :nm]
+    pw = p * wt[..., None]
+    m = np.einsum("rki,rkj->rij", pw, p)
+    dg = np.sqrt(np.maximum(np.einsum("rii->ri", m), 1e-300))
+    ms = m / dg[:, :, None] / dg[:, None, :] + 1e-15 * np.eye(nm)
+    rhs = np.zeros((p.shape[0], nm, 3))
+    rhs[:, :, 0] = np.einsum("rki,rk->ri", pw, z)
+    rhs[:, 1, 1] = 1.0
+    rhs[:, 2, 2] = 1.0
+    rhs /= dg[:, :, None]
+    bad = ~np.isfinite(ms).all((1, 2))
+    ms[bad] = np.eye(nm)
+    with np.errstate(all="ignore"):
+        try:
+            sol = np.linalg.solve(ms, rhs)
+        except np.linalg.LinAlgError:  # a singular row: solve row by row, NaN where singular
+            sol = np.full(rhs.shape, np.nan)
+            for i in range(ms.shape[0]):
+                try:
+                    sol[i] = np.linalg.solve(ms[i], rhs[i])
+                except np.linalg.LinAlgError:
+                    bad[i] = True
+        sol /= dg[:, :, None]
+        coef_h = sol[:, :, 0]
+        w = np.einsum("rki,ric->rkc", pw, sol[:, :, 1:])
+        resid = z - np.einsum("rki,ri->rk", p, coef_h)
+        rms = np.sqrt(np.einsum("rk,rk->r", wt, resid * resid) / np.maximum(wt.sum(1), 1e-300))
+    coef_h[bad] = np.nan
+    w[bad] = np.nan
+    return coef_h, w, rms
+
+
+def _ambient_weights(coef_h, w_uv, frames):
+    """(R, k, 3) ambient gradient weights sum_ij g^ij w_j X_i and the (R, 3) fitted unit normals."""
+    hu, hv = coef_h[:, 1], coef_h[:, 2]
+    a, b, n = frames[:, 0], frames[:, 1], frames[:, 2]
+    xu = a + hu[:, None] * n
+    xv = b + hv[:, None] * n
+    det = 1 + hu * hu + hv * hv  # det g
+    g11, g12, g22 = (1 + hv * hv) / det, -hu * hv / det, (1 + hu * hu) / det  # g^-1
+    cu = g11[:, None] * w_uv[:, :, 0] + g12[:, None] * w_uv[:, :, 1]
+    cv = g12[:, None] * w_uv[:, :, 0] + g22[:, None] * w_uv[:, :, 1]
+    weights = cu[..., None] * xu[:, None, :] + cv[..., None] * xv[:, None, :]
+    normal = np.cross(xu, xv)
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+    return weights, normal
+
+
+def fit_gradient(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    rows: np.ndarray | None = None,
+    *,
+    order: int = 4,
+    neighbours: int | None = None,
+    support: float = 1.1,
+    min_normal_dot: float = 0.0,
+    block: int = 4096,
+    graph: SurfaceGraph | None = None,
+):
+    """Tangent-gradient rows of the local fit (module docstring).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float array, faces : (F, 3) int array
+    rows : (R,) int array or None (all V)
+    order : int in 2..6, the fit's order m (the Laplacian's default 4)
+    neighbours : stencil size k (default :func:`torch_lbo.fit.group.default_neighbours`, 28 at order 4)
+    support, min_normal_dot, block, graph : as :func:`torch_lbo.fit.rows.fit_operator`
+
+    Returns
+    -------
+    indptr : (R + 1,) int64, indices : (nnz,) int32, sorted within each row (the diagonal included)
+    values : (nnz, 3) float64, the ambient gradient weights: (grad f)(x_r) = sum values[e] f[indices[e]]
+    normals : (R, 3) float64, the fitted surface's unit normal at each row's vertex (oriented like
+        the mesh's vertex normals)
+    level : (R,) int8, the order used (m, 2, 1; -1: no neighbours, zero row)
+    """
+    v, f = check_arrays(vertices, faces)
+    r = check_rows(rows, v.shape[0])
+    r = np.arange(v.shape[0], dtype=np.int64) if r is None else r
+    if isinstance(order, bool) or order not in (2, 3, 4, 5, 6):
+        raise ValueError(f"order must be an integer in 2..6, got {order!r}")
+    k = default_neighbours(order) if neighbours is None else int(neighbours)
+    expo = monomial_exponents(order)
+    nmon = expo.shape[0]
+    if k < int(np.ceil(1.5 * nmon)):
+        raise ValueError(f"neighbours must be >= {int(np.ceil(1.5 * nmon))} for order {order}, got {neighbours!r}")
+    if not support > 1:
+        raise ValueError(f"support must be > 1, got {support!r}")
+    graph = SurfaceGraph(v, f) if graph is None else graph
+    n = v.shape[0]
+    cols_all, dist_all = stencil_arrays(graph, r, k, min_normal_dot)
+    values = np.zeros(cols_all.shape + (3,))
+    normals = np.array(graph.normals[r], dtype=np.float64)
+    level = np.full(r.size, -1, dtype=np.int8)
+    k2 = default_neighbours(2)
+    for b0 in range(0, r.size, block):
+        b1 = min(b0 + block, r.size)
+        rb = r[b0:b1]
+        dist = dist_all[b0:b1]
+        mask = np.isfinite(dist)
+        cols = np.where(mask, cols_all[b0:b1], 0)
+        radius = np.max(np.where(mask, dist, 0.0), axis=1)
+        lonely = radius <= 0
+        eps = np.where(lonely, 1.0, support * radius)
+        pts = np.where(mask[..., None], (v[cols] - v[rb][:, None, :]) / eps[:, None, None], 0.0)
+        wt = np.where(mask, (1 - np.minimum(np.where(mask, dist, 0.0) / eps[:, None], 1.0)) ** 4, 0.0)
+        frames = fit_frames(pts, wt, graph.normals[rb])
+        local = np.einsum("rkd,rjd->rkj", pts, frames)  # (u, v, z) of every stencil point
+        pmat = _design(local[..., 0], local[..., 1], expo)
+        z = local[..., 2]
+        # the order-m fit, and order 2 on the same stencil for the resolution test
+        coef_m, w_m, rms_m = _solve_fit(pmat, wt, z, nmon)
+        _, _, rms_2 = _solve_fit(pmat, wt, z, 6)
+        # order 2 on the k2 nearest (more local), and the tangent plane, the fallbacks
+        dk2 = np.partition(np.where(mask, dist, np.inf), min(k2, k) - 1, axis=1)[:, min(k2, k) - 1]
+        dk2 = np.where(np.isfinite(dk2) & (dk2 > 0), dk2, eps / support)
+        wt2 = np.where(mask, (1 - np.minimum(np.where(mask, dist, 0.0) / (support * dk2)[:, None], 1.0)) ** 2, 0.0)
+        coef_2, w_2, _ = _solve_fit(pmat, wt2, z, 6)
+        coef_1, w_1, _ = _solve_fit(pmat, wt, z, 3)
+        levels = [(order, coef_m, w_m), (2, coef_2, w_2), (1, coef_1, w_1)]
+        offd = mask & (cols != rb[:, None])
+        chosen = np.zeros(b1 - b0, dtype=bool)
+        out = np.zeros((b1 - b0, k, 3))
+        lev = np.full(b1 - b0, -1, dtype=np.int8)
+        nrm = normals[b0:b1]
+        for m, coef, w_uv in levels:
+            weights, normal = _ambient_weights(coef, w_uv, frames)
+            weights = np.where(offd[..., None], weights, 0.0)
+            fin = np.isfinite(weights).all((1, 2)) & np.isfinite(normal).all(1)
+            stab = np.abs(np.nan_to_num(weights, nan=np.inf)).sum((1, 2))
+            ok = fin & (stab <= _MAX_STABILITY) & ~chosen & ~lonely
+            if m == order and order > 2:
+                # the order-m height fit no better than order 2's on the same stencil: unresolved
+                ok &= ~((rms_m > _RESOLVED * rms_2) & (rms_2 > 1e-9))
+            out[ok] = weights[ok]
+            nrm[ok] = normal[ok]
+            lev[ok] = m
+            chosen |= ok
+        out /= eps[:, None, None]
+        # the row's own entry makes constants map exactly to 0
+        own = np.argmax(cols == rb[:, None], axis=1)
+        out[np.arange(b1 - b0), own] = -out.sum(1)
+        values[b0:b1] = out
+        normals[b0:b1] = nrm
+        level[b0:b1] = lev
+    keep = cols_all < n
+    indptr = np.zeros(r.size + 1, dtype=np.int64)
+    np.cumsum(keep.sum(1), out=indptr[1:])
+    return indptr, cols_all[keep].astype(np.int32), values[keep], normals, level
