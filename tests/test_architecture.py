@@ -20,7 +20,7 @@ LAYERS = [
     ("storage", ["storage"]),
     ("build", ["build"]),
     ("module", ["module"]),
-    ("consumers", ["cache", "curvature", "baselines", "spectral", "regularizers", "nn", "datasets"]),
+    ("consumers", ["cache", "curvature", "baselines", "spectral", "regularizers", "nn", "datasets", "interop"]),
     ("kit", ["experiments", "cli"]),
 ]
 

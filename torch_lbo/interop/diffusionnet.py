@@ -1,0 +1,199 @@
+r"""DiffusionNet's operator tuple from torch_lbo's operators: :func:`get_operators`, in its conventions.
+
+DiffusionNet (Sharp, Attaiki, Crane & Ovsjanikov, ACM TOG 41 (2022), ``nmwsharp/diffusion-net``)
+feeds its model ``frames, massvec, L, evals, evecs, gradX, gradY`` from
+``diffusion_net.geometry.get_operators`` (cotan, vertex areas, scipy's eigsh, a one-ring
+least-squares gradient). :func:`get_operators` returns the same seven tensors, same shapes,
+dtypes, signs and sparse layout, from torch_lbo: the compact diffusion operator, the high-order
+(P2) eigenbasis and the local fit's consistent gradient. Conventions (docs/diffusionnet.md):
+
+- ``L`` = -W, DiffusionNet's sign: the *weak* Laplacian (stiffness, not divided by the mass),
+  symmetric positive semi-definite, a coalesced sparse COO tensor (its ``torch.mm`` needs COO);
+- ``massvec`` (V,): the vertex quadrature in which ``evecs`` are orthonormal (evecs^T diag(massvec)
+  evecs = I), positive, summing to the area of the curved surface the quadratic elements fit
+  (closer to the true area than the flat triangles': 4 pi to 0.2% on a 162-vertex icosphere);
+- ``evals`` (k,) >= 0 ascending, eigenvalues of -Delta; ``evecs`` (V, k);
+- ``frames`` (V, 3, 3): rows basisX, basisY, normal (DiffusionNet's frame rule on the normals);
+- ``gradX``, ``gradY`` (V, V) COO: the gradient's components along basisX and basisY (the real and
+  imaginary parts of DiffusionNet's complex gradient).
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+
+from ..mesh.checks import as_path, check_mesh, mesh_arrays
+from ..methods import user_stacklevel
+from ..module import TangentGradient, diffusion_operator
+from ..spectral import eigs, hks
+from ..storage.persistence import atomic_save, cache_key
+
+__all__ = ["OPERATOR_NAMES", "cluster_cut", "get_operators", "resolved_modes", "scaled_hks"]
+
+log = logging.getLogger(__name__)
+
+#: the names, in order, of what :func:`get_operators` returns (DiffusionNet's order)
+OPERATOR_NAMES = ("frames", "massvec", "L", "evals", "evecs", "gradX", "gradY")
+
+#: a cut between modes j-1 and j is allowed where lambda_j - lambda_{j-1} >= this x the mean level
+#: spacing lambda_j / j (Weyl's law): closer modes are a near-degenerate cluster, whose members a
+#: remeshing rotates into one another (the sum of psi^2 over a whole cluster does not change)
+CLUSTER_GAP = 0.2
+
+#: a mode is resolved by the vertices when its eigenvector's Rayleigh quotient in the linear
+#: (intrinsic Delaunay) pencil is within this of its high-order eigenvalue
+RESOLVED_TOL = 0.1
+
+
+def cluster_cut(evals: np.ndarray, k: int, gap: float = CLUSTER_GAP) -> int:
+    """The number of modes nearest above (else below) ``k`` that ends at a gap of at least ``gap``
+    mean level spacings: never inside a near-degenerate cluster. ``evals`` ascending, more than k
+    of them to let a cluster be completed; k itself when no gap qualifies."""
+    lam = np.asarray(evals, dtype=np.float64)
+    j = np.arange(1, lam.size)
+    ok = np.diff(lam) >= gap * np.maximum(lam[1:], 1e-300) / j  # a cut after j modes is allowed
+    ok = np.r_[ok, True]  # after the last mode computed: unknown, allowed only as a last resort
+    up = [c for c in range(k, lam.size) if ok[c - 1]]
+    if up and up[0] < lam.size:
+        return up[0]
+    down = [c for c in range(k - 1, 0, -1) if ok[c - 1]]
+    return down[0] if down else k
+
+
+def resolved_modes(
+    evals: np.ndarray, evecs: np.ndarray, stiffness: sp.spmatrix, mass: np.ndarray, tol: float = RESOLVED_TOL
+) -> int:
+    """How many leading modes the vertices resolve: the first mode i >= 1 whose eigenvector's
+    Rayleigh quotient in the linear pencil (``stiffness`` -W, ``mass``) differs from its high-order
+    eigenvalue by more than ``tol`` (relative) ends the count."""
+    rq = np.einsum("vk,vk->k", evecs, stiffness @ evecs) / np.einsum("vk,v,vk->k", evecs, mass, evecs)
+    lam = np.asarray(evals)
+    bad = np.flatnonzero((np.abs(rq - lam) > tol * np.abs(lam)) & (np.arange(lam.size) > 0))
+    return int(bad[0]) if bad.size else int(lam.size)
+
+
+def scaled_hks(evals: torch.Tensor, evecs: torch.Tensor, massvec: torch.Tensor, count: int = 16) -> torch.Tensor:
+    """HKS at DiffusionNet's times (``compute_hks_autoscale``: logspace(-2, 0, count)), each time
+    divided by its mean over the surface (the heat trace sum_i e^{-lambda_i t} over the area):
+    every channel is about 1, where the raw HKS is dominated by its shortest time, and the scale
+    depends on the surface, not on its meshing. (V, count)."""
+    times = torch.logspace(-2, 0, count, dtype=evals.dtype, device=evals.device)
+    raw = hks(evals, evecs, times)
+    trace = torch.exp(-evals[None, :] * times[:, None]).sum(1) / massvec.sum()
+    return raw / trace
+
+
+def _coo_record(matrix: sp.spmatrix) -> dict[str, torch.Tensor]:
+    """A scipy matrix as plain tensors (what the cache stores: loadable with ``weights_only``)."""
+    m = matrix.tocoo()
+    index = torch.from_numpy(np.vstack([m.row, m.col]).astype(np.int64))
+    return {"index": index, "values": torch.from_numpy(m.data.astype(np.float64)), "shape": torch.tensor(m.shape)}
+
+
+def _coo(record: dict[str, torch.Tensor], dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """DiffusionNet's layout: a coalesced sparse COO tensor."""
+    shape = tuple(int(s) for s in record["shape"])
+    coo = torch.sparse_coo_tensor(record["index"], record["values"].to(dtype), shape, check_invariants=False)
+    return coo.coalesce().to(device)
+
+
+def _compute(v: np.ndarray, f: np.ndarray, k_eig: int, normals: np.ndarray | None, complete: bool) -> dict:
+    """The tuple in float64 numpy / scipy, and what the library says of the mesh's modes."""
+    n = v.shape[0]
+    op = diffusion_operator(v, f)
+    stiffness = -sp.csr_matrix((op.W_values.numpy(), op.col_indices.numpy(), op.crow_indices.numpy()), shape=(n, n))
+    stiffness = (stiffness + stiffness.T) * 0.5  # symmetric to the last bit
+    grad = TangentGradient(v, f, normals=normals)
+    out = {"frames": grad.frames, "L": _coo_record(stiffness)}
+    for name, comp in (("gradX", grad.grad_x), ("gradY", grad.grad_y)):
+        csr = sp.csr_matrix((comp.values.numpy(), comp.col_indices.numpy(), comp.crow_indices.numpy()), (n, n))
+        out[name] = _coo_record(csr)
+    if k_eig > 0:
+        want = min(n - 1, k_eig + max(8, k_eig // 4)) if complete else k_eig
+        basis = eigs(v, f, k=want)
+        lam, vec, mass = basis.evals.numpy(), basis.evecs.numpy(), basis.mass.numpy()
+        keep = cluster_cut(lam, k_eig) if complete and want > k_eig else k_eig
+        resolved = resolved_modes(lam[:keep], vec[:, :keep], stiffness, mass)
+        lam, vec, mass = lam[:keep], vec[:, :keep], mass
+    else:
+        lam, vec, mass, resolved = np.zeros(0), np.zeros((n, 0)), op.mass.numpy(), 0
+    out.update(evals=torch.from_numpy(lam.copy()), evecs=torch.from_numpy(vec.copy()), massvec=torch.from_numpy(mass))
+    out["resolved"] = torch.tensor(resolved)
+    return out
+
+
+def get_operators(
+    verts: Any,
+    faces: Any,
+    k_eig: int = 128,
+    normals: Any = None,
+    *,
+    cache_dir: Any = None,
+    complete_clusters: bool = True,
+    dtype: torch.dtype | None = None,
+) -> tuple[torch.Tensor, ...]:
+    """DiffusionNet's ``(frames, massvec, L, evals, evecs, gradX, gradY)`` from torch_lbo's operators.
+
+    Parameters
+    ----------
+    verts : (V, 3) tensor or array; faces : (F, 3) integer tensor or array
+    k_eig : int, eigenpairs asked for (DiffusionNet's default 128); with ``complete_clusters`` the
+        basis ends at the nearest gap between modes (:func:`cluster_cut`): a near-degenerate
+        cluster that k_eig would cut is completed (a few more pairs), or left out when no gap
+        follows within k_eig / 4. A ``UserWarning`` says when k_eig asks for more modes than the
+        vertices resolve (:func:`resolved_modes`).
+    normals : (V, 3), optional: the frames' normals (default: the local fit's surface normals)
+    cache_dir : folder for the tuple, keyed by the mesh, k_eig, normals and options (``~`` and
+        environment variables expanded); None computes every time
+    dtype : the returned floating dtype; default ``verts``' if it is a floating tensor, else float32
+        (DiffusionNet's models are float32). Tensors go to ``verts``' device.
+
+    Returns
+    -------
+    frames (V, 3, 3), massvec (V,), L (V, V) sparse COO, evals (k,), evecs (V, k), gradX, gradY
+    (V, V) sparse COO: DiffusionNet's shapes, dtypes, signs and layout (module docstring).
+    """
+    device = verts.device if isinstance(verts, torch.Tensor) else torch.device("cpu")
+    if dtype is None:
+        dtype = verts.dtype if isinstance(verts, torch.Tensor) and verts.is_floating_point() else torch.float32
+    v, f = check_mesh(*mesh_arrays(verts, faces))
+    if isinstance(k_eig, bool) or int(k_eig) != k_eig or not 0 <= k_eig < v.shape[0]:
+        raise ValueError(f"`k_eig` must be an integer in [0, V) = [0, {v.shape[0]}), got {k_eig!r}")
+    k_eig = int(k_eig)
+    if normals is not None:
+        normals = np.asarray(normals.detach().cpu() if isinstance(normals, torch.Tensor) else normals, float)
+    path = None
+    if cache_dir is not None:
+        fields = {"diffusionnet": 1, "k_eig": k_eig, "normals": normals, "complete": bool(complete_clusters)}
+        path = as_path(cache_dir, "cache_dir") / f"diffusionnet-{cache_key(v, f, fields)}.pt"
+    record = None
+    if path is not None and path.is_file():
+        try:
+            record = torch.load(path, map_location="cpu", weights_only=True)
+            log.info("cache hit: %s", path.name)
+        except Exception as exc:  # a corrupt file is rebuilt
+            log.warning("ignoring a bad cache file %s (%s)", path.name, exc)
+    if record is None:
+        record = _compute(v, f, k_eig, normals, complete_clusters)
+        if path is not None:
+            atomic_save(record, path)
+    resolved = int(record["resolved"])
+    if k_eig and resolved < k_eig:
+        warnings.warn(
+            f"k_eig={k_eig} asks for more modes than this {v.shape[0]}-vertex mesh resolves (about "
+            f"{resolved}: beyond that the vertices sample the eigenvectors by more than "
+            f"{RESOLVED_TOL:.0%} in the Rayleigh quotient); the top modes differ from one meshing to the next. "
+            f"Use k_eig <= {resolved}, or a finer mesh",
+            UserWarning,
+            stacklevel=user_stacklevel(),
+        )
+    dense = {k: record[k].to(device=device, dtype=dtype) for k in ("frames", "massvec", "evals", "evecs")}
+    sparse = {k: _coo(record[k], dtype, device) for k in ("L", "gradX", "gradY")}
+    both = dense | sparse
+    return tuple(both[k] for k in OPERATOR_NAMES)
