@@ -21,6 +21,7 @@ LAYERS = [
     ("build", ["build"]),
     ("module", ["module"]),
     ("consumers", ["cache", "curvature", "baselines", "spectral", "regularizers", "nn", "datasets"]),
+    ("interop", ["interop"]),
     ("kit", ["experiments", "cli"]),
 ]
 
