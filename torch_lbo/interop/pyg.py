@@ -4,7 +4,8 @@
 builds once, in float64, and the dataset stores the result). It adds, with ``name="lbo"``:
 
 - ``lbo_index`` (2, nnz) int64 and ``lbo_weight`` (nnz,): the operator L (rows, columns, values);
-- ``lbo_mass`` (V,): the operator's lumped mass;
+- ``lbo_mass`` (V,): the operator's lumped mass; ``lbo_bounded`` (1,) bool: whether its spectrum
+  cannot grow (the method's record: True for the diffusion methods);
 - ``evals`` (1, k), ``evecs`` (V, k), ``basis_mass`` (V,): the eigenbasis of -Delta, evecs
   orthonormal in basis_mass (``k_eig=0`` leaves them out).
 
@@ -194,6 +195,7 @@ class LaplacianTransform(BaseTransform):
         op = self._operator(v, f)
         _add_sparse(data, self.name, [_csr_of(op)], dtype)
         data[f"{self.name}_mass"] = op.mass.detach().double().to(dtype)
+        data[f"{self.name}_bounded"] = torch.tensor([bool(op.spectrum_bounded)])
         # The tangent gradient goes here, as one more sparse pair: _add_sparse(data, "grad", [Gx, Gy, Gz], dtype)
         # gives grad_index (2, nnz) and grad_weight (nnz, 3), and apply_operator(batch, x, "grad") -> (N, 3, C).
         if self.k_eig:
@@ -310,17 +312,31 @@ def heat_diffusion(data: Any, x: torch.Tensor, t: Any) -> torch.Tensor:
 class BatchOperator(SparseOperator):
     """The block-diagonal (N, N) operator of a Data or Batch, as a :class:`SparseOperator` (``op(x)``).
 
-    What :func:`batch_operator` returns; ``spectrum_bounded`` is decided from the values, so the
-    default intrinsic Delaunay operator drives ``torch_lbo.nn.LaplacianDiffusion`` and ``"fit"`` is refused.
-    ``mass`` (N,) holds ``{name}_mass`` when the batch has it.
+    What :func:`batch_operator` returns. ``spectrum_bounded`` is every graph's ``{name}_bounded``
+    (the method's record, not the rounded values: an intrinsic Delaunay weight can round to -1e-15),
+    or decided from the values when the batch has no such key; so the default operator drives
+    ``torch_lbo.nn.LaplacianDiffusion`` and ``"fit"`` is refused. ``mass`` (N,) holds ``{name}_mass``.
     """
 
-    def __init__(self, index: torch.Tensor, weight: torch.Tensor, n: int, mass: torch.Tensor | None = None) -> None:
+    def __init__(
+        self,
+        index: torch.Tensor,
+        weight: torch.Tensor,
+        n: int,
+        mass: torch.Tensor | None = None,
+        bounded: bool | None = None,
+    ) -> None:
         super().__init__()
         matrix = torch.sparse_coo_tensor(index.detach().cpu(), weight.detach().cpu(), (n, n), check_invariants=False)
         self._register_coo(matrix, np.arange(n), n)
         if mass is not None:
             self.register_buffer("mass", mass.detach().cpu())
+        self._known_bounded = bounded
+
+    @property
+    def spectrum_bounded(self) -> bool:
+        """The graphs' own flags when the batch carries them, else :class:`SparseOperator`'s test of the values."""
+        return super().spectrum_bounded if self._known_bounded is None else self._known_bounded
 
 
 def batch_operator(data: Any, name: str = "lbo") -> BatchOperator:
@@ -329,7 +345,9 @@ def batch_operator(data: Any, name: str = "lbo") -> BatchOperator:
     if weight.dim() != 1:
         raise ValueError(f"`{name}` has {weight.shape[1]} components: use apply_operator(data, x, {name!r})")
     mass = data[f"{name}_mass"] if f"{name}_mass" in data else None
-    op = BatchOperator(_get(data, f"{name}_index"), weight, int(data.num_nodes), mass)
+    flags = data[f"{name}_bounded"] if f"{name}_bounded" in data else None
+    bounded = None if flags is None else bool(torch.as_tensor(flags).all())
+    op = BatchOperator(_get(data, f"{name}_index"), weight, int(data.num_nodes), mass, bounded)
     return op.to(weight.device)
 
 
