@@ -7,7 +7,9 @@ files a page writes land in the temporary folder), with ``HOME`` and ``TORCH_LBO
 so that ``"~/..."`` paths never touch the real home. A block is skipped only when it carries the
 line ``# doc-test: skip (<reason>)`` and the reason is one of :data:`SKIP_REASONS` (a CUDA device,
 a file the repository does not ship); each skip is reported as a :class:`DocBlockSkipped` warning
-and counted by :func:`test_skipped_blocks_are_few_and_named`.
+and counted by :func:`test_skipped_blocks_are_few_and_named`. A page of an optional extra
+(:data:`EXTRAS`) is skipped as a whole, with the reason, where that extra is not installed (CI
+installs every extra, so it runs there).
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
 SKIP_MARK = re.compile(r"^\s*# doc-test: skip \((?P<reason>[^)]+)\)", re.MULTILINE)
 #: The only reasons a block may be skipped for (what a CPU-only checkout cannot provide).
 SKIP_REASONS = ("needs CUDA", "needs a file not in the repository")
+#: Pages that need an optional extra: page name -> (module, extra).
+EXTRAS = {"pyg.md": ("torch_geometric", "pyg")}
 _FENCE = re.compile(r"^```python[ \t]*\n(?P<code>.*?)^```[ \t]*$", re.MULTILINE | re.DOTALL)
 
 
@@ -81,6 +85,9 @@ def page_folder(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("page", [p for p in PAGES if python_blocks(p.read_text())], ids=lambda p: p.name)
 def test_page_runs(page, page_folder):
+    if page.name in EXTRAS:
+        module, extra = EXTRAS[page.name]
+        pytest.importorskip(module, reason=f"{page.name} needs the {extra} extra: pip install 'torch-lbo[{extra}]'")
     skipped = run_blocks(page.relative_to(ROOT).as_posix(), python_blocks(page.read_text()))
     for text in skipped:
         warnings.warn(DocBlockSkipped(text), stacklevel=1)
