@@ -9,11 +9,12 @@ builds once, in float64, and the dataset stores the result). It adds, with ``nam
 - ``evals`` (1, k), ``evecs`` (V, k), ``basis_mass`` (V,): the eigenbasis of -Delta, evecs
   orthonormal in basis_mass (``k_eig=0`` leaves them out).
 
-PyG's own batching does the rest, by key name (torch_geometric 2.3-2.8, tested): a key containing
-``"index"`` is concatenated along its last dimension and offset by each graph's ``num_nodes``, so
+PyG's own batching does the rest, by key name (its documented default, which
+tests/test_interop_pyg.py checks on the installed version): a key containing ``"index"`` is
+concatenated along its last dimension and offset by each graph's ``num_nodes``, so
 ``batch.lbo_index`` is the block-diagonal operator of the batch; every other key is concatenated
 along dim 0, so ``batch.evals`` is (B, k) and ``batch.evecs`` (N, k). No ``Data`` subclass is
-needed, and a dataset saved by one PyG version loads as plain ``Data``.
+needed: a processed dataset is plain ``Data`` and loads without importing torch_lbo.
 
 The batched applies take a ``Data`` or a ``Batch`` (``DataLoader``'s): :func:`apply_operator`
 (N, C) -> (N, C), differentiable in x; :func:`to_basis` (N, C) -> (B, k, C) and
@@ -78,7 +79,9 @@ def _mesh_arrays(data: Any) -> tuple[np.ndarray, np.ndarray]:
             "none, and FaceToEdge drops them unless remove_faces=False (put LaplacianTransform before it)"
         )
     if not isinstance(face, torch.Tensor) or face.is_floating_point() or face.is_complex() or face.dtype == torch.bool:
-        raise TypeError(f"`data.face` must be an integer tensor of shape (3, F), got {type(face).__name__} {face}")
+        raise TypeError(
+            f"`data.face` must be an integer tensor of shape (3, F), got {type(face).__name__} of dtype {getattr(face, 'dtype', None)}"
+        )
     if face.dim() != 2 or face.shape[0] != 3:
         if face.dim() == 2 and face.shape[1] == 3:
             raise ValueError(
@@ -247,7 +250,8 @@ def apply_operator(data: Any, x: torch.Tensor, name: str = "lbo") -> torch.Tenso
     Returns
     -------
     x's shape, in x's dtype and on its device (a (nnz, c) weight gives (N, c) or (N, c, C));
-    differentiable in x (a gather and an ``index_add``, on any device and under torch.compile).
+    differentiable in x (a gather and an ``index_add``, no sparse tensor: any device; on CUDA the
+    ``index_add`` accumulates with atomics, so the last bits can differ from run to run).
     """
     index, weight = _get(data, f"{name}_index"), _get(data, f"{name}_weight")
     n = int(data.num_nodes)
