@@ -20,7 +20,8 @@ LAYERS = [
     ("storage", ["storage"]),
     ("build", ["build"]),
     ("module", ["module"]),
-    ("consumers", ["cache", "curvature", "baselines", "spectral", "regularizers", "nn", "datasets", "interop"]),
+    ("consumers", ["cache", "curvature", "baselines", "spectral", "regularizers", "nn", "datasets"]),
+    ("interop", ["interop"]),
     ("kit", ["experiments", "cli"]),
 ]
 
