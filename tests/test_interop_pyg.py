@@ -13,7 +13,7 @@ from torch_geometric.data import Data, InMemoryDataset  # noqa: E402
 from torch_geometric.loader import DataLoader  # noqa: E402
 from torch_geometric.transforms import Compose  # noqa: E402
 
-from torch_lbo import LocalizedLBO, diffusion_operator  # noqa: E402
+from torch_lbo import LocalizedLBO, TangentGradient, diffusion_operator  # noqa: E402
 from torch_lbo.interop.pyg import (  # noqa: E402
     BatchDiffusion,
     LaplacianTransform,
@@ -72,7 +72,9 @@ class MeshDataset(InMemoryDataset):
 
 def pre_transform():
     # the diffusion operator and the P2 basis, plus the pointwise "fit" operator under its own keys
-    return Compose([LaplacianTransform(k_eig=K), LaplacianTransform("fit", k_eig=0, name="fit", order=2)])
+    return Compose(
+        [LaplacianTransform(k_eig=K), LaplacianTransform("fit", k_eig=0, name="fit", order=2, gradient=False)]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -270,3 +272,22 @@ def test_clear_errors_on_bad_input():
         to_basis(done, done.pos)
     with pytest.raises(ValueError, match=r"\(N,\) or \(N, C\) with N=42"):
         apply_operator(done, done.pos[:10])
+
+
+def test_the_batched_gradient_equals_each_graphs_tangent_gradient(dataset):
+    batch = next(iter(DataLoader(dataset, batch_size=4)))
+    x = torch.randn(batch.num_nodes, 2, dtype=torch.float64, requires_grad=True)
+    got = apply_operator(batch, x, "grad")
+    assert got.shape == (batch.num_nodes, 3, 2)
+    assert batch.surface_normal.shape == (batch.num_nodes, 3)
+    for g, (v, f) in enumerate(meshes()):
+        lo, hi = int(batch.ptr[g]), int(batch.ptr[g + 1])
+        own = TangentGradient(v, f).ambient(x[lo:hi].detach())  # (V, C, 3)
+        np.testing.assert_allclose(
+            got[lo:hi].detach().numpy(), own.permute(0, 2, 1).numpy(), atol=1e-12, err_msg=f"graph {g}"
+        )
+    got.square().sum().backward()
+    assert x.grad is not None and torch.isfinite(x.grad).all()
+    # tangent: no component along the fitted normal
+    normal_part = torch.einsum("nd,ndc->nc", batch.surface_normal, got.detach())
+    assert normal_part.abs().max() < 1e-10 * got.abs().max()

@@ -377,6 +377,18 @@ class TangentGradient(torch.nn.Module):
         basis = self.frames[:, :2].to(g.dtype).reshape(shape)
         return (g.unsqueeze(-1) * basis).sum(-2)
 
+    def ambient_matrices(self) -> tuple:
+        """The ambient components (x, y, z) of the gradient as three scipy CSR matrices (V, V)."""
+        import scipy.sparse as sp
+
+        crow, col = self.grad_x.crow_indices.cpu().numpy(), self.grad_x.col_indices.cpu().numpy()
+        row = np.repeat(np.arange(len(crow) - 1), np.diff(crow))
+        frames = self.frames.detach().cpu().double().numpy()
+        gx, gy = self.grad_x.values.detach().cpu().double().numpy(), self.grad_y.values.detach().cpu().double().numpy()
+        values = gx[:, None] * frames[row, 0] + gy[:, None] * frames[row, 1]
+        shape = (len(crow) - 1, self.grad_x.n_vertices)
+        return tuple(sp.csr_matrix((values[:, d], col, crow), shape=shape) for d in range(3))
+
     def extra_repr(self) -> str:
         return f"vertices={self.grad_x.n_vertices}, nnz={self.grad_x.nnz}, order={self.order}"
 

@@ -57,10 +57,9 @@ def cluster_cut(evals: np.ndarray, k: int, gap: float = CLUSTER_GAP) -> int:
     of them to let a cluster be completed; k itself when no gap qualifies."""
     lam = np.asarray(evals, dtype=np.float64)
     j = np.arange(1, lam.size)
-    ok = np.diff(lam) >= gap * np.maximum(lam[1:], 1e-300) / j  # a cut after j modes is allowed
-    ok = np.r_[ok, True]  # after the last mode computed: unknown, allowed only as a last resort
-    up = [c for c in range(k, lam.size) if ok[c - 1]]
-    if up and up[0] < lam.size:
+    ok = np.diff(lam) >= gap * np.maximum(lam[1:], 1e-300) / j
+    up = [c for c in range(k, lam.size) if ok[c - 1]]  # ok[c - 1]: a cut after c modes is allowed
+    if up:
         return up[0]
     down = [c for c in range(k - 1, 0, -1) if ok[c - 1]]
     return down[0] if down else k
@@ -103,6 +102,13 @@ def _coo(record: dict[str, torch.Tensor], dtype: torch.dtype, device: torch.devi
     return coo.coalesce().to(device)
 
 
+def _too_many(k_eig: int, n: int) -> ValueError:
+    return ValueError(
+        f"`k_eig`={k_eig} is more eigenvectors than this {n}-vertex mesh can carry: the high-order modes are "
+        "linearly dependent at its vertices. Use a smaller k_eig (a mesh resolves about V / 8 modes) or a finer mesh"
+    )
+
+
 def _compute(v: np.ndarray, f: np.ndarray, k_eig: int, normals: np.ndarray | None, complete: bool) -> dict:
     """The tuple in float64 numpy / scipy, and what the library says of the mesh's modes."""
     n = v.shape[0]
@@ -116,9 +122,17 @@ def _compute(v: np.ndarray, f: np.ndarray, k_eig: int, normals: np.ndarray | Non
         out[name] = _coo_record(csr)
     if k_eig > 0:
         want = min(n - 1, k_eig + max(8, k_eig // 4)) if complete else k_eig
-        basis = eigs(v, f, k=want)
+        try:
+            basis = eigs(v, f, k=want)
+        except np.linalg.LinAlgError:
+            if want == k_eig:
+                raise _too_many(k_eig, n) from None
+            try:  # no room for the completion: k_eig itself, cut down to the nearest gap below
+                basis, want = eigs(v, f, k=k_eig), k_eig
+            except np.linalg.LinAlgError:
+                raise _too_many(k_eig, n) from None
         lam, vec, mass = basis.evals.numpy(), basis.evecs.numpy(), basis.mass.numpy()
-        keep = cluster_cut(lam, k_eig) if complete and want > k_eig else k_eig
+        keep = cluster_cut(lam, k_eig) if complete else k_eig
         resolved = resolved_modes(lam[:keep], vec[:, :keep], stiffness, mass)
         lam, vec, mass = lam[:keep], vec[:, :keep], mass
     else:

@@ -7,7 +7,10 @@ builds once, in float64, and the dataset stores the result). It adds, with ``nam
 - ``lbo_mass`` (V,): the operator's lumped mass; ``lbo_bounded`` (1,) bool: whether its spectrum
   cannot grow (the method's record: True for the diffusion methods);
 - ``evals`` (1, k), ``evecs`` (V, k), ``basis_mass`` (V,): the eigenbasis of -Delta, evecs
-  orthonormal in basis_mass (``k_eig=0`` leaves them out).
+  orthonormal in basis_mass (``k_eig=0`` leaves them out);
+- ``grad_index`` (2, nnz), ``grad_weight`` (nnz, 3) and ``surface_normal`` (V, 3): the local fit's
+  tangent gradient (:class:`torch_lbo.TangentGradient`) as 3-vectors, ``apply_operator(batch, x,
+  "grad")`` -> (N, 3, C), and the fitted surface's normals (``gradient=False`` leaves them out).
 
 PyG's own batching does the rest, by key name (its documented default, which
 tests/test_interop_pyg.py checks on the installed version): a key containing ``"index"`` is
@@ -45,7 +48,7 @@ except ImportError as exc:  # pragma: no cover - the extra is installed wherever
 
 from ..cache import cached_eigenbasis
 from ..methods import DEFAULT_DIFFUSION_METHOD, METHODS, BuildOptions
-from ..module import LocalizedLBO, diffusion_operator
+from ..module import LocalizedLBO, TangentGradient, diffusion_operator
 from ..nn import LaplacianDiffusion
 from ..spectral import eigs
 from ..storage.operator import SparseOperator
@@ -143,6 +146,10 @@ class LaplacianTransform(BaseTransform):
     cache_dir : str or Path, optional
         Keep the eigenbases in this folder (:func:`torch_lbo.cache.cached_eigenbasis`), so that
         re-processing a dataset (another ``method``, a ``force_reload``) solves nothing again.
+    gradient : bool
+        Also add the local fit's tangent gradient (``grad_index``, ``grad_weight`` (nnz, 3)) and
+        the surface normals (``surface_normal``); default True. Give False to the second of two
+        transforms (they would both write these keys).
     name : str
         The prefix of the operator's keys (``{name}_index``, ``{name}_weight``, ``{name}_mass``):
         two transforms with two names (and ``k_eig=0`` on one) put two operators on a graph. It
@@ -162,6 +169,7 @@ class LaplacianTransform(BaseTransform):
         dtype: torch.dtype | None = None,
         cache_dir: str | Path | None = None,
         name: str = "lbo",
+        gradient: bool = True,
         **options: Any,
     ) -> None:
         if "rows" in options:
@@ -177,13 +185,14 @@ class LaplacianTransform(BaseTransform):
         BuildOptions.create(method, dtype=torch.float64, **options)  # unknown methods and options fail here
         self.method, self.k_eig, self.element, self.dtype = method, int(k_eig), element, dtype
         self.cache_dir, self.name, self.options = cache_dir, name, dict(options)
+        self.gradient = bool(gradient)
 
     def __repr__(self) -> str:
         # PyG compares the repr with the one a processed dataset was made with, and warns when they differ
         extra = "".join(f", {k}={v!r}" for k, v in sorted(self.options.items()))
         return (
             f"{type(self).__name__}(method={self.method!r}, k_eig={self.k_eig}, element={self.element!r}, "
-            f"dtype={self.dtype}, name={self.name!r}{extra})"
+            f"dtype={self.dtype}, name={self.name!r}, gradient={self.gradient}{extra})"
         )
 
     def _operator(self, v: np.ndarray, f: np.ndarray) -> LocalizedLBO:
@@ -199,8 +208,10 @@ class LaplacianTransform(BaseTransform):
         _add_sparse(data, self.name, [_csr_of(op)], dtype)
         data[f"{self.name}_mass"] = op.mass.detach().double().to(dtype)
         data[f"{self.name}_bounded"] = torch.tensor([bool(op.spectrum_bounded)])
-        # The tangent gradient goes here, as one more sparse pair: _add_sparse(data, "grad", [Gx, Gy, Gz], dtype)
-        # gives grad_index (2, nnz) and grad_weight (nnz, 3), and apply_operator(batch, x, "grad") -> (N, 3, C).
+        if self.gradient:  # 3-vectors: no per-vertex frame to carry through the batching
+            grad = TangentGradient(v, f)
+            _add_sparse(data, "grad", list(grad.ambient_matrices()), dtype)
+            data.surface_normal = grad.frames[:, 2].to(dtype)
         if self.k_eig:
             if self.cache_dir is not None:
                 basis = cached_eigenbasis(v, f, self.k_eig, cache_dir=self.cache_dir, element=self.element)
