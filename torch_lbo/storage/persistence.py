@@ -3,7 +3,9 @@
 A file holds a versioned record (format name and version, library version, the operator's
 ``state_dict``: its buffers and, as extra state, its plain attributes) written atomically: to a
 temporary file in the same folder, flushed to disk, then renamed over the target, so a crash
-mid-write never leaves a half file that a later load would read. Files of format 2 (before
+mid-write never leaves a half file that a later load would read (a process killed mid-write leaves
+its ``<name>.<random>.tmp``, which no reader opens; :func:`remove_stale_temporaries` clears old
+ones). Files of format 2 (before
 the symmetric stiffness was stored as CSR values) are converted on reading. This module knows
 state dicts, not modules: :meth:`torch_lbo.LocalizedLBO.load` turns the state into an operator,
 and :mod:`torch_lbo.cache` keys files by :func:`cache_key`.
@@ -15,7 +17,9 @@ import hashlib
 import json
 import logging
 import os
+import re
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +29,16 @@ import torch
 from .._version import __version__
 from ..mesh.checks import as_path, check_mesh
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "READABLE_VERSIONS", "atomic_save", "cache_key", "read_state", "write_state"]
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "READABLE_VERSIONS",
+    "atomic_save",
+    "cache_key",
+    "read_state",
+    "remove_stale_temporaries",
+    "write_state",
+]
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +63,30 @@ def atomic_save(obj: Any, path: Path) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+# atomic_save's temporary files: mkstemp's <target name>.<8 random characters>.tmp
+_TEMPORARY = re.compile(r"^.+\.[A-Za-z0-9_]{8}\.tmp$")
+
+
+def remove_stale_temporaries(folder: str | Path, max_age: float = 3600.0) -> int:
+    """Delete the temporary files of :func:`atomic_save` in ``folder`` (not below it) older than
+    ``max_age`` seconds: what processes killed mid-write left. Younger ones may belong to a write
+    in progress and are kept. Returns how many were deleted."""
+    folder = as_path(folder, "folder")
+    if not folder.is_dir():
+        return 0
+    cutoff, removed = time.time() - max_age, 0
+    for entry in folder.iterdir():
+        try:
+            if _TEMPORARY.match(entry.name) and entry.is_file() and entry.stat().st_mtime < cutoff:
+                entry.unlink()
+                removed += 1
+        except FileNotFoundError:  # another run removed it, or its write just finished
+            continue
+    if removed:
+        log.info("removed %d stale temporary file(s) from %s", removed, folder)
+    return removed
 
 
 def write_state(state: dict[str, Any], path: str | Path) -> None:
