@@ -92,7 +92,7 @@ def mesh_files(directory: str | Path) -> list[Path]:
 def _payload(item: Any) -> Any:
     """What a task receives for a mesh: its file path as a string, or its two arrays (NumPy)."""
     if isinstance(item, (str, Path)):
-        return str(as_path(item, "meshes"))
+        return str(as_path(item, "meshes").absolute())  # workers may run in another folder
     v, f = item if isinstance(item, (tuple, list)) and len(item) == 2 else mesh_arrays(item)
     return as_numpy(v, "vertices"), as_numpy(f, "faces")
 
@@ -238,7 +238,7 @@ def precompute(
     """
     jobs = _jobs(products)
     items = mesh_files(meshes) if isinstance(meshes, (str, Path)) else list(meshes)
-    folder = as_path(cache_dir, "cache_dir")
+    folder = as_path(cache_dir, "cache_dir").absolute()
     remove_stale_temporaries(folder)
     payloads = [_payload(item) for item in items]
     results = _run(payloads, _mesh_task, (str(folder), tuple(jobs)), executor, progress, "+".join(products))
