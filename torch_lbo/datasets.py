@@ -175,7 +175,9 @@ def _run(items: list, task: Callable, args: tuple, executor: Any, progress: bool
                         )
                     bar.update(1)
         finally:
-            cancel([f for f in futures if not f.done()])
+            pending = [f for f in futures if not f.done()]
+            if pending:  # interrupted (e.g. KeyboardInterrupt): what has not started never will
+                cancel(pending)
     if failed:
         first, exc = min(failed, key=lambda pair: pair[0])
         log.error(
