@@ -8,8 +8,8 @@ import pytest
 import torch
 import trimesh
 
-from torch_lbo import LocalizedLBO
-from torch_lbo.cache import cache_path, eigenbasis_path, load_eigenbasis
+from torch_lbo import LocalizedLBO, TangentGradient
+from torch_lbo.cache import cache_path, eigenbasis_path, gradient_path, load_eigenbasis
 from torch_lbo.datasets import mesh_files, precompute, precompute_operators
 from torch_lbo.spectral import eigs
 from torch_lbo.storage.persistence import remove_stale_temporaries
@@ -54,12 +54,18 @@ def test_precompute_caches_every_product_of_every_mesh_in_one_task(tmp_path):
             progress=False,
             operator=[{"order": 2}, {"method": "intrinsic-delaunay"}],
             eigenbasis={"k": 4, "element": "p1"},
+            gradient={},
         )
     # the same mesh three ways (arrays, a trimesh, tensors): the same files
     assert found[0] == found[1] == found[2]
-    ops, basis = found[0]["operator"], found[0]["eigenbasis"]
+    ops, basis, grad = found[0]["operator"], found[0]["eigenbasis"], found[0]["gradient"]
     assert ops == [cache_path(v, f, cache, order=2), cache_path(v, f, cache, method="intrinsic-delaunay")]
-    assert basis == eigenbasis_path(v, f, 4, cache, "p1") and sorted(cache.iterdir()) == sorted([*ops, basis])
+    assert basis == eigenbasis_path(v, f, 4, cache, "p1") and grad == gradient_path(v, f, cache)
+    assert sorted(cache.iterdir()) == sorted([*ops, basis, grad])
+    loaded_grad, fresh = TangentGradient.load(grad), TangentGradient(v, f)
+    x = torch.randn(len(v), 3, dtype=torch.float64)
+    torch.testing.assert_close(loaded_grad(x), fresh(x), rtol=0, atol=0)
+    torch.testing.assert_close(loaded_grad.frames, fresh.frames, rtol=0, atol=0)
     assert LocalizedLBO.load(ops[1]).method == "intrinsic-delaunay"
     loaded = load_eigenbasis(basis)
     torch.testing.assert_close(loaded.evals, eigs(v, f, k=4, element="p1").evals, rtol=1e-8, atol=1e-10)
@@ -67,8 +73,10 @@ def test_precompute_caches_every_product_of_every_mesh_in_one_task(tmp_path):
 
 def test_precompute_refuses_what_it_cannot_do_before_sending_any_task(tmp_path, monkeypatch):
     mesh = [trimesh.creation.icosphere(subdivisions=1)]
-    with pytest.raises(ValueError, match=r"among \['eigenbasis', 'operator'\], got \['gradient'\]"):
-        precompute(mesh, tmp_path, gradient={})
+    with pytest.raises(ValueError, match=r"among \['eigenbasis', 'gradient', 'operator'\], got \['curvature'\]"):
+        precompute(mesh, tmp_path, curvature={})
+    with pytest.raises(ValueError, match="gradient parameters are order"):
+        precompute(mesh, tmp_path, gradient={"order": 9})
     with pytest.raises(ValueError, match="k >= 1"):
         precompute(mesh, tmp_path, eigenbasis={"k": 0})
     with pytest.raises(ValueError, match="method"):

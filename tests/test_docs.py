@@ -28,7 +28,7 @@ SKIP_MARK = re.compile(r"^\s*# doc-test: skip \((?P<reason>[^)]+)\)", re.MULTILI
 #: The only reasons a block may be skipped for (what a CPU-only checkout cannot provide).
 SKIP_REASONS = ("needs CUDA", "needs a file not in the repository")
 #: Pages that need an optional extra: page name -> (module, extra).
-EXTRAS = {"pyg.md": ("torch_geometric", "pyg")}
+EXTRAS = {"pyg.md": ("torch_geometric", "pyg"), "datasets.md": ("distributed", "dask")}
 _FENCE = re.compile(r"^```python[ \t]*\n(?P<code>.*?)^```[ \t]*$", re.MULTILINE | re.DOTALL)
 
 

@@ -18,16 +18,18 @@ import torch
 
 from .mesh.checks import as_path
 from .methods import BuildOptions
-from .module import LocalizedLBO
+from .module import LocalizedLBO, TangentGradient
 from .spectral import Eigenbasis, eigs
 from .storage.persistence import atomic_save, cache_key
 
 __all__ = [
     "cache_path",
     "cached_eigenbasis",
+    "cached_gradient",
     "cached_operator",
     "default_cache_dir",
     "eigenbasis_path",
+    "gradient_path",
     "load_eigenbasis",
 ]
 
@@ -112,3 +114,26 @@ def cached_eigenbasis(
     record.update(certified=basis.certified, element=basis.element)
     atomic_save(record, path)
     return basis
+
+
+def gradient_path(vertices: Any, faces: Any, cache_dir: str | Path | None = None, order: int = 4) -> Path:
+    """Where :func:`cached_gradient` keeps the tangent gradient of this mesh and order."""
+    return _folder(cache_dir) / f"grad-{cache_key(vertices, faces, {'gradient': 'fit', 'order': int(order)})}.pt"
+
+
+def cached_gradient(
+    vertices: Any, faces: Any, *, cache_dir: str | Path | None = None, order: int = 4
+) -> TangentGradient:
+    """:class:`torch_lbo.TangentGradient` ``(vertices, faces, order=order)`` from the cache, built and
+    stored (atomically) on a miss; a corrupt file is logged and rebuilt."""
+    path = gradient_path(vertices, faces, cache_dir, order)
+    if path.is_file():
+        try:
+            grad = TangentGradient.load(path)
+            log.info("cache hit: %s", path.name)
+            return grad
+        except ValueError as exc:
+            log.warning("ignoring a bad gradient file (%s); rebuilding", exc)
+    grad = TangentGradient(vertices, faces, order=order)
+    grad.save(path)
+    return grad

@@ -27,7 +27,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from .cache import cache_path, cached_eigenbasis, cached_operator, eigenbasis_path
+from .cache import cache_path, cached_eigenbasis, cached_gradient, cached_operator, eigenbasis_path, gradient_path
 from .mesh.checks import as_numpy, as_path, mesh_arrays
 from .mesh.loading import load_mesh
 from .methods import BuildOptions
@@ -55,6 +55,11 @@ def _check_eigenbasis(params: dict[str, Any]) -> None:
         raise ValueError(f"eigenbasis needs k >= 1 and element 'p1' or 'p2', got {params}")
 
 
+def _check_gradient(params: dict[str, Any]) -> None:
+    if set(params) - {"order"} or params["order"] not in (2, 3, 4, 5, 6):
+        raise ValueError(f"gradient parameters are order (2..6), got {params}")
+
+
 class Product(NamedTuple):
     """What :func:`precompute` caches per mesh: ``path(v, f, cache_dir=..., **params)`` is its file,
     ``cached(v, f, cache_dir=..., **params)`` computes and saves it atomically on a miss (and loads
@@ -68,10 +73,11 @@ class Product(NamedTuple):
 
 
 #: The products :func:`precompute` knows, by keyword. Adding one is one line here (its path and
-#: ``cached_*`` function in :mod:`torch_lbo.cache`), e.g. the tangent gradient once it exists.
+#: ``cached_*`` function in :mod:`torch_lbo.cache`).
 PRODUCTS: dict[str, Product] = {
     "operator": Product(cache_path, cached_operator, {"workers": 1, "progress": False}, _check_operator),
     "eigenbasis": Product(eigenbasis_path, cached_eigenbasis, {"element": "p2"}, _check_eigenbasis),
+    "gradient": Product(gradient_path, cached_gradient, {"order": 4}, _check_gradient),
 }
 
 
@@ -229,7 +235,8 @@ def precompute(
     progress : tqdm bar over meshes (True, False, or None: shown for one mesh or more)
     **products : a keyword of :data:`PRODUCTS` each, with its parameters (a dict, or a list of
         dicts for several files): ``operator={...}`` the options of :class:`torch_lbo.LocalizedLBO`,
-        ``eigenbasis={"k": 32, "element": "p2"}`` those of :func:`torch_lbo.cache.cached_eigenbasis`
+        ``eigenbasis={"k": 32, "element": "p2"}`` those of :func:`torch_lbo.cache.cached_eigenbasis`,
+        ``gradient={}`` (or ``{"order": 4}``) the tangent gradient (:func:`torch_lbo.cache.cached_gradient`)
 
     Returns
     -------

@@ -370,6 +370,33 @@ class TangentGradient(torch.nn.Module):
     def forward(self, f: torch.Tensor) -> torch.Tensor:
         return torch.stack([self.grad_x(f), self.grad_y(f)], dim=-1)
 
+    def get_extra_state(self) -> dict[str, Any]:
+        return {"order": self.order, "n_vertices": self.grad_x.n_vertices}
+
+    def set_extra_state(self, state: dict[str, Any]) -> None:
+        self.order = int(state["order"])
+
+    def save(self, path: str | Path) -> None:
+        """Write the gradient to ``path`` atomically (the operator file format)."""
+        write_state(self.state_dict(), path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> TangentGradient:
+        """Read a gradient written by :meth:`save`; ValueError on a corrupt or foreign file."""
+        state = read_state(path)
+        if "frames" not in state or "grad_x.crow_indices" not in state:
+            raise ValueError(f"{str(path)!r} is not a TangentGradient file (no frames or grad_x buffers)")
+        grad = cls.__new__(cls)
+        torch.nn.Module.__init__(grad)
+        n = int(state["_extra_state"]["n_vertices"])
+        for name in ("grad_x", "grad_y"):
+            crow, col, val = (state[f"{name}.{b}"] for b in ("crow_indices", "col_indices", "values"))
+            setattr(grad, name, CSROperator(crow.numpy(), col.numpy(), val.numpy(), n, val.dtype))
+        grad.register_buffer("frames", state["frames"])
+        grad.register_buffer("row_order", state["row_order"])
+        grad.set_extra_state(state["_extra_state"])
+        return grad
+
     def ambient(self, f: torch.Tensor) -> torch.Tensor:
         """The gradient as 3-vectors: (..., V, [C,] 3) = g_x basisX + g_y basisY."""
         g = self(f)
