@@ -11,6 +11,7 @@ import logging
 import os
 import pickle
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +48,27 @@ def _folder(cache_dir: str | Path | None) -> Path:
     return as_path(cache_dir, "cache_dir") if cache_dir is not None else default_cache_dir()
 
 
+def _load_or_build(
+    path: Path, load: Callable[[Path], Any], build: Callable[[], Any], save: Callable[[Any, Path], None]
+):
+    """The cache's one rule: ``load(path)`` on a hit; on a miss, or a corrupt or foreign file
+    (``load`` raises ValueError: logged), ``build()`` and ``save(result, path)`` (atomically)."""
+    if path.is_file():
+        try:
+            found = load(path)
+            log.info("cache hit: %s", path.name)
+            return found
+        except ValueError as exc:
+            log.warning("ignoring a bad cache file (%s); rebuilding", exc)
+    result = build()
+    save(result, path)
+    return result
+
+
+def _save_module(module: Any, path: Path) -> None:
+    module.save(path)
+
+
 def cache_path(vertices: Any, faces: Any, cache_dir: str | Path | None = None, **options: Any) -> Path:
     """Where the operator of this mesh and these options (the keywords of LocalizedLBO) lives in the cache.
 
@@ -66,16 +88,7 @@ def cached_operator(vertices: Any, faces: Any, *, cache_dir: str | Path | None =
     A corrupt or mismatched cache file is logged, rebuilt and overwritten.
     """
     path = cache_path(vertices, faces, cache_dir, **options)
-    if path.is_file():
-        try:
-            op = LocalizedLBO.load(path)
-            log.info("cache hit: %s", path.name)
-            return op
-        except ValueError as exc:
-            log.warning("ignoring a bad cache file (%s); rebuilding", exc)
-    op = LocalizedLBO(vertices, faces, **options)
-    op.save(path)
-    return op
+    return _load_or_build(path, LocalizedLBO.load, lambda: LocalizedLBO(vertices, faces, **options), _save_module)
 
 
 def eigenbasis_path(
@@ -102,18 +115,13 @@ def cached_eigenbasis(
     """:func:`torch_lbo.spectral.eigs` ``(vertices, faces, k=k, element=element)`` from the cache,
     solved and stored on a miss (a corrupt file is logged and rewritten)."""
     path = eigenbasis_path(vertices, faces, k, cache_dir, element)
-    if path.is_file():
-        try:
-            basis = load_eigenbasis(path)
-            log.info("cache hit: %s", path.name)
-            return basis
-        except ValueError as exc:
-            log.warning("ignoring a bad eigenbasis file (%s); recomputing", exc)
-    basis = eigs(vertices, faces, k=k, element=element)
+    return _load_or_build(path, load_eigenbasis, lambda: eigs(vertices, faces, k=k, element=element), _save_basis)
+
+
+def _save_basis(basis: Eigenbasis, path: Path) -> None:
     record = {n: getattr(basis, n) for n in Eigenbasis.TENSORS}
     record.update(certified=basis.certified, element=basis.element)
     atomic_save(record, path)
-    return basis
 
 
 def gradient_path(vertices: Any, faces: Any, cache_dir: str | Path | None = None, order: int = 4) -> Path:
@@ -127,13 +135,6 @@ def cached_gradient(
     """:class:`torch_lbo.TangentGradient` ``(vertices, faces, order=order)`` from the cache, built and
     stored (atomically) on a miss; a corrupt file is logged and rebuilt."""
     path = gradient_path(vertices, faces, cache_dir, order)
-    if path.is_file():
-        try:
-            grad = TangentGradient.load(path)
-            log.info("cache hit: %s", path.name)
-            return grad
-        except ValueError as exc:
-            log.warning("ignoring a bad gradient file (%s); rebuilding", exc)
-    grad = TangentGradient(vertices, faces, order=order)
-    grad.save(path)
-    return grad
+    return _load_or_build(
+        path, TangentGradient.load, lambda: TangentGradient(vertices, faces, order=order), _save_module
+    )

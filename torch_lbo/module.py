@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from .build import ATTRIBUTES, BuiltOperator, build_operator
-from .mesh.checks import check_mesh, mesh_arrays
+from .mesh.checks import as_numpy, check_mesh, mesh_arrays
 from .methods import (
     DEFAULT_DIFFUSION_METHOD,
     METHODS,
@@ -356,7 +356,7 @@ class TangentGradient(torch.nn.Module):
         v, f = check_mesh(*mesh_arrays(vertices, faces))
         indptr, cols, values, fitted, level = fit_gradient(v, f, order=order)
         if normals is not None:
-            normals = np.asarray(normals.detach().cpu() if isinstance(normals, torch.Tensor) else normals, float)
+            normals = np.asarray(as_numpy(normals, "normals"), dtype=np.float64)
             if normals.shape != v.shape or not np.isfinite(normals).all():
                 raise ValueError(f"`normals` must be finite and of shape {v.shape}, got {normals.shape}")
         frames = tangent_frames(fitted if normals is None else normals)

@@ -211,7 +211,7 @@ def orders_agree(lx_hi: np.ndarray, lx_lo: np.ndarray, curv_lo: np.ndarray, cons
 
 
 @njit(cache=True)
-def _frames_design(pts, wt, normal0, expo, uu, vv, zz, pmat):  # pragma: no cover - compiled
+def _frames_design(pts, wt, normal0, expo, uu, vv, zz, pmat, frames):  # pragma: no cover - compiled
     rows, k, _ = pts.shape
     nmon = expo.shape[0]
     deg = 0
@@ -247,6 +247,7 @@ def _frames_design(pts, wt, normal0, expo, uu, vv, zz, pmat):  # pragma: no cove
             vv[r, :] = np.nan
             zz[r, :] = np.nan
             pmat[r, :, :] = np.nan
+            frames[r, :, :] = np.nan
             continue
         _, vec = np.linalg.eigh(cov)
         n0, n1, n2 = vec[0, 0], vec[1, 0], vec[2, 0]
@@ -254,6 +255,9 @@ def _frames_design(pts, wt, normal0, expo, uu, vv, zz, pmat):  # pragma: no cove
             n0, n1, n2 = -n0, -n1, -n2
         a0, a1, a2 = vec[0, 2], vec[1, 2], vec[2, 2]
         b0, b1, b2 = n1 * a2 - n2 * a1, n2 * a0 - n0 * a2, n0 * a1 - n1 * a0
+        frames[r, 0, 0], frames[r, 0, 1], frames[r, 0, 2] = a0, a1, a2
+        frames[r, 1, 0], frames[r, 1, 1], frames[r, 1, 2] = b0, b1, b2
+        frames[r, 2, 0], frames[r, 2, 1], frames[r, 2, 2] = n0, n1, n2
         for p in range(k):
             x, y, z = pts[r, p, 0], pts[r, p, 1], pts[r, p, 2]
             uu[r, p] = x * a0 + y * a1 + z * a2
@@ -270,12 +274,15 @@ def _frames_design(pts, wt, normal0, expo, uu, vv, zz, pmat):  # pragma: no cove
                 pmat[r, i, p] = up[expo[i, 0], p] * vp[expo[i, 1], p]
 
 
-def frames_design(pts: np.ndarray, wt: np.ndarray, normal0: np.ndarray, expo: np.ndarray):
+def frames_design(pts: np.ndarray, wt: np.ndarray, normal0: np.ndarray, expo: np.ndarray, with_frames: bool = False):
     """Local coordinates (u, v, z), each (R, k), and the transposed design matrix (R, N, k) of the
-    monomials ``expo`` in (u, v), from the weighted-PCA frames (module docstring of local_fit, step 3)."""
+    monomials ``expo`` in (u, v), from the weighted-PCA frames (module docstring of local_fit, step 3);
+    with ``with_frames`` also the frames (R, 3, 3), rows a, b, n (n the direction of least weighted
+    spread, oriented like ``normal0``; a that of the largest; b = n x a)."""
     rows, k = wt.shape
     uu, vv, zz = (np.empty((rows, k)) for _ in range(3))
     pmat = np.empty((rows, expo.shape[0], k))
+    frames = np.empty((rows, 3, 3))
     _frames_design(
         np.ascontiguousarray(pts, dtype=np.float64),
         np.ascontiguousarray(wt, dtype=np.float64),
@@ -285,5 +292,6 @@ def frames_design(pts: np.ndarray, wt: np.ndarray, normal0: np.ndarray, expo: np
         vv,
         zz,
         pmat,
+        frames,
     )
-    return uu, vv, zz, pmat
+    return (uu, vv, zz, pmat, frames) if with_frames else (uu, vv, zz, pmat)

@@ -2,8 +2,8 @@ r"""The local fit's tangent gradient: rows of grad f at the vertices, from the L
 
 For each row x, on the same stencil as the Laplacian's (the k nearest vertices through the
 surface, :mod:`torch_lbo.neighbourhoods`), with the same weights (1 - d/eps)^4 and weighted-PCA
-frame (a, b, n): one weighted least-squares fit of the height z = h(u, v) and of the data f in
-the monomials of degree <= m. With the chart X(u, v) = x + u a + v b + h(u, v) n, its tangent
+frame (a, b, n) (the same compiled kernel, :func:`torch_lbo.fit._kernels.frames_design`): one
+weighted least-squares fit of the height z = h(u, v) and of the data f in the monomials of degree <= m. With the chart X(u, v) = x + u a + v b + h(u, v) n, its tangent
 vectors X_u = a + h_u n, X_v = b + h_v n and metric g_ij = X_i . X_j at the origin,
 
     grad f(x) = sum_ij g^ij f_j X_i,      (f_u, f_v) = e_{u,v}^T M^-1 P^T Phi f,
@@ -27,40 +27,19 @@ import numpy as np
 from ..mesh.checks import check_arrays, check_rows
 from ..mesh.geometry import monomial_exponents
 from ..neighbourhoods.surface import SurfaceGraph, stencil_arrays
+from ._kernels import frames_design
 from .group import default_neighbours
+from .rows import _check_neighbours, _check_order
 
-__all__ = ["fit_gradient", "fit_frames"]
+__all__ = ["fit_gradient"]
 
 #: the Laplacian's default thresholds (fit.rows.fit_operator): stability bound and resolution ratio
 _MAX_STABILITY = 1e4
 _RESOLVED = 0.3
 
 
-def fit_frames(pts: np.ndarray, wt: np.ndarray, normal0: np.ndarray) -> np.ndarray:
-    """(R, 3, 3) weighted-PCA frames (rows a, b, n) of stencils ``pts`` (R, k, 3) with weights ``wt``
-    (R, k): n the direction of least weighted spread, oriented like ``normal0`` (R, 3), a that of
-    the largest, b = n x a (the frame of the local fit's kernels, :mod:`torch_lbo.fit._kernels`)."""
-    sw = wt.sum(1)
-    sw = np.where(sw > 0, sw, 1.0)
-    centre = np.einsum("rk,rkd->rd", wt, pts) / sw[:, None]
-    d = pts - centre[:, None, :]
-    cov = np.einsum("rk,rki,rkj->rij", wt, d, d)
-    cov = np.where(np.isfinite(cov), cov, 0.0)
-    _, vec = np.linalg.eigh(cov)
-    n = vec[:, :, 0]
-    n = np.where((np.einsum("rd,rd->r", n, normal0) < 0)[:, None], -n, n)
-    a = vec[:, :, 2]
-    b = np.cross(n, a)
-    return np.stack([a, b, n], axis=1)
-
-
-def _design(uu: np.ndarray, vv: np.ndarray, expo: np.ndarray) -> np.ndarray:
-    """(R, k, N) monomials u^a v^b of the exponents ``expo`` (N, 2) at the stencil points."""
-    return uu[..., None] ** expo[:, 0] * vv[..., None] ** expo[:, 1]
-
-
 def _solve_fit(pmat, wt, z, nm):
-    """Order-``nm``-monomial weighted fit on each row: the height coefficients (R, N) and the
+    """Weighted fit on the leading ``nm`` monomials of ``pmat`` (R, k, N), each row: the height coefficients (R, N) and the
     weights (R, k, 2) of f_u and f_v (per unit of the scaled coordinates); NaN rows where the normal
     matrix is singular. Jacobi-scaled normal equations with a tiny ridge, as the Laplacian's kernel."""
     p = pmat[:, :, :nm]
@@ -144,13 +123,10 @@ def fit_gradient(
     v, f = check_arrays(vertices, faces)
     r = check_rows(rows, v.shape[0])
     r = np.arange(v.shape[0], dtype=np.int64) if r is None else r
-    if isinstance(order, bool) or order not in (2, 3, 4, 5, 6):
-        raise ValueError(f"order must be an integer in 2..6, got {order!r}")
-    k = default_neighbours(order) if neighbours is None else int(neighbours)
+    order = _check_order(order, "order")
+    k = _check_neighbours(default_neighbours(order) if neighbours is None else neighbours, order, "neighbours")
     expo = monomial_exponents(order)
     nmon = expo.shape[0]
-    if k < int(np.ceil(1.5 * nmon)):
-        raise ValueError(f"neighbours must be >= {int(np.ceil(1.5 * nmon))} for order {order}, got {neighbours!r}")
     if not support > 1:
         raise ValueError(f"support must be > 1, got {support!r}")
     graph = SurfaceGraph(v, f) if graph is None else graph
@@ -171,10 +147,9 @@ def fit_gradient(
         eps = np.where(lonely, 1.0, support * radius)
         pts = np.where(mask[..., None], (v[cols] - v[rb][:, None, :]) / eps[:, None, None], 0.0)
         wt = np.where(mask, (1 - np.minimum(np.where(mask, dist, 0.0) / eps[:, None], 1.0)) ** 4, 0.0)
-        frames = fit_frames(pts, wt, graph.normals[rb])
-        local = np.einsum("rkd,rjd->rkj", pts, frames)  # (u, v, z) of every stencil point
-        pmat = _design(local[..., 0], local[..., 1], expo)
-        z = local[..., 2]
+        # the Laplacian's frames and design matrix (fit._kernels), monomials last: (R, k, N)
+        _, _, z, pmat, frames = frames_design(pts, wt, graph.normals[rb], expo, with_frames=True)
+        pmat = pmat.transpose(0, 2, 1)
         # the order-m fit, and order 2 on the same stencil for the resolution test
         coef_m, w_m, rms_m = _solve_fit(pmat, wt, z, nmon)
         _, _, rms_2 = _solve_fit(pmat, wt, z, 6)

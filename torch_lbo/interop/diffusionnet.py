@@ -20,23 +20,23 @@ dtypes, signs and sparse layout, from torch_lbo: the compact diffusion operator,
 
 from __future__ import annotations
 
-import logging
 import warnings
+from functools import partial
 from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 import torch
 
-from ..mesh.checks import as_path, check_mesh, mesh_arrays
+from ..cache import _load_or_build
+from ..mesh.checks import as_numpy, as_path, check_mesh, mesh_arrays
 from ..methods import user_stacklevel
 from ..module import TangentGradient, diffusion_operator
-from ..spectral import eigs, hks
+from ..spectral import _stiffness_and_mass, _to_scipy, eigs, hks
 from ..storage.persistence import atomic_save, cache_key
 
 __all__ = ["OPERATOR_NAMES", "cluster_cut", "get_operators", "resolved_modes", "scaled_hks"]
 
-log = logging.getLogger(__name__)
 
 #: the names, in order, of what :func:`get_operators` returns (DiffusionNet's order)
 OPERATOR_NAMES = ("frames", "massvec", "L", "evals", "evecs", "gradX", "gradY")
@@ -102,6 +102,14 @@ def _coo(record: dict[str, torch.Tensor], dtype: torch.dtype, device: torch.devi
     return coo.coalesce().to(device)
 
 
+def _read_record(path) -> dict:
+    """A cached tuple (plain tensors); ValueError on a corrupt or foreign file (then rebuilt)."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # truncated, corrupt or foreign: torch raises many kinds
+        raise ValueError(f"{path.name} is not a readable tuple file ({type(exc).__name__}: {exc})") from exc
+
+
 def _too_many(k_eig: int, n: int) -> ValueError:
     return ValueError(
         f"`k_eig`={k_eig} is more eigenvectors than this {n}-vertex mesh can carry: the high-order modes are "
@@ -113,13 +121,12 @@ def _compute(v: np.ndarray, f: np.ndarray, k_eig: int, normals: np.ndarray | Non
     """The tuple in float64 numpy / scipy, and what the library says of the mesh's modes."""
     n = v.shape[0]
     op = diffusion_operator(v, f)
-    stiffness = -sp.csr_matrix((op.W_values.numpy(), op.col_indices.numpy(), op.crow_indices.numpy()), shape=(n, n))
+    stiffness = _stiffness_and_mass(op)[0]
     stiffness = (stiffness + stiffness.T) * 0.5  # symmetric to the last bit
     grad = TangentGradient(v, f, normals=normals)
     out = {"frames": grad.frames, "L": _coo_record(stiffness)}
     for name, comp in (("gradX", grad.grad_x), ("gradY", grad.grad_y)):
-        csr = sp.csr_matrix((comp.values.numpy(), comp.col_indices.numpy(), comp.crow_indices.numpy()), (n, n))
-        out[name] = _coo_record(csr)
+        out[name] = _coo_record(_to_scipy(comp.csr))
     if k_eig > 0:
         want = min(n - 1, k_eig + max(8, k_eig // 4)) if complete else k_eig
         try:
@@ -181,22 +188,13 @@ def get_operators(
         raise ValueError(f"`k_eig` must be an integer in [0, V) = [0, {v.shape[0]}), got {k_eig!r}")
     k_eig = int(k_eig)
     if normals is not None:
-        normals = np.asarray(normals.detach().cpu() if isinstance(normals, torch.Tensor) else normals, float)
+        normals = np.asarray(as_numpy(normals, "normals"), dtype=np.float64)
     path = None
     if cache_dir is not None:
         fields = {"diffusionnet": 1, "k_eig": k_eig, "normals": normals, "complete": bool(complete_clusters)}
         path = as_path(cache_dir, "cache_dir") / f"diffusionnet-{cache_key(v, f, fields)}.pt"
-    record = None
-    if path is not None and path.is_file():
-        try:
-            record = torch.load(path, map_location="cpu", weights_only=True)
-            log.info("cache hit: %s", path.name)
-        except Exception as exc:  # a corrupt file is rebuilt
-            log.warning("ignoring a bad cache file %s (%s)", path.name, exc)
-    if record is None:
-        record = _compute(v, f, k_eig, normals, complete_clusters)
-        if path is not None:
-            atomic_save(record, path)
+    compute = partial(_compute, v, f, k_eig, normals, complete_clusters)
+    record = compute() if path is None else _load_or_build(path, _read_record, compute, atomic_save)
     resolved = int(record["resolved"])
     if k_eig and resolved < k_eig:
         warnings.warn(
