@@ -294,6 +294,60 @@ def test_pencil_solver_against_dense_with_a_consistent_mass():
         assert_allclose(gram, np.eye(kk), atol=1e-10)
 
 
+def _p2_pencil(level=2):
+    v, f = icosphere(level)
+    mesh = p2_mesh(v, f)
+    k, m = p2_matrices(mesh)
+    return mesh, k, m, eigh(k.toarray(), m.toarray(), eigvals_only=True)
+
+
+def test_block_lanczos_against_dense():
+    """The block Lanczos path (k >= 50 with an estimate of lambda_k) on a 642-unknown P2 pencil
+    (consistent mass, icosahedral multiplicities up to 5): the k smallest, M-orthonormal."""
+    mesh, k, m, dense = _p2_pencil()
+    area = float(m.sum())
+    for kk in (50, 60, 64, 81, 120):
+        sol = smallest_eigenpairs(k, m, kk, coords=mesh.nodes, lambda_k_estimate=4 * np.pi * kk / area)
+        assert sol.certified and sol.solver == "block-lanczos", (kk, sol.solver)
+        assert_allclose(sol.values, dense[:kk], rtol=1e-9, atol=1e-9 * dense[kk], err_msg=f"k={kk}")
+        assert_allclose(sol.vectors.T @ (m @ sol.vectors), np.eye(kk), atol=1e-10, err_msg=f"k={kk}")
+        residual = k @ sol.vectors - (m @ sol.vectors) * sol.values
+        assert np.abs(residual).max() < 1e-7 * dense[kk]
+
+
+def test_block_lanczos_misses_are_caught_by_the_certificate():
+    """Eigenvalues of multiplicity 8 (eight copies of one graph Laplacian), more than the block of
+    6 holds: whatever the block Lanczos returns, the inertia count makes the answer the dense one;
+    and a wrong estimate of lambda_k (far too low, far too high) only costs time."""
+    import scipy.sparse as sp
+
+    path = sp.diags([-np.ones(59), np.r_[1.0, 2 * np.ones(58), 1.0], -np.ones(59)], [-1, 0, 1])
+    a = sp.kron(sp.eye(8), path).tocsr()
+    b = sp.kron(sp.eye(8), sp.diags(np.linspace(1.0, 2.0, 60))).tocsr()
+    dense = eigh(a.toarray(), b.toarray(), eigvals_only=True)
+    for estimate in (dense[56], 1e-3, 1e3):
+        sol = smallest_eigenpairs(a, b, 56, lambda_k_estimate=estimate)
+        assert sol.certified
+        assert_allclose(sol.values, dense[:56], rtol=1e-8, atol=1e-10, err_msg=f"estimate {estimate}")
+
+
+def test_cluster_gap_never_cuts_a_cluster():
+    """``cluster_gap``: the first gap of 0.2 mean spacings from k on ends the basis (the sphere's
+    l-clusters, split by the icosahedral mesh far less than that), on the ARPACK path (k < 50)
+    and the block Lanczos one, through ``eigs`` too."""
+    mesh, k, m, dense = _p2_pencil()
+    area = float(m.sum())
+    for kk, end in ((30, 36), (36, 36), (60, 64)):
+        sol = smallest_eigenpairs(
+            k, m, kk, coords=mesh.nodes, lambda_k_estimate=4 * np.pi * kk / area, cluster_gap=0.2
+        )
+        assert sol.values.size == end, (kk, sol.values.size)
+        assert_allclose(sol.values, dense[:end], rtol=1e-8, atol=1e-8 * dense[end], err_msg=f"k={kk}")
+    v, f = icosphere(2)
+    assert eigs(v, f, k=60, cluster_gap=0.2).evals.shape == (64,)
+    assert eigs(v, f, k=60).evals.shape == (60,)
+
+
 # --- the high-order basis -------------------------------------------------------------------
 
 

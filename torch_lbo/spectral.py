@@ -129,6 +129,7 @@ def eigs(
     heat_correction: bool = True,
     tol: float = 1e-10,
     progress: bool | None = None,
+    cluster_gap: float | None = None,
 ) -> Eigenbasis:
     """The k smallest eigenpairs of -Delta: of a mesh (high order) or of an operator's pencil.
 
@@ -161,6 +162,11 @@ def eigs(
     tol : float, ARPACK tolerance
     progress : bool or None
         A tqdm counter of the shift-invert solves; None shows it for k >= 100.
+    cluster_gap : float or None
+        None returns exactly k pairs. A number g returns the first c >= k of them that end at a
+        gap lambda_c - lambda_{c-1} >= g lambda_c / c (g mean level spacings, Weyl's law), at most
+        k + max(8, k // 4): a basis that never cuts a near-degenerate cluster, whose members a
+        remeshing rotates into one another (0.2 is what ``interop.diffusionnet`` uses).
 
     Returns
     -------
@@ -174,7 +180,7 @@ def eigs(
             k = faces
         elif faces is not None:
             raise TypeError("eigs(operator, k): pass k once (positionally or as k=)")
-        return _operator_eigs(source, k, heat_correction, tol, progress)
+        return _operator_eigs(source, k, heat_correction, tol, progress, cluster_gap)
     if k is None:
         raise TypeError("eigs(vertices, faces, k=k): `k` is required")
     if element not in ("p2", "p1"):
@@ -182,7 +188,7 @@ def eigs(
     if element == "p1":
         from .module import diffusion_operator
 
-        return _operator_eigs(diffusion_operator(source, faces), k, heat_correction, tol, progress)
+        return _operator_eigs(diffusion_operator(source, faces), k, heat_correction, tol, progress, cluster_gap)
     from .fem.basis import p2_eigenbasis
     from .mesh.checks import check_mesh, mesh_arrays
 
@@ -191,15 +197,17 @@ def eigs(
     start = time.perf_counter()
     disable = (k < 100) if progress is None else not progress
     with tqdm(desc=f"eigs P2 (k={k})", unit="solve", disable=disable, leave=False) as bar:
-        basis = p2_eigenbasis(v, f, k, tol=tol, bar=bar)
-    log.info("eigs: %d P2 eigenpairs of a %d-vertex mesh in %.2f s", k, v.shape[0], time.perf_counter() - start)
+        basis = p2_eigenbasis(v, f, k, tol=tol, bar=bar, cluster_gap=cluster_gap)
+    log.info("eigs: %d P2 eigenpairs of a %d-vertex mesh in %.2f s", basis.values.size, v.shape[0], time.perf_counter() - start)
     vals = torch.from_numpy(basis.values)
     return Eigenbasis(
         vals, torch.from_numpy(basis.vectors), torch.from_numpy(basis.weights), vals.clone(), basis.certified, "p2"
     )
 
 
-def _operator_eigs(operator: Any, k: Any, heat_correction: bool, tol: float, progress: bool | None) -> Eigenbasis:
+def _operator_eigs(
+    operator: Any, k: Any, heat_correction: bool, tol: float, progress: bool | None, cluster_gap: float | None
+) -> Eigenbasis:
     """The operator's own basis (:func:`eigs` with an operator)."""
     from tqdm.auto import tqdm
 
@@ -211,7 +219,10 @@ def _operator_eigs(operator: Any, k: Any, heat_correction: bool, tol: float, pro
     start = time.perf_counter()
     disable = (k < 100) if progress is None else not progress
     with tqdm(desc=f"eigs (k={k})", unit="solve", disable=disable, leave=False) as bar:
-        solution = smallest_eigenpairs(a, sp.diags(mass).tocsc(), k, tol=tol, bar=bar)
+        weyl = 4.0 * np.pi * k / float(mass.sum())  # Weyl's law: N(lambda) ~ area * lambda / (4 pi)
+        solution = smallest_eigenpairs(
+            a, sp.diags(mass).tocsc(), k, tol=tol, bar=bar, lambda_k_estimate=weyl, cluster_gap=cluster_gap
+        )
     vals = np.maximum(solution.values, 0.0)  # -W is positive semi-definite: negatives are rounding
     raw = vals.copy()
     if heat_correction and t_eff is not None:
@@ -223,7 +234,7 @@ def _operator_eigs(operator: Any, k: Any, heat_correction: bool, tol: float, pro
                 stacklevel=3,
             )
         vals = np.where(bad, vals, -np.log1p(-np.minimum(arg, 0.99)) / t_eff)
-    log.info("eigs: %d eigenpairs of a %d-vertex operator in %.2f s", k, n, time.perf_counter() - start)
+    log.info("eigs: %d eigenpairs of a %d-vertex operator in %.2f s", vals.size, n, time.perf_counter() - start)
     return Eigenbasis(
         torch.from_numpy(vals),
         torch.from_numpy(solution.vectors),

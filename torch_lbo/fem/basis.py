@@ -114,7 +114,9 @@ def _orthonormalize_ascending(vectors: np.ndarray, weights: np.ndarray) -> np.nd
         ) from exc
 
 
-def p2_eigenbasis(vertices: np.ndarray, faces: np.ndarray, k: int, *, tol: float = 1e-10, bar=None) -> VertexBasis:
+def p2_eigenbasis(
+    vertices: np.ndarray, faces: np.ndarray, k: int, *, tol: float = 1e-10, bar=None, cluster_gap: float | None = None
+) -> VertexBasis:
     """The k smallest eigenpairs of -Delta by isoparametric P2 elements (module docstring).
 
     Parameters
@@ -123,11 +125,15 @@ def p2_eigenbasis(vertices: np.ndarray, faces: np.ndarray, k: int, *, tol: float
     k : 1 <= k <= V - 1
     tol : ARPACK's tolerance
     bar : tqdm bar counting the solver's solves, or None
+    cluster_gap : None for exactly k pairs, else the basis ends at the first gap of that many mean
+        level spacings from k on (:func:`torch_lbo.fem.pencil.smallest_eigenpairs`)
     """
     mesh = p2_mesh(vertices, faces)
     stiffness, mass = p2_matrices(mesh)
     weyl = 4.0 * np.pi * k / float(mass.sum())  # Weyl's law: N(lambda) ~ area * lambda / (4 pi)
-    solution = smallest_eigenpairs(stiffness, mass, k, tol=tol, bar=bar, coords=mesh.nodes, lambda_k_estimate=weyl)
+    solution = smallest_eigenpairs(
+        stiffness, mass, k, tol=tol, bar=bar, coords=mesh.nodes, lambda_k_estimate=weyl, cluster_gap=cluster_gap
+    )
     restricted = solution.vectors[: mesh.n_vertices]
     weights = _moment_weights(restricted, vertex_quadrature(mesh, mass), solution.values)
     at_vertices = _orthonormalize_ascending(restricted, weights)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["PencilSolution", "count_below", "nested_dissection", "orthonormalize", "smallest_eigenpairs"]
+__all__ = ["PencilSolution", "completion_limit", "count_below", "gap_cut", "nested_dissection", "orthonormalize", "smallest_eigenpairs"]
 
 log = logging.getLogger(__name__)
 
@@ -28,6 +28,13 @@ _DENSE_MAX = 400
 # Eigenvalues closer than this (relative to the largest of the k) are one cluster: the
 # certificate's shift goes above the whole cluster that the k-th eigenvalue belongs to.
 _CLUSTER_RTOL = 1e-7
+# Vectors per step of the block Lanczos (:mod:`torch_lbo.fem.lanczos`): 6 covers the
+# multiplicities that symmetric meshes keep exactly (icosahedral irreducibles have at most 5).
+_BLOCK = 6
+# The block Lanczos's shift, as a fraction of the Weyl estimate of lambda_k: the top of the window
+# is where the spectrum is dense and converges last, so the shift sits above the middle (0.5:
+# 464 solves on a 2,562-vertex jittered sphere's P2 pencil at k = 160, 0.7: 366).
+_SHIFT_FRACTION = 0.7
 
 
 @dataclass
@@ -178,6 +185,77 @@ def _cut(vals: np.ndarray, k: int) -> int | None:
     return None
 
 
+def gap_cut(values: np.ndarray, k: int, gap: float, k_max: int | None = None) -> int | None:
+    """The first c in [k, k_max] with values[c] - values[c - 1] >= gap * values[c] / c: a cut after
+    c modes at a gap of ``gap`` mean level spacings (Weyl's law: lambda_c / c), never inside a
+    near-degenerate cluster; None when ``values`` (ascending) shows none."""
+    lam = np.asarray(values, dtype=np.float64)
+    top = lam.size - 1 if k_max is None else min(k_max, lam.size - 1)
+    for c in range(k, top + 1):
+        if lam[c] - lam[c - 1] >= gap * max(lam[c], 1e-300) / c:
+            return c
+    return None
+
+
+def completion_limit(k: int, n: int | None = None) -> int:
+    """The most pairs a ``cluster_gap`` solve returns for k asked (of an n-unknown pencil)."""
+    limit = k + max(8, k // 4)
+    return limit if n is None else min(n - 1, limit)
+
+
+def _window(k: int, cluster_gap: float | None, k_max: int):
+    """The end of the wanted window from the values found so far (ascending): past the k-th
+    value's cluster, or, with ``cluster_gap``, at the first such gap from k on (k_max's cluster
+    when none comes first); None while the values do not reach past it."""
+
+    def end(values):
+        if values.size <= k:
+            return None
+        j = None if cluster_gap is None else gap_cut(values, k, cluster_gap, k_max)
+        if j is None:
+            last = k if cluster_gap is None else k_max
+            j = _cut(values, last) if values.size > last else None
+        return None if j is None else 0.5 * (values[j - 1] + values[j])
+
+    return end
+
+
+def _trim(values: np.ndarray, k: int, cluster_gap: float | None, k_max: int) -> int:
+    """How many of ``values`` (the k_max smallest, certified) the window of :func:`_window` keeps."""
+    if cluster_gap is None:
+        return k
+    j = gap_cut(values, k, cluster_gap, k_max)
+    return min(values.size, k_max) if j is None else j
+
+
+def _block_lanczos(a, b, k, state, solve, tol, perm, window_end, k_max) -> PencilSolution | None:
+    """The eigenpairs up to ``window_end`` (:func:`_window`) by :func:`shift_invert_lanczos` around
+    the shift in ``state``, certified by inertia, or None (not converged within 4 k_max + 80
+    vectors, or the count differs)."""
+    from .lanczos import shift_invert_lanczos
+
+    n = a.shape[0]
+
+    def solve_block(x):
+        return np.column_stack([solve(x[:, i]) for i in range(x.shape[1])])
+
+    found = shift_invert_lanczos(
+        solve_block, b, state["sigma"], window_end, block=_BLOCK, tol=tol, max_dim=min(n - _BLOCK, 4 * k_max + 80),
+        first_check=2 * k,
+    )
+    if not found.done or found.values.size < k:
+        log.info("eigs: block Lanczos did not converge in %d solves; ARPACK next", found.solves)
+        return None
+    j, tau = found.values.size, float(found.end)
+    count = count_below(a, b, tau, perm)
+    if count != j:
+        log.info("eigs: %s eigenvalues below %.6g, block Lanczos found %d; ARPACK next", count, tau, j)
+        return None
+    # the Ritz vectors of a fully reorthogonalized basis are B-orthonormal to rounding already
+    keep = j if j <= k_max else k
+    return PencilSolution(found.values[:keep], found.vectors[:, :keep], True, float(tau), "block-lanczos")
+
+
 def smallest_eigenpairs(
     a: sp.spmatrix,
     b: sp.spmatrix,
@@ -189,6 +267,7 @@ def smallest_eigenpairs(
     dense_max: int = _DENSE_MAX,
     coords: np.ndarray | None = None,
     lambda_k_estimate: float | None = None,
+    cluster_gap: float | None = None,
 ) -> PencilSolution:
     """The k smallest eigenpairs of A x = lambda B x, certified by inertia.
 
@@ -204,26 +283,29 @@ def smallest_eigenpairs(
     coords : (n, 3) positions of the unknowns, for a nested-dissection ordering of the factors
         (much faster than SuperLU's own orderings on meshes); None uses those
     lambda_k_estimate : a guess of the k-th eigenvalue (e.g. Weyl's law, 4 pi k / area), for a
-        shift in the middle of the window when k >= 50 (with ``coords``)
+        shift inside the window and the block Lanczos when k >= 50
+    cluster_gap : float or None
+        None returns exactly k pairs. A number returns the first c >= k pairs that end at a gap of
+        at least that many mean level spacings (:func:`gap_cut`), c <= k + max(8, k // 4) (that
+        many when no gap comes first): a basis that never cuts a near-degenerate cluster
 
     Returns
     -------
     PencilSolution
     """
-    from scipy.sparse.linalg import LinearOperator, eigsh
-
     n = a.shape[0]
+    k_max = k if cluster_gap is None else completion_limit(k, n)
     if n <= dense_max:
-        return _dense(a, b, k)
+        return _trimmed(_dense(a, b, k_max), k, cluster_gap, k_max)
     a = sp.csc_matrix(a)
     b = sp.csc_matrix(b)
     scale = float(np.abs(a.diagonal() / b.diagonal()).max())
     # SuperLU's own orderings are slow on meshes: the fallback factors in a nested-dissection order
     perm = None if coords is None or _HAVE_QDLDL else nested_dissection(a + b, np.asarray(coords, dtype=np.float64))
-    # The shift: just below 0 (A - sigma B positive definite), or, given an estimate of lambda_k
-    # for a large k, half of it: the wanted window [0, lambda_k] is then symmetric about sigma and
-    # Lanczos needs ~25% fewer solves (an indefinite factor, in the LDL^T order). If that window
-    # misses eigenvalues the certificate says so and the next try goes back below 0.
+    # The shift: just below 0 (A - sigma B positive definite) for ARPACK, or, given an estimate
+    # of lambda_k for a large k, inside the window [0, lambda_k] for the block Lanczos (an
+    # indefinite factor, in the LDL^T order), which needs half ARPACK's time there. Whatever it
+    # misses, the certificate says so, and ARPACK from below 0 follows.
     mid = lambda_k_estimate is not None and k >= 50 and np.isfinite(lambda_k_estimate)
     state = {}
 
@@ -231,13 +313,34 @@ def smallest_eigenpairs(
         state["factor"] = _Factorization(a - sigma * b, perm)
         state["sigma"] = sigma
 
-    factor(0.5 * float(lambda_k_estimate) if mid else -1e-8 * scale)
+    factor(_SHIFT_FRACTION * float(lambda_k_estimate) if mid else -1e-8 * scale)
 
     def solve(x):
         if bar is not None:
             bar.update(1)
         return state["factor"].solve(x)
 
+    if mid:  # the block Lanczos first; ARPACK (below 0) if its answer cannot be certified
+        found = _block_lanczos(a, b, k, state, solve, tol, perm, _window(k, cluster_gap, k_max), k_max)
+        if found is not None:
+            return found
+        factor(-1e-8 * scale)
+    return _trimmed(_arpack(a, b, k_max, state, factor, solve, tol, perm, max_tries, scale), k, cluster_gap, k_max)
+
+
+def _trimmed(solution: PencilSolution, k: int, cluster_gap: float | None, k_max: int) -> PencilSolution:
+    keep = _trim(solution.values, k, cluster_gap, k_max)
+    return PencilSolution(
+        solution.values[:keep], solution.vectors[:, :keep], solution.certified, solution.shift, solution.solver
+    )
+
+
+def _arpack(a, b, k, state, factor, solve, tol, perm, max_tries, scale) -> PencilSolution:
+    """The k smallest eigenpairs by ARPACK in shift-invert mode (scipy ``eigsh``) at the shift in
+    ``state``, more pairs asked for until the inertia count at a shift above them agrees."""
+    from scipy.sparse.linalg import LinearOperator, eigsh
+
+    n = a.shape[0]
     opinv = LinearOperator(a.shape, matvec=solve, dtype=np.float64)
     extra = max(10, k // 10)
     rng = np.random.default_rng(0)
@@ -291,7 +394,7 @@ def smallest_eigenpairs(
         f"eigs: the {k} smallest eigenpairs of this {n}-unknown pencil could not be certified "
         f"(Lanczos missed eigenvalues after {max_tries} tries); the result may skip some",
         RuntimeWarning,
-        stacklevel=3,
+        stacklevel=4,
     )
     vecs = orthonormalize(vecs[:, :k], b)
     return PencilSolution(vals[:k], vecs, False, float("nan"), "lanczos")

@@ -33,6 +33,7 @@ from ..mesh.checks import as_numpy, as_path, check_mesh, mesh_arrays
 from ..methods import user_stacklevel
 from ..module import TangentGradient, diffusion_operator
 from ..spectral import _stiffness_and_mass, _to_scipy, eigs, hks
+from ..fem.pencil import completion_limit
 from ..storage.persistence import atomic_save, cache_key
 
 __all__ = ["OPERATOR_NAMES", "cluster_cut", "get_operators", "resolved_modes", "scaled_hks"]
@@ -128,18 +129,22 @@ def _compute(v: np.ndarray, f: np.ndarray, k_eig: int, normals: np.ndarray | Non
     for name, comp in (("gradX", grad.grad_x), ("gradY", grad.grad_y)):
         out[name] = _coo_record(_to_scipy(comp.csr))
     if k_eig > 0:
-        want = min(n - 1, k_eig + max(8, k_eig // 4)) if complete else k_eig
+        # with completion the solver itself ends the basis at the first gap from k_eig on
+        # (cluster_cut's rule), at most k_eig + k_eig / 4 pairs
         try:
-            basis = eigs(v, f, k=want)
+            basis = eigs(v, f, k=k_eig, cluster_gap=CLUSTER_GAP if complete else None)
         except np.linalg.LinAlgError:
-            if want == k_eig:
+            if not complete:
                 raise _too_many(k_eig, n) from None
             try:  # no room for the completion: k_eig itself, cut down to the nearest gap below
-                basis, want = eigs(v, f, k=k_eig), k_eig
+                basis = eigs(v, f, k=k_eig)
             except np.linalg.LinAlgError:
                 raise _too_many(k_eig, n) from None
         lam, vec, mass = basis.evals.numpy(), basis.evecs.numpy(), basis.mass.numpy()
-        keep = cluster_cut(lam, k_eig) if complete else k_eig
+        # fewer than the limit: the solver stopped at a gap; the limit: no gap up to it, so cut
+        # down to the nearest gap below k_eig
+        full = lam.size >= completion_limit(k_eig)
+        keep = (cluster_cut(lam, k_eig) if full else lam.size) if complete else k_eig
         resolved = resolved_modes(lam[:keep], vec[:, :keep], stiffness, mass)
         lam, vec, mass = lam[:keep], vec[:, :keep], mass
     else:
