@@ -109,9 +109,10 @@ def shift_invert_lanczos(
     n = b.shape[0]
     max_dim = min(max_dim, n - block)
     rng = np.random.default_rng(seed)
-    # the basis as rows (contiguous for the projections), and B times it
-    qt = np.empty((max_dim + block, n))
-    bqt = np.empty((max_dim + block, n))
+    # the basis as rows (contiguous for the projections), grown as needed: a basis of max_dim
+    # would be 6 GB at 655k unknowns and k = 128, where ~370 vectors (1.9 GB) converge. B times
+    # the basis is not stored: Q^T B w = Q^T (B w), one more sparse product per step.
+    qt = np.empty((min(max_dim, max(first_check, block) + 8 * block) + block, n))
     h = np.zeros((max_dim + 2 * block, max_dim + block))
     start = rng.standard_normal((n, block))
     x, _, bx = _orthonormal_block(start, b @ start, qt, 0, 0.0, rng, b)
@@ -119,7 +120,11 @@ def shift_invert_lanczos(
     values = vectors = ok = None
     end = None
     while m + block <= max_dim:
-        qt[m : m + block], bqt[m : m + block] = x.T, bx.T
+        if m + block > qt.shape[0]:
+            grown = np.empty((min(max_dim + block, int(1.5 * qt.shape[0])), n))
+            grown[:m] = qt[:m]
+            qt = grown
+        qt[m : m + block] = x.T
         w = solve_block(bx)
         solves += block
         scale = float(np.linalg.norm(w, axis=0).max())
@@ -127,9 +132,9 @@ def shift_invert_lanczos(
         # the three-term recurrence (the last two blocks), then one full reorthogonalization
         lo = max(0, m - block)
         coef = np.zeros((top, block))
-        coef[lo:] = bqt[lo:top] @ w
+        coef[lo:] = qt[lo:top] @ (b @ w)
         w -= qt[lo:top].T @ coef[lo:]
-        again = bqt[:top] @ w
+        again = qt[:top] @ (b @ w)
         w -= qt[:top].T @ again
         coef += again
         h[:top, m:top] = coef
