@@ -55,6 +55,7 @@ class BuiltOperator:
     stiffness : (nnz,) tensor or None, the values of W (same pattern as L) of a symmetric method
     row_order : (R,) int8 or None, the polynomial degree each row reproduces exactly
     attributes : dict, the plain facts of :data:`ATTRIBUTES`
+    row_fallback : (R,) int8 or None, why each row fell back (``"fit"``: :mod:`torch_lbo.fit.reasons`)
     """
 
     indptr: np.ndarray
@@ -70,6 +71,7 @@ class BuiltOperator:
     stiffness: torch.Tensor | None = None
     row_order: np.ndarray | None = None
     attributes: dict[str, Any] = field(default_factory=dict)
+    row_fallback: np.ndarray | None = None
 
 
 def _fallback_remedy(method: str, reached: int) -> str:
@@ -165,4 +167,5 @@ def build_operator(vertices: Any, faces: Any = None, options: BuildOptions | Non
         stiffness,
         built.row_order,
         attributes,
+        built.row_fallback,
     )

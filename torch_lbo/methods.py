@@ -219,6 +219,8 @@ class RowWeights:
     stiffness : (nnz,) float64 ndarray or None, W of a symmetric method (L's pattern)
     row_order : (R,) int8 or None, the polynomial degree each row reproduces exactly (the method's
         ``consistency_order`` where nothing fell back)
+    row_fallback : (R,) int8 or None, why each row fell back (the local fit's codes,
+        :mod:`torch_lbo.fit.reasons`)
     mass : (V,) float64 or None, the method's own positive lumped mass (None: the mesh's A(p)/3)
     details : plain facts of the build for the module's attributes (scale, geodesic, preset)
     """
@@ -234,6 +236,7 @@ class RowWeights:
     row_order: Any = None
     details: dict[str, Any] = field(default_factory=dict)
     mass: Any = None
+    row_fallback: Any = None
 
 
 @dataclass(frozen=True, eq=False)

@@ -140,6 +140,9 @@ class LocalizedLBO(SparseOperator):
     mass : (V,) tensor, the lumped mass A(p)/3 (the M of <f, g>_M = sum_p M_p f(p) g(p))
     row_order : (R,) int8 tensor or None, the polynomial degree each row reproduces exactly
         (``"fit"`` and the corrected methods: the method's order where nothing fell back)
+    row_fallback : (R,) int8 tensor, ``"fit"`` only: why each row fell back (codes and names in
+        :mod:`torch_lbo.fit.reasons`; counts by :func:`torch_lbo.fit.fallback_summary`); absent
+        from files saved before it (``getattr(op, "row_fallback", None)``)
     method : str, the method built; ``symmetric`` and ``role`` come from its record
     W, M : for a symmetric method, the symmetric stiffness W (sparse CSR, the pattern of the
         operator, values in the ``W_values`` buffer) and M = ``mass``, so that L = M^-1 W
@@ -180,6 +183,8 @@ class LocalizedLBO(SparseOperator):
             self.register_buffer("W_values", built.stiffness)
         if built.row_order is not None:
             self.register_buffer("row_order", torch.as_tensor(built.row_order))
+        if built.row_fallback is not None:
+            self.register_buffer("row_fallback", torch.as_tensor(built.row_fallback))
         self.set_extra_state(built.attributes)
 
     def get_extra_state(self) -> dict[str, Any]:

@@ -48,10 +48,10 @@ def build_fit(
     n_b = int(graph.on_boundary[rows].sum())
     k_in, k_b = default_neighbours(order), default_neighbours(default_boundary_order(order))
     check_build_memory((len(rows) - n_b) * float(k_in) + n_b * float(k_b), options.max_memory, options.method)
-    indptr, cols, vals, level, radius, reaches = fit_rows(
+    indptr, cols, vals, level, radius, reaches, reason = fit_rows(
         vertices, faces, rows, order, options.workers, options.progress, graph
     )
-    return RowWeights(indptr, cols, vals, radius, np.diff(indptr), reaches, row_order=level)
+    return RowWeights(indptr, cols, vals, radius, np.diff(indptr), reaches, row_order=level, row_fallback=reason)
 
 
 def kernel_compilations() -> int:

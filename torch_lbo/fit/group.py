@@ -3,7 +3,8 @@
 The weights stage of :func:`torch_lbo.fit.rows.fit_operator` (formula and the per-row choice of
 order in that module's docstring): dense (R, k) stencils through the surface
 (:mod:`torch_lbo.neighbourhoods.surface`), weighted-PCA frames and design matrices, the order-m, order-2 and
-fallback weights (:mod:`torch_lbo.fit._kernels`), and the a-posteriori level of each row.
+fallback weights (:mod:`torch_lbo.fit._kernels`), and the a-posteriori level of each row with
+the reason it fell back (:mod:`torch_lbo.fit.reasons`).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import numpy as np
 
 from ..mesh.geometry import monomial_exponents
 from ..neighbourhoods.surface import stencil_arrays
+from . import reasons as why
 from ._kernels import curvature_norm, fit_weights, frames_design, orders_agree
 from .scale import MAX_UNRESOLVED_CURVATURE, curvature_scale_rows
 
@@ -41,9 +43,10 @@ def default_neighbours(order: int) -> int:
 
 
 def fit_group(v, graph, r, order, k, opts, one_sided=False):
-    """Dense (R, k) columns (n in empty slots) and values, level, radius, reaches and the
-    ``unstable`` mask (order-m weights not finite, not stable or above the retry bound) and the
-    order-m stability constants of the rows r at one (order, k)."""
+    """Dense (R, k) columns (n in empty slots) and values, level, reason (int8 codes of
+    :mod:`torch_lbo.fit.reasons`), radius, reaches and the ``unstable`` mask (order-m weights not
+    finite, not stable or above the retry bound) and the order-m stability constants of the rows r
+    at one (order, k)."""
     (support, weight_power, min_normal_dot, adaptive, max_stability, consistency, max_curvature, resolved, block,
      curvature_scale) = opts  # fmt: skip
     scale = _ONE_SIDED_STABILITY if one_sided else 1.0
@@ -58,6 +61,7 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
     keep = all_cols < n
     cnt = keep.sum(1)
     level = np.full(r.size, order, dtype=np.int8)
+    reason = np.full(r.size, why.NONE, dtype=np.int8)
     unstable = np.zeros(r.size, dtype=bool)
     stability = np.full(r.size, np.inf)
     values = np.zeros(all_cols.shape)
@@ -100,7 +104,7 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
             w_pos = wt2 * (4 / np.where(den > 0, den, 1.0))[:, None]
         offd = (cols != rb[:, None]) & mask
         curv_lo = curvature_norm(info_lo)
-        choice, stable, s_hi = choose_level(
+        choice, stable, s_hi, code = choose_level(
             w_hi, w_lo, curv_lo, pts, offd, q, order, adaptive, (limit_hi, max_stability), consistency, max_curvature
         )
         if check_resolution:
@@ -122,6 +126,7 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
                 good = np.isfinite(w_un).all(1) & (np.abs(np.where(offd[idx], w_un, 0.0)).sum(1) <= max_stability)
                 idx, w_un = idx[good], w_un[good]
             choice[idx] = 2
+            code[idx] = why.UNRESOLVED
             # ... and, where that fit succeeds, at the surface's curvature scale instead of the
             # mesh's spacing (fit_scale): what a retriangulation of the same surface agrees on
             # (the rows at order 2 by the consistency test too: a crease or a feature the size of
@@ -150,6 +155,7 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
                     ),
                 )
         choice[lonely | (den <= 0)] = -1
+        code[lonely | (den <= 0)] = why.LONELY
         w = np.where((choice == order)[:, None], w_hi, np.where((choice == 2)[:, None], w_lo, w_pos))
         if check_resolution:
             w[idx] = w_un
@@ -163,14 +169,17 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
             at = b0 + idx_s[cs_ok]
             all_cols[at], values[at], radius[at] = cs_cols[cs_ok], cs_vals[cs_ok], cs_radius[cs_ok]
             choice[idx_s[cs_ok]] = cs_level[cs_ok]
+            code[idx_s[cs_ok]] |= why.CURVATURE_SCALE
             reaches[at] = (graph.on_boundary[np.minimum(cs_cols[cs_ok], n - 1)] & (cs_cols[cs_ok] < n)).any(1)
         level[b0:b1] = choice
+        reason[b0:b1] = code
         unstable[b0:b1] = ~lonely & ((~stable & (choice < order)) | (s_hi > limit_retry))
         stability[b0:b1] = s_hi
     return {
         "cols": all_cols,
         "vals": values,
         "level": level,
+        "reason": reason,
         "radius": radius,
         "reaches": reaches,
         "unstable": unstable,
@@ -180,8 +189,10 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
 
 def choose_level(w_hi, w_lo, curv_lo, pts, offd, q, order, adaptive, limits, consistency, max_curvature):
     """Per-row level (order, 2 or 0, module docstring), whether the order-m weights were finite
-    and stable, and their stability constant (inf where not finite). ``limits``: the stability
-    bounds of order m and of order 2. Weights in units of eps; q = eps2 / eps; curv_lo = |II| (Frobenius) of the order-2 chart."""
+    and stable, their stability constant (inf where not finite) and the reason code (int8,
+    :mod:`torch_lbo.fit.reasons`: why order m was rejected at level 2, why order 2 was at level 0).
+    ``limits``: the stability bounds of order m and of order 2. Weights in units of eps;
+    q = eps2 / eps; curv_lo = |II| (Frobenius) of the order-2 chart."""
     fin_hi = np.isfinite(w_hi).all(1)
     fin_lo = np.isfinite(w_lo).all(1)
     w_hi = np.where(offd, np.nan_to_num(w_hi, nan=0.0, posinf=0.0, neginf=0.0), 0.0)
@@ -192,11 +203,12 @@ def choose_level(w_hi, w_lo, curv_lo, pts, offd, q, order, adaptive, limits, con
     lx_lo = np.matmul(w_lo[:, None, :], pts)[:, 0]
     n_lo = np.linalg.norm(lx_lo, axis=1)
     limit_hi, limit_lo = limits
-    ok_lo = fin_lo & (s_lo <= limit_lo) & (n_lo * q <= max_curvature)
+    stable_lo = fin_lo & (s_lo <= limit_lo)
+    ok_lo = stable_lo & (n_lo * q <= max_curvature)
     stable = fin_hi & (s_hi <= limit_hi)
     if not adaptive:
         ok_hi = fin_hi
-        ok_lo = fin_lo
+        ok_lo = stable_lo = fin_lo
     else:
         ok_hi = stable.copy()
         if order > 2:
@@ -205,4 +217,9 @@ def choose_level(w_hi, w_lo, curv_lo, pts, offd, q, order, adaptive, limits, con
             ok_hi &= orders_agree(lx_hi, lx_lo, curv_lo, consistency)
         ok_hi &= ok_lo | (order > 2)
     s_hi = np.where(fin_hi, s_hi, np.inf)
-    return np.where(ok_hi, order, np.where(ok_lo, 2, 0)).astype(np.int8), stable, s_hi
+    level = np.where(ok_hi, order, np.where(ok_lo, 2, 0)).astype(np.int8)
+    # why: at level 2 the first test order m failed; at level 0 the one order 2 failed
+    failed_hi = np.where(~(stable if adaptive else fin_hi), why.UNSTABLE, why.INCONSISTENT)
+    failed_lo = np.where(stable_lo, why.CURVATURE, why.ORDER2_UNSTABLE)
+    code = np.where(ok_hi, why.NONE, np.where(ok_lo, failed_hi, failed_lo)).astype(np.int8)
+    return level, stable, s_hi, code

@@ -32,7 +32,14 @@ class _Mesh:
 
 def _chunk(rows: np.ndarray, order: int):
     return fit_operator(
-        _Mesh.vertices, _Mesh.faces, rows, order=order, block=CHUNK_ROWS, graph=_Mesh.graph, stencil_info=True
+        _Mesh.vertices,
+        _Mesh.faces,
+        rows,
+        order=order,
+        block=CHUNK_ROWS,
+        graph=_Mesh.graph,
+        stencil_info=True,
+        reasons=True,
     )
 
 
@@ -45,8 +52,9 @@ def fit_rows(
     progress: bool | None,
     graph: SurfaceGraph | None = None,
 ) -> tuple[np.ndarray, ...]:
-    """(indptr, indices int32, values float64, level int8, radius float64, reaches_boundary bool) of
-    the given rows, in their order; ``graph`` the mesh's SurfaceGraph if already built."""
+    """(indptr, indices int32, values float64, level int8, radius float64, reaches_boundary bool,
+    reason int8 (:mod:`torch_lbo.fit.reasons`)) of the given rows, in their order; ``graph`` the
+    mesh's SurfaceGraph if already built."""
     workers = worker_count(workers)
     chunks = [rows[a : a + CHUNK_ROWS] for a in range(0, len(rows), CHUNK_ROWS)]
     parallel = workers > 1 and len(chunks) > 1 and "fork" in mp.get_all_start_methods()
@@ -77,11 +85,12 @@ def fit_rows(
             np.zeros(0, np.int8),
             np.zeros(0),
             np.zeros(0, bool),
+            np.zeros(0, np.int8),
         )
     sizes = np.concatenate([np.diff(p[0]) for p in parts])
     indptr = np.zeros(len(rows) + 1, dtype=np.int64)
     np.cumsum(sizes, out=indptr[1:])
     indices = np.concatenate([p[1] for p in parts])
     values = np.concatenate([p[2] for p in parts])
-    level, radius, reaches = (np.concatenate([p[i] for p in parts]) for i in (3, 4, 5))
-    return indptr, indices, values, level, radius, reaches
+    level, radius, reaches, reason = (np.concatenate([p[i] for p in parts]) for i in (3, 4, 5, 6))
+    return indptr, indices, values, level, radius, reaches, reason

@@ -11,8 +11,9 @@ Delta = div grad, so L x = 2 H n.
 Why each row may end at a lower order (``row_order``: m, 6 on boundary rows, 2, 0 for the
 positive fallback, -1 for rows without neighbours): each fit is accepted only if it is stable,
 agrees with the order-2 fit, and resolves the surface; unresolved rows are refitted at the
-surface's curvature scale (:mod:`torch_lbo.fit.scale`). The formulas, the tests' thresholds and
-their measurements: docs/local-fit.md, "The method, step by step".
+surface's curvature scale (:mod:`torch_lbo.fit.scale`). Each row also records why (``reasons=True``:
+the codes of :mod:`torch_lbo.fit.reasons`). The formulas, the tests' thresholds and their
+measurements: docs/local-fit.md, "The method, step by step".
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from ..mesh.checks import check_arrays, check_rows
 from ..mesh.geometry import monomial_exponents
 from ..neighbourhoods.surface import SurfaceGraph, surface_neighbours
 from .group import _DEFAULT_K, default_neighbours, fit_group
+from .reasons import LONELY
 
 __all__ = [
     "SurfaceGraph",
@@ -59,6 +61,7 @@ def fit_operator(
     block: int = 4096,
     graph: SurfaceGraph | None = None,
     stencil_info: bool = False,
+    reasons: bool = False,
 ):
     """Assemble the GMLS Laplace-Beltrami operator (rows of Delta = div grad) of a triangle mesh.
 
@@ -111,6 +114,8 @@ def fit_operator(
     stencil_info : bool
         Also return, per row, the stencil radius (largest 3-D distance) and whether the stencil
         holds a boundary vertex.
+    reasons : bool
+        Also return, last, why each row ended at its level (:mod:`torch_lbo.fit.reasons`).
 
     Returns
     -------
@@ -124,6 +129,9 @@ def fit_operator(
         (positive fallback) or -1 (no neighbour: zero row).
     radius : (R,) float64, reaches_boundary : (R,) bool
         Only with ``stencil_info=True``.
+    reason : (R,) int8
+        Only with ``reasons=True``: the codes of :data:`torch_lbo.fit.reasons.REASONS`, plus
+        :data:`~torch_lbo.fit.reasons.CURVATURE_SCALE` on rows refitted at the curvature scale.
     """
     v, f = check_arrays(vertices, faces)
     r = check_rows(rows, v.shape[0])
@@ -191,7 +199,7 @@ def fit_operator(
             part["pos"] = pos
         parts.append(part)
     out = _merge(parts, r.size, v.shape[0])
-    return out if stencil_info else out[:4]
+    return (out[:6] if stencil_info else out[:4]) + ((out[6],) if reasons else ())
 
 
 def _check_order(order, name):
@@ -208,12 +216,13 @@ def _check_neighbours(k, order, name):
 
 
 def _merge(parts, nrows, n):
-    """CSR (indptr, indices int32, values, level, radius, reaches) of the row groups ``parts``
+    """CSR (indptr, indices int32, values, level, radius, reaches, reason) of the row groups ``parts``
     (each with its row positions ``pos`` and dense (rows, k) ``cols`` / ``vals``), in row order."""
     width = max([p["cols"].shape[1] for p in parts], default=1)
     cols = np.full((nrows, width), n, dtype=np.int64)
     vals = np.zeros((nrows, width))
     level = np.full(nrows, -1, dtype=np.int8)
+    reason = np.full(nrows, LONELY, dtype=np.int8)
     radius = np.zeros(nrows)
     reaches = np.zeros(nrows, dtype=bool)
     for p in parts:
@@ -221,9 +230,10 @@ def _merge(parts, nrows, n):
         cols[p["pos"], :kg] = p["cols"]
         vals[p["pos"], :kg] = p["vals"]
         level[p["pos"]] = p["level"]
+        reason[p["pos"]] = p["reason"]
         radius[p["pos"]] = p["radius"]
         reaches[p["pos"]] = p["reaches"]
     keep = cols < n  # empty slots come last in every row, columns sorted before them
     indptr = np.zeros(nrows + 1, dtype=np.int64)
     np.cumsum(keep.sum(1), out=indptr[1:])
-    return indptr, cols[keep].astype(np.int32), vals[keep], level, radius, reaches
+    return indptr, cols[keep].astype(np.int32), vals[keep], level, radius, reaches, reason
