@@ -137,6 +137,15 @@ def test_operator_is_saved_in_the_cache_format_and_described(tmp_path, capsys):
     n_low = int((op.row_order < 4).sum())
     assert f"{n_low} rows fell back below degree 4" in text.out and n_low > 600
     assert "rows by degree reproduced (row_order): 2: " in text.out
+    from torch_lbo.fit import fallback_summary
+
+    why = fallback_summary(op)  # the loaded file has the reasons too
+    assert why["reason"]["unresolved"] > 0 and why["curvature_scale"] > 0, why
+    assert (
+        f"rows by fallback reason (row_fallback): none: {why['reason']['none']}, " in text.out
+        and f"unresolved: {why['reason']['unresolved']}" in text.out
+        and f"; {why['curvature_scale']} refitted at the curvature scale" in text.out
+    ), text.out
     assert "warning: method='fit'" in text.err and "pass order=2" in text.err  # the remedy
     x = torch.as_tensor(op.rows, dtype=torch.float64)
     assert torch.equal(op(x), LocalizedLBO.load(out)(x))

@@ -183,7 +183,8 @@ _MESH_COMMANDS = {
         "build the operator of a mesh file and save it (the cache's format)",
         "Builds LocalizedLBO(--method, --order) on the mesh that torch_lbo.load_mesh reads from MESH, "
         "saves it with op.save (load it with torch_lbo.LocalizedLBO.load) and prints its shape, "
-        "entries per row, build time and the rows that fell back to a lower degree (row_order).\n\n"
+        "entries per row, build time and the rows that fell back to a lower degree (row_order) and, for "
+        "the local fit, why (row_fallback: rows per reason).\n\n"
         "example: torch-lbo operator bunny.ply --out bunny_op.pt --method intrinsic-delaunay",
     ),
     "check": (

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from ..fit.reasons import fallback_summary
 from ..mesh.checks import as_path, check_arrays, check_manifold_edges, check_mesh, check_orientation
 from ..mesh.loading import LoadedMesh, load_mesh
 from ..mesh.readers import read_geometry
@@ -160,6 +161,13 @@ def run_operator(args) -> int:
             "  rows by degree reproduced (row_order): "
             + ", ".join(f"{d}: {c}" for d, c in zip(degrees, counts, strict=True))
         )
+        if getattr(op, "row_fallback", None) is not None:
+            summary = fallback_summary(op)
+            print(
+                "  rows by fallback reason (row_fallback): "
+                + ", ".join(f"{k}: {c}" for k, c in summary["reason"].items() if c)
+                + f"; {summary['curvature_scale']} refitted at the curvature scale"
+            )
         top = METHODS[op.method].consistency_order if op.method != "fit" else op.order
         low = np.flatnonzero(order.numpy() < top)
         if len(low):
