@@ -1,15 +1,17 @@
 """The default operator at the resolutions learning uses (issue #23): the first measurement.
 
-    PYTHONPATH=. python benchmarks/coarse.py [--levels 3 4] [--out results.json]
+    PYTHONPATH=. python benchmarks/coarse.py [--levels 3 4] [--out results.json] [--no-bunny]
 
 Mean curvature |L x| / 2 against the exact |H| (from the implicit surface, by autograd), error
 relative to max |H|, rms and max, on a sphere, an ellipsoid (1.5, 1, 0.6) and a torus (R 1,
 r 0.45), each meshed regular / jittered / random-point (the remeshing benchmark's meshings) at
 icosphere levels 3 and 4 (~640 and ~2,560 vertices). Peers in the same run: cotan (mixed Voronoi
 mass), robust-laplacian, ``diffusion_operator`` (intrinsic Delaunay, ours) and eq. (14) (window
-geodesics). For the default, the share of rows at each order (``op.row_order``). The pass rule is
-issue #23's: default rms <= 1.5x the best peer's rms and max <= 2x the best peer's max.
-Fallback reasons are not reported yet (the fit does not record them): that is the next step.
+geodesics). For the default, the share of rows at each order (``op.row_order``) and the rows per
+fallback reason (``op.row_fallback``, :func:`torch_lbo.fit.fallback_summary`; "cs": rows refitted
+at the curvature scale, also counted under their reason). The pass rule is issue #23's: default
+rms <= 1.5x the best peer's rms and max <= 2x the best peer's max. Last, the same orders and
+reasons for the shipped bunny (tests/data/bunny_small.ply; no exact H there).
 """
 
 from __future__ import annotations
@@ -18,7 +20,6 @@ import argparse
 import json
 import sys
 import warnings
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,7 @@ import torch
 
 import torch_lbo
 from torch_lbo.baselines import CotanLaplacian
+from torch_lbo.fit import fallback_summary
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import remeshing  # noqa: E402  (the meshings and the exact curvature)
@@ -35,6 +37,18 @@ SHAPES = {
     "ellipsoid": {"kind": "radial", "axes": np.array([1.5, 1.0, 0.6]), "bumps": None},
     "torus": {"kind": "torus", "R": 1.0, "r": 0.45},
 }
+
+
+BUNNY = Path(__file__).resolve().parent.parent / "tests" / "data" / "bunny_small.ply"
+
+
+def fallbacks(op):
+    """(share per order, {reason: rows} of the reasons present, rows at the curvature scale) and their text."""
+    s = fallback_summary(op)
+    share = {k: round(c, 3) for k, c in s["order"].items()}
+    reasons = {k: c for k, c in s["reason"].items() if c}
+    text = f"orders {share} reasons {reasons} cs {s['curvature_scale']}"
+    return share, reasons, s["curvature_scale"], text
 
 
 def errors(op, v, exact):
@@ -48,6 +62,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--levels", type=int, nargs="+", default=[3, 4])
     ap.add_argument("--out")
+    ap.add_argument("--no-bunny", dest="bunny", action="store_false", help="skip the bunny's orders and reasons")
     args = ap.parse_args(argv)
     warnings.filterwarnings("ignore", message=".*fell back.*")
     rows = []
@@ -68,8 +83,7 @@ def main(argv=None):
                 best_rms = min(r[0] for r in peers.values())
                 best_max = min(r[1] for r in peers.values())
                 d_rms, d_max = res["default"]
-                orders = Counter(ops["default"].row_order.numpy().tolist())
-                share = {int(k): round(c / len(v), 3) for k, c in sorted(orders.items())}
+                share, reasons, scaled, fell = fallbacks(ops["default"])
                 ok = d_rms <= 1.5 * best_rms and d_max <= 2 * best_max
                 row = {
                     "surface": sname,
@@ -77,16 +91,31 @@ def main(argv=None):
                     "vertices": len(v),
                     "errors": res,
                     "default_orders": share,
+                    "default_reasons": reasons,
+                    "default_curvature_scale": scaled,
                     "pass": ok,
                 }
                 rows.append(row)
                 peer_text = "  ".join(f"{k} {r[0]:.1e}/{r[1]:.1e}" for k, r in peers.items())
                 print(
                     f"{sname:9s} {meshing:8s} {len(v):5d}  default {d_rms:.1e}/{d_max:.1e} "
-                    f"(orders {share})  {peer_text}  {'pass' if ok else 'FAIL'}",
+                    f"({fell})  {peer_text}  {'pass' if ok else 'FAIL'}",
                     flush=True,
                 )
     print(f"{sum(r['pass'] for r in rows)} of {len(rows)} cells pass")
+    if args.bunny:
+        mesh = torch_lbo.load_mesh(BUNNY)
+        share, reasons, scaled, fell = fallbacks(torch_lbo.LocalizedLBO(mesh.vertices, mesh.faces, progress=False))
+        rows.append(
+            {
+                "surface": "bunny",
+                "vertices": len(mesh.vertices),
+                "default_orders": share,
+                "default_reasons": reasons,
+                "default_curvature_scale": scaled,
+            }
+        )
+        print(f"bunny (tests/data/bunny_small.ply) {len(mesh.vertices)}  {fell}", flush=True)
     if args.out:
         Path(args.out).write_text(json.dumps(rows, indent=1))
     return rows
