@@ -55,6 +55,7 @@ def test_bitwise_identical_for_any_number_of_workers():
     a = LocalizedLBO(m, workers=1)
     b = LocalizedLBO(m, workers=2)
     assert torch.equal(a.values, b.values) and torch.equal(a.col_indices, b.col_indices)
+    assert torch.equal(a.row_fallback, b.row_fallback)  # the chunks' reason codes, in row order
 
 
 def two_sheets(gap=0.14, n=24):
