@@ -158,7 +158,9 @@ def test_the_weights_are_those_of_the_code_before_the_reasons():
             ("values", op.values),
             ("row_order", op.row_order),
         ):
-            assert_allclose(got.numpy(), ref[f"{name}_{key}"], rtol=0, atol=0, err_msg=f"{name}: {key} changed")
+            # bit-for-bit on the machine that wrote the file; another CPU's BLAS may round differently
+            tol = 1e-9 * float(np.abs(ref[f"{name}_values"]).max()) if key == "values" else 0
+            assert_allclose(got.numpy(), ref[f"{name}_{key}"], rtol=0, atol=tol, err_msg=f"{name}: {key} changed")
         _check_consistent(op.row_order.numpy(), op.row_fallback.numpy(), _asked(v, f))
 
 
