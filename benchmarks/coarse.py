@@ -63,6 +63,9 @@ def main(argv=None):
     ap.add_argument("--levels", type=int, nargs="+", default=[3, 4])
     ap.add_argument("--out")
     ap.add_argument("--no-bunny", dest="bunny", action="store_false", help="skip the bunny's orders and reasons")
+    ap.add_argument(
+        "--orders", type=int, nargs="*", default=[], help="also the local fit at these orders (default's other options)"
+    )
     args = ap.parse_args(argv)
     warnings.filterwarnings("ignore", message=".*fell back.*")
     rows = []
@@ -78,8 +81,10 @@ def main(argv=None):
                     "intrinsic": torch_lbo.diffusion_operator(v, f),
                     "eq14": torch_lbo.LocalizedLBO(v, f, method="eq14", geodesic="windows", progress=False),
                 }
+                for order in args.orders:
+                    ops[f"order{order}"] = torch_lbo.LocalizedLBO(v, f, order=order, progress=False)
                 res = {name: errors(op, v, exact) for name, op in ops.items()}
-                peers = {k: r for k, r in res.items() if k != "default"}
+                peers = {k: r for k, r in res.items() if k != "default" and not k.startswith("order")}
                 best_rms = min(r[0] for r in peers.values())
                 best_max = min(r[1] for r in peers.values())
                 d_rms, d_max = res["default"]
@@ -96,13 +101,21 @@ def main(argv=None):
                     "pass": ok,
                 }
                 rows.append(row)
+                row["orders_pass"] = {
+                    k: r[0] <= 1.5 * best_rms and r[1] <= 2 * best_max for k, r in res.items() if k.startswith("order")
+                }
                 peer_text = "  ".join(f"{k} {r[0]:.1e}/{r[1]:.1e}" for k, r in peers.items())
+                peer_text += "".join(
+                    f"  {k} {r[0] / best_rms:.2f}x/{r[1] / best_max:.2f}x" for k, r in res.items() if k.startswith("order")
+                )
                 print(
                     f"{sname:9s} {meshing:8s} {len(v):5d}  default {d_rms:.1e}/{d_max:.1e} "
                     f"({fell})  {peer_text}  {'pass' if ok else 'FAIL'}",
                     flush=True,
                 )
     print(f"{sum(r['pass'] for r in rows)} of {len(rows)} cells pass")
+    for order in args.orders:
+        print(f"order {order}: {sum(r['orders_pass'][f'order{order}'] for r in rows)} of {len(rows)} cells pass")
     if args.bunny:
         mesh = torch_lbo.load_mesh(BUNNY)
         share, reasons, scaled, fell = fallbacks(torch_lbo.LocalizedLBO(mesh.vertices, mesh.faces, progress=False))
