@@ -106,7 +106,9 @@ def main(argv=None):
                 }
                 peer_text = "  ".join(f"{k} {r[0]:.1e}/{r[1]:.1e}" for k, r in peers.items())
                 peer_text += "".join(
-                    f"  {k} {r[0] / best_rms:.2f}x/{r[1] / best_max:.2f}x" for k, r in res.items() if k.startswith("order")
+                    f"  {k} {r[0] / best_rms:.2f}x/{r[1] / best_max:.2f}x"
+                    for k, r in res.items()
+                    if k.startswith("order")
                 )
                 print(
                     f"{sname:9s} {meshing:8s} {len(v):5d}  default {d_rms:.1e}/{d_max:.1e} "

@@ -338,9 +338,7 @@ def test_cluster_gap_never_cuts_a_cluster():
     mesh, k, m, dense = _p2_pencil()
     area = float(m.sum())
     for kk, end in ((30, 36), (36, 36), (60, 64)):
-        sol = smallest_eigenpairs(
-            k, m, kk, coords=mesh.nodes, lambda_k_estimate=4 * np.pi * kk / area, cluster_gap=0.2
-        )
+        sol = smallest_eigenpairs(k, m, kk, coords=mesh.nodes, lambda_k_estimate=4 * np.pi * kk / area, cluster_gap=0.2)
         assert sol.values.size == end, (kk, sol.values.size)
         assert_allclose(sol.values, dense[:end], rtol=1e-8, atol=1e-8 * dense[end], err_msg=f"k={kk}")
     v, f = icosphere(2)

@@ -198,7 +198,12 @@ def eigs(
     disable = (k < 100) if progress is None else not progress
     with tqdm(desc=f"eigs P2 (k={k})", unit="solve", disable=disable, leave=False) as bar:
         basis = p2_eigenbasis(v, f, k, tol=tol, bar=bar, cluster_gap=cluster_gap)
-    log.info("eigs: %d P2 eigenpairs of a %d-vertex mesh in %.2f s", basis.values.size, v.shape[0], time.perf_counter() - start)
+    log.info(
+        "eigs: %d P2 eigenpairs of a %d-vertex mesh in %.2f s",
+        basis.values.size,
+        v.shape[0],
+        time.perf_counter() - start,
+    )
     vals = torch.from_numpy(basis.values)
     return Eigenbasis(
         vals, torch.from_numpy(basis.vectors), torch.from_numpy(basis.weights), vals.clone(), basis.certified, "p2"

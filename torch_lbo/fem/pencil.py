@@ -18,7 +18,15 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["PencilSolution", "completion_limit", "count_below", "gap_cut", "nested_dissection", "orthonormalize", "smallest_eigenpairs"]
+__all__ = [
+    "PencilSolution",
+    "completion_limit",
+    "count_below",
+    "gap_cut",
+    "nested_dissection",
+    "orthonormalize",
+    "smallest_eigenpairs",
+]
 
 log = logging.getLogger(__name__)
 
@@ -240,7 +248,13 @@ def _block_lanczos(a, b, k, state, solve, tol, perm, window_end, k_max) -> Penci
         return np.column_stack([solve(x[:, i]) for i in range(x.shape[1])])
 
     found = shift_invert_lanczos(
-        solve_block, b, state["sigma"], window_end, block=_BLOCK, tol=tol, max_dim=min(n - _BLOCK, 4 * k_max + 80),
+        solve_block,
+        b,
+        state["sigma"],
+        window_end,
+        block=_BLOCK,
+        tol=tol,
+        max_dim=min(n - _BLOCK, 4 * k_max + 80),
         first_check=2 * k,
     )
     if not found.done or found.values.size < k:

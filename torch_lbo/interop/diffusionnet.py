@@ -29,11 +29,11 @@ import scipy.sparse as sp
 import torch
 
 from ..cache import _load_or_build
+from ..fem.pencil import completion_limit
 from ..mesh.checks import as_numpy, as_path, check_mesh, mesh_arrays
 from ..methods import user_stacklevel
 from ..module import TangentGradient, diffusion_operator
 from ..spectral import _stiffness_and_mass, _to_scipy, eigs, hks
-from ..fem.pencil import completion_limit
 from ..storage.persistence import atomic_save, cache_key
 
 __all__ = ["OPERATOR_NAMES", "cluster_cut", "get_operators", "resolved_modes", "scaled_hks"]
