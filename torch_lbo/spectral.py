@@ -216,7 +216,7 @@ def _operator_eigs(
     """The operator's own basis (:func:`eigs` with an operator)."""
     from tqdm.auto import tqdm
 
-    from .fem.pencil import smallest_eigenpairs
+    from .fem.pencil import smallest_eigenpairs, weyl_estimate
 
     a, mass, t_eff = _stiffness_and_mass(operator)
     n = a.shape[0]
@@ -224,7 +224,7 @@ def _operator_eigs(
     start = time.perf_counter()
     disable = (k < 100) if progress is None else not progress
     with tqdm(desc=f"eigs (k={k})", unit="solve", disable=disable, leave=False) as bar:
-        weyl = 4.0 * np.pi * k / float(mass.sum())  # Weyl's law: N(lambda) ~ area * lambda / (4 pi)
+        weyl = weyl_estimate(k, mass.sum())
         solution = smallest_eigenpairs(
             a, sp.diags(mass).tocsc(), k, tol=tol, bar=bar, lambda_k_estimate=weyl, cluster_gap=cluster_gap
         )

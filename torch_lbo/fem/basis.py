@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .p2 import P2Mesh, p2_matrices, p2_mesh, vertex_quadrature
-from .pencil import orthonormalize, smallest_eigenpairs
+from .pencil import orthonormalize, smallest_eigenpairs, weyl_estimate
 
 __all__ = ["VertexBasis", "p2_eigenbasis"]
 
@@ -130,7 +130,7 @@ def p2_eigenbasis(
     """
     mesh = p2_mesh(vertices, faces)
     stiffness, mass = p2_matrices(mesh)
-    weyl = 4.0 * np.pi * k / float(mass.sum())  # Weyl's law: N(lambda) ~ area * lambda / (4 pi)
+    weyl = weyl_estimate(k, mass.sum())
     solution = smallest_eigenpairs(
         stiffness, mass, k, tol=tol, bar=bar, coords=mesh.nodes, lambda_k_estimate=weyl, cluster_gap=cluster_gap
     )

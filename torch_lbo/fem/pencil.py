@@ -23,6 +23,7 @@ __all__ = [
     "completion_limit",
     "count_below",
     "gap_cut",
+    "weyl_estimate",
     "nested_dissection",
     "orthonormalize",
     "smallest_eigenpairs",
@@ -205,6 +206,11 @@ def gap_cut(values: np.ndarray, k: int, gap: float, k_max: int | None = None) ->
     return None
 
 
+def weyl_estimate(k: int, area: float) -> float:
+    """Weyl's law for a closed surface, N(lambda) ~ area * lambda / (4 pi): lambda_k ~ 4 pi k / area."""
+    return 4.0 * np.pi * k / float(area)
+
+
 def completion_limit(k: int, n: int | None = None) -> int:
     """The most pairs a ``cluster_gap`` solve returns for k asked (of an n-unknown pencil)."""
     limit = k + max(8, k // 4)
@@ -266,7 +272,7 @@ def _block_lanczos(a, b, k, state, solve, tol, perm, window_end, k_max) -> Penci
         log.info("eigs: %s eigenvalues below %.6g, block Lanczos found %d; ARPACK next", count, tau, j)
         return None
     # the Ritz vectors of a fully reorthogonalized basis are B-orthonormal to rounding already
-    keep = j if j <= k_max else k
+    keep = min(j, k_max)  # as _trimmed keeps on the ARPACK path
     return PencilSolution(found.values[:keep], found.vectors[:, :keep], True, float(tau), "block-lanczos")
 
 

@@ -29,7 +29,7 @@ import scipy.sparse as sp
 import torch
 
 from ..cache import _load_or_build
-from ..fem.pencil import completion_limit
+from ..fem.pencil import completion_limit, gap_cut
 from ..mesh.checks import as_numpy, as_path, check_mesh, mesh_arrays
 from ..methods import user_stacklevel
 from ..module import TangentGradient, diffusion_operator
@@ -57,11 +57,11 @@ def cluster_cut(evals: np.ndarray, k: int, gap: float = CLUSTER_GAP) -> int:
     mean level spacings: never inside a near-degenerate cluster. ``evals`` ascending, more than k
     of them to let a cluster be completed; k itself when no gap qualifies."""
     lam = np.asarray(evals, dtype=np.float64)
+    up = gap_cut(lam, k, gap)
+    if up is not None:
+        return up
     j = np.arange(1, lam.size)
-    ok = np.diff(lam) >= gap * np.maximum(lam[1:], 1e-300) / j
-    up = [c for c in range(k, lam.size) if ok[c - 1]]  # ok[c - 1]: a cut after c modes is allowed
-    if up:
-        return up[0]
+    ok = np.diff(lam) >= gap * np.maximum(lam[1:], 1e-300) / j  # ok[c - 1]: gap_cut's rule at c
     down = [c for c in range(k - 1, 0, -1) if ok[c - 1]]
     return down[0] if down else k
 
