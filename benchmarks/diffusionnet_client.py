@@ -21,6 +21,13 @@ nothing of it is copied here; it needs scikit-learn). Sections:
     ours-dngrad   ours with DiffusionNet's one-ring gradX/gradY (ablation: the gradient)
     dn-scaled     DiffusionNet's operators with the scaled HKS (ablation: the scaling alone)
     ours-k32 / dn-k32   k_eig = 32 (ablation: the number of modes)
+    ours-resolved ours with the scaled HKS summed over the modes the mesh resolves only
+                  (``scaled_hks(..., resolved=resolved_modes(evals, evecs, L, massvec))``)
+    ours-taperA / ours-taperC   ablations of ours-resolved: the HKS weights roll off as cos^2
+                  over [lambda_r / 2, lambda_r] (A) or [lambda_r, 1.5 lambda_r] (C) instead of
+                  stopping at the resolved count r (lambda_r = lambda_{r-1})
+    ours-res      ours with the basis itself (HKS and diffusion) cut to the resolved count, at
+                  the nearest cluster gap below it (ablation)
   Reported: held-out accuracy (and regression RMS) per meshing, mean and std over seeds; the
   precompute time per mesh; the epoch time.
 - ``gradient``: the gradient of the degree-3 harmonic xyz on jittered and random-point unit
@@ -44,9 +51,23 @@ import trimesh
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import remeshing  # noqa: E402  (the shapes and meshings of the remeshing benchmark)
 
-from torch_lbo.interop.diffusionnet import get_operators, scaled_hks  # noqa: E402
+from torch_lbo.interop.diffusionnet import CLUSTER_GAP, get_operators, resolved_modes, scaled_hks  # noqa: E402
+from torch_lbo.spectral import hks  # noqa: E402
 
-VARIANTS = ("dn", "ours", "ours-rawhks", "ours-cut", "ours-dngrad", "dn-scaled", "ours-k32", "dn-k32")
+VARIANTS = (
+    "dn",
+    "ours",
+    "ours-resolved",
+    "ours-taperA",
+    "ours-taperC",
+    "ours-res",
+    "ours-rawhks",
+    "ours-cut",
+    "ours-dngrad",
+    "dn-scaled",
+    "ours-k32",
+    "dn-k32",
+)
 
 
 def dn_operators(dn, v, f, k):
@@ -75,6 +96,24 @@ def variant_operators(dn, name, v, f, cache):
         dn_ops = cache[("dn", 0)][0]
         ops = (dn_ops[0], *ops[1:5], dn_ops[5], dn_ops[6])
     frames, mass, L, evals, evecs, gx, gy = ops
+    if name in ("ours-resolved", "ours-taperA", "ours-taperC", "ours-res"):
+        r = resolved_modes(evals, evecs, L, mass)
+        if name == "ours-resolved":
+            return ops, scaled_hks(evals, evecs, mass, 16, resolved=r).float(), secs
+        if name == "ours-res":  # the basis itself cut at the nearest cluster gap below r
+            lam = evals.double().numpy()
+            ok = np.diff(lam[:r]) >= CLUSTER_GAP * lam[1:r] / np.arange(1, r)
+            below = [c for c in range(r - 1, 0, -1) if ok[c - 1]]
+            keep = r if r == lam.size else (below[0] if below else r)
+            ops = (frames, mass, L, evals[:keep], evecs[:, :keep], gx, gy)
+            return ops, scaled_hks(evals[:keep], evecs[:, :keep], mass, 16).float(), secs
+        lam, lr = evals.double(), float(evals[max(r - 1, 1)])
+        lo, hi = (0.5 * lr, lr) if name == "ours-taperA" else (lr, 1.5 * lr)
+        w = torch.cos(0.5 * torch.pi * ((lam - lo) / (hi - lo)).clamp(0, 1)) ** 2
+        times = torch.logspace(-2, 0, 16, dtype=torch.float64)
+        raw = hks(lam, evecs.double() * w.sqrt(), times)
+        trace = (w[None] * torch.exp(-lam[None, :] * times[:, None])).sum(1) / mass.double().sum()
+        return ops, (raw / trace).float(), secs
     raw = name in ("dn", "ours-rawhks", "dn-k32")
     feats = dn.geometry.compute_hks_autoscale(evals, evecs, 16) if raw else scaled_hks(evals, evecs, mass, 16)
     return ops, feats.float(), secs

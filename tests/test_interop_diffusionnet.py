@@ -10,7 +10,7 @@ import torch
 import trimesh
 from numpy.testing import assert_allclose
 
-from torch_lbo.interop.diffusionnet import OPERATOR_NAMES, cluster_cut, get_operators, scaled_hks
+from torch_lbo.interop.diffusionnet import OPERATOR_NAMES, cluster_cut, get_operators, resolved_modes, scaled_hks
 
 
 @pytest.fixture(scope="module")
@@ -144,6 +144,27 @@ def test_scaled_hks_is_one_on_the_sphere(ops64):
     assert h.shape == (massvec.shape[0], 8)
     # complete clusters on the sphere: sum of psi^2 over each is (2l+1) / area at every vertex
     assert_allclose(h.numpy(), 1.0, atol=2e-2)
+
+
+def test_scaled_hks_over_the_resolved_modes(sphere):
+    # a 162-vertex icosphere asked for 40 modes resolves fewer; the tuple itself gives the count
+    with pytest.warns(UserWarning, match="resolves"):
+        _, massvec, L, evals, evecs, _, _ = get_operators(sphere.vertices, sphere.faces, k_eig=40, dtype=torch.float64)
+    r = resolved_modes(evals, evecs, L, massvec)
+    r_np = resolved_modes(evals.numpy(), evecs.numpy(), L.to_dense().numpy(), massvec.numpy())
+    assert r == r_np and 4 <= r < evals.shape[0], (r, r_np, evals.shape)
+    times = torch.logspace(-2, 0, 6, dtype=torch.float64)
+    # the reference: the plain sum over the first r modes, divided by its own trace over the area
+    e = torch.exp(-evals[:r, None] * times[None, :])  # (r, T)
+    want = (evecs[:, :r, None] ** 2 * e[None]).sum(1) / (e.sum(0) / massvec.sum())
+    got = scaled_hks(evals, evecs, massvec, count=6, resolved=r)
+    assert_allclose(got.numpy(), want.numpy(), rtol=1e-12, err_msg="HKS over the resolved modes")
+    full = scaled_hks(evals, evecs, massvec, count=6)
+    assert (got - full).abs().max() > 1e-3  # the unresolved modes do change it
+    with pytest.raises(ValueError, match="`resolved` must be a positive integer"):
+        scaled_hks(evals, evecs, massvec, resolved=0)
+    with pytest.raises(ValueError, match=r"evecs \(162, 3\) must be \(V, k\)"):
+        resolved_modes(evals, evecs[:, :3], L, massvec)
 
 
 def test_bad_arguments(sphere):

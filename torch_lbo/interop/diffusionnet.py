@@ -66,23 +66,62 @@ def cluster_cut(evals: np.ndarray, k: int, gap: float = CLUSTER_GAP) -> int:
     return down[0] if down else k
 
 
-def resolved_modes(
-    evals: np.ndarray, evecs: np.ndarray, stiffness: sp.spmatrix, mass: np.ndarray, tol: float = RESOLVED_TOL
-) -> int:
+def _as_float64(x: Any) -> np.ndarray:
+    return x.detach().cpu().double().numpy() if isinstance(x, torch.Tensor) else np.asarray(x, dtype=np.float64)
+
+
+def _as_csr(matrix: Any) -> sp.csr_matrix:
+    """A scipy CSR matrix from a scipy matrix or a torch sparse (COO / CSR) or dense tensor."""
+    if isinstance(matrix, torch.Tensor):
+        if matrix.layout == torch.sparse_coo:
+            m = matrix.detach().cpu().coalesce()
+            idx = m.indices().numpy()
+            return sp.csr_matrix((m.values().double().numpy(), (idx[0], idx[1])), shape=tuple(m.shape))
+        if matrix.layout == torch.sparse_csr:
+            return _to_scipy(matrix.detach().cpu().double())
+        return sp.csr_matrix(matrix.detach().cpu().double().numpy())
+    return sp.csr_matrix(matrix, dtype=np.float64)
+
+
+def resolved_modes(evals: Any, evecs: Any, stiffness: Any, mass: Any, tol: float = RESOLVED_TOL) -> int:
     """How many leading modes the vertices resolve: the first mode i >= 1 whose eigenvector's
     Rayleigh quotient in the linear pencil (``stiffness`` -W, ``mass``) differs from its high-order
-    eigenvalue by more than ``tol`` (relative) ends the count."""
-    rq = np.einsum("vk,vk->k", evecs, stiffness @ evecs) / np.einsum("vk,v,vk->k", evecs, mass, evecs)
-    lam = np.asarray(evals)
+    eigenvalue by more than ``tol`` (relative) ends the count.
+
+    Parameters
+    ----------
+    evals : (k,), evecs : (V, k), stiffness : (V, V), mass : (V,): numpy / scipy or torch (the
+        tuple of :func:`get_operators` as it is: ``resolved_modes(evals, evecs, L, massvec)``)
+    """
+    lam, vec, m = _as_float64(evals), _as_float64(evecs), _as_float64(mass)
+    k_mat = _as_csr(stiffness)
+    if vec.ndim != 2 or vec.shape != (m.shape[0], lam.shape[0]) or k_mat.shape != (m.shape[0],) * 2:
+        raise ValueError(
+            f"resolved_modes: evecs {vec.shape} must be (V, k) for mass (V,) = {m.shape}, evals (k,) = "
+            f"{lam.shape} and stiffness (V, V), got stiffness {k_mat.shape}"
+        )
+    rq = np.einsum("vk,vk->k", vec, k_mat @ vec) / np.einsum("vk,v,vk->k", vec, m, vec)
     bad = np.flatnonzero((np.abs(rq - lam) > tol * np.abs(lam)) & (np.arange(lam.size) > 0))
     return int(bad[0]) if bad.size else int(lam.size)
 
 
-def scaled_hks(evals: torch.Tensor, evecs: torch.Tensor, massvec: torch.Tensor, count: int = 16) -> torch.Tensor:
+def scaled_hks(
+    evals: torch.Tensor, evecs: torch.Tensor, massvec: torch.Tensor, count: int = 16, *, resolved: int | None = None
+) -> torch.Tensor:
     """HKS at DiffusionNet's times (``compute_hks_autoscale``: logspace(-2, 0, count)), each time
     divided by its mean over the surface (the heat trace sum_i e^{-lambda_i t} over the area):
     every channel is about 1, where the raw HKS is dominated by its shortest time, and the scale
-    depends on the surface, not on its meshing. (V, count)."""
+    depends on the surface, not on its meshing. (V, count).
+
+    ``resolved``: sum over the first ``resolved`` modes only (the trace too), e.g.
+    ``resolved_modes(evals, evecs, L, massvec)``: the modes the vertices do not resolve differ from
+    one meshing to the next, and at the shortest times they dominate the sum (docs/diffusionnet.md:
+    at 642 vertices this halves the meshing dependence of a regression).
+    """
+    if resolved is not None:
+        if isinstance(resolved, bool) or int(resolved) != resolved or not 1 <= resolved:
+            raise ValueError(f"`resolved` must be a positive integer (a number of modes), got {resolved!r}")
+        evals, evecs = evals[..., : int(resolved)], evecs[..., : int(resolved)]
     times = torch.logspace(-2, 0, count, dtype=evals.dtype, device=evals.device)
     raw = hks(evals, evecs, times)
     trace = torch.exp(-evals[None, :] * times[:, None]).sum(1) / massvec.sum()
