@@ -315,6 +315,25 @@ def test_block_lanczos_against_dense():
         assert np.abs(residual).max() < 1e-7 * dense[kk]
 
 
+def test_lanczos_row_store_matches_a_dense_basis():
+    """The chunked basis of the block Lanczos against one dense array, across chunk boundaries."""
+    from torch_lbo.fem.lanczos import _Rows
+
+    rng = np.random.default_rng(3)
+    n, block = 37, 3
+    store, dense = _Rows(n, 4 * block), np.zeros((0, n))
+    for _ in range(9):  # 27 rows: two full chunks and a partial third
+        x = rng.standard_normal((n, block))
+        store.append(x)
+        dense = np.vstack([dense, x.T])
+    v, c = rng.standard_normal((n, 2)), rng.standard_normal((27, 2))
+    for lo, hi in ((0, 27), (9, 15), (12, 24), (0, 3), (21, 27)):
+        assert_allclose(store.dot(v, lo, hi), dense[lo:hi] @ v, rtol=1e-13, err_msg=f"dot {lo}:{hi}")
+        assert_allclose(store.combine(c[lo:hi], lo, hi), dense[lo:hi].T @ c[lo:hi], rtol=1e-12, atol=1e-13)
+    assert_allclose(store.stack(20), dense[:20], rtol=0)
+    assert store.stack(0).shape == (0, n) and len(store.parts) == 3
+
+
 def test_block_lanczos_misses_are_caught_by_the_certificate():
     """Eigenvalues of multiplicity 8 (eight copies of one graph Laplacian), more than the block of
     6 holds: whatever the block Lanczos returns, the inertia count makes the answer the dense one;

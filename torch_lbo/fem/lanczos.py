@@ -43,11 +43,54 @@ class LanczosResult:
     done: bool
 
 
+class _Rows:
+    """The Lanczos basis as rows, stored in chunks of ``chunk`` rows (a multiple of the block, so
+    a block never straddles two chunks). Growing it allocates one chunk and copies nothing: a
+    contiguous array grown 1.5x at a time held the old and the new copy at once (2.5x the basis,
+    1.5 GiB more at 655k unknowns and k = 128). Products run chunk by chunk, still BLAS-3."""
+
+    def __init__(self, n: int, chunk: int) -> None:
+        self.n, self.chunk, self.parts, self.size = n, chunk, [], 0
+
+    def append(self, x: np.ndarray) -> None:
+        """Append the columns of x (n, s) as rows."""
+        part, at = divmod(self.size, self.chunk)
+        if part == len(self.parts):
+            self.parts.append(np.empty((self.chunk, self.n)))
+        self.parts[part][at : at + x.shape[1]] = x.T
+        self.size += x.shape[1]
+
+    def _spans(self, lo: int, hi: int):
+        for p, part in enumerate(self.parts):
+            a, b = max(lo, p * self.chunk), min(hi, (p + 1) * self.chunk)
+            if a < b:
+                yield part[a - p * self.chunk : b - p * self.chunk], a - lo, b - lo
+
+    def dot(self, v: np.ndarray, lo: int, hi: int) -> np.ndarray:
+        """Q[lo:hi] @ v, (hi - lo, s)."""
+        out = np.empty((hi - lo, v.shape[1]))
+        for rows, a, b in self._spans(lo, hi):
+            out[a:b] = rows @ v
+        return out
+
+    def combine(self, c: np.ndarray, lo: int, hi: int) -> np.ndarray:
+        """Q[lo:hi].T @ c, (n, s)."""
+        out = np.zeros((self.n, c.shape[1]))
+        for rows, a, b in self._spans(lo, hi):
+            out += rows.T @ c[a:b]
+        return out
+
+    def stack(self, hi: int) -> np.ndarray:
+        """Q[:hi] as one (hi, n) array (a copy; only for the rare deflation)."""
+        return np.vstack([rows for rows, _, _ in self._spans(0, hi)]) if hi else np.zeros((0, self.n))
+
+
 def _orthonormal_block(w, bw, qt, m, floor, rng, b):
     """A B-orthonormal x (n, s) and r (s, s) with w = x r, and b @ x; ``bw`` = b @ w. Two
     sweeps of Cholesky QR through the eigen-decomposition of the Gram matrix (b @ x follows from
     b @ w without another product). Directions of B-norm below ``floor`` are deflated: random
-    vectors orthogonal to the basis rows qt[:m] replace them, with rows of zero in r."""
+    vectors orthogonal to the basis rows qt[:m] (a :class:`_Rows`) replace them, with rows of zero
+    in r."""
     s = w.shape[1]
     r_total = np.eye(s)
     x, bx = w, bw
@@ -60,7 +103,7 @@ def _orthonormal_block(w, bw, qt, m, floor, rng, b):
         r = (u * root).T
         if not keep.all():
             lost = np.flatnonzero(~keep)
-            basis = np.vstack([qt[:m], x[:, keep].T])  # (p, n), B-orthonormal rows
+            basis = np.vstack([qt.stack(m), x[:, keep].T])  # (p, n), B-orthonormal rows
             bbasis = (b @ basis.T).T
             fresh = rng.standard_normal((x.shape[0], lost.size))
             for _ in range(2):
@@ -109,10 +152,10 @@ def shift_invert_lanczos(
     n = b.shape[0]
     max_dim = min(max_dim, n - block)
     rng = np.random.default_rng(seed)
-    # the basis as rows (contiguous for the projections), grown as needed: a basis of max_dim
-    # would be 6 GB at 655k unknowns and k = 128, where ~370 vectors (1.9 GB) converge. B times
-    # the basis is not stored: Q^T B w = Q^T (B w), one more sparse product per step.
-    qt = np.empty((min(max_dim, max(first_check, block) + 8 * block) + block, n))
+    # the basis as rows in chunks, grown as needed: a basis of max_dim would be 6 GB at 655k
+    # unknowns and k = 128, where ~370 vectors (1.9 GB) converge. B times the basis is not stored:
+    # Q^T B w = Q^T (B w), one more sparse product per step.
+    qt = _Rows(n, 16 * block)
     h = np.zeros((max_dim + 2 * block, max_dim + block))
     start = rng.standard_normal((n, block))
     x, _, bx = _orthonormal_block(start, b @ start, qt, 0, 0.0, rng, b)
@@ -120,11 +163,7 @@ def shift_invert_lanczos(
     values = vectors = ok = None
     end = None
     while m + block <= max_dim:
-        if m + block > qt.shape[0]:
-            grown = np.empty((min(max_dim + block, int(1.5 * qt.shape[0])), n))
-            grown[:m] = qt[:m]
-            qt = grown
-        qt[m : m + block] = x.T
+        qt.append(x)
         w = solve_block(bx)
         solves += block
         scale = float(np.linalg.norm(w, axis=0).max())
@@ -132,10 +171,10 @@ def shift_invert_lanczos(
         # the three-term recurrence (the last two blocks), then one full reorthogonalization
         lo = max(0, m - block)
         coef = np.zeros((top, block))
-        coef[lo:] = qt[lo:top] @ (b @ w)
-        w -= qt[lo:top].T @ coef[lo:]
-        again = qt[:top] @ (b @ w)
-        w -= qt[:top].T @ again
+        coef[lo:] = qt.dot(b @ w, lo, top)
+        w -= qt.combine(coef[lo:], lo, top)
+        again = qt.dot(b @ w, 0, top)
+        w -= qt.combine(again, 0, top)
         coef += again
         h[:top, m:top] = coef
         bw = b @ w
@@ -161,9 +200,9 @@ def shift_invert_lanczos(
         inside = lam < end
         if np.all(ok[inside]):
             pick = np.flatnonzero(inside)[np.argsort(lam[inside])]
-            return LanczosResult(lam[pick], qt[:m].T @ y[:, pick], float(end), solves, True)
+            return LanczosResult(lam[pick], qt.combine(y[:, pick], 0, m), float(end), solves, True)
     if values is None or end is None:
         return LanczosResult(np.zeros(0), np.zeros((n, 0)), float("nan"), solves, False)
     inside = np.flatnonzero(ok & (values < end))
     inside = inside[np.argsort(values[inside])]
-    return LanczosResult(values[inside], qt[: vectors.shape[0]].T @ vectors[:, inside], float(end), solves, False)
+    return LanczosResult(values[inside], qt.combine(vectors[:, inside], 0, vectors.shape[0]), float(end), solves, False)
