@@ -115,8 +115,10 @@ def scaled_hks(
 
     ``resolved``: sum over the first ``resolved`` modes only (the trace too), e.g.
     ``resolved_modes(evals, evecs, L, massvec)``: the modes the vertices do not resolve differ from
-    one meshing to the next, and at the shortest times they dominate the sum (docs/diffusionnet.md:
-    at 642 vertices this halves the meshing dependence of a regression).
+    one meshing to the next, and at the shortest times they dominate the sum. Measured with
+    DiffusionNet at 642 vertices (docs/diffusionnet.md) it lowers a regression's meshing
+    dependence (random / regular 1.6 -> 1.25-1.31) by raising the error on the training meshing,
+    not by lowering the others: a k_eig every meshing resolves is what transfers (1.01).
     """
     if resolved is not None:
         if isinstance(resolved, bool) or int(resolved) != resolved or not 1 <= resolved:
