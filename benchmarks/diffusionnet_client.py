@@ -51,7 +51,7 @@ import trimesh
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import remeshing  # noqa: E402  (the shapes and meshings of the remeshing benchmark)
 
-from torch_lbo.interop.diffusionnet import CLUSTER_GAP, get_operators, resolved_modes, scaled_hks  # noqa: E402
+from torch_lbo.interop.diffusionnet import cluster_cut, get_operators, resolved_modes, scaled_hks  # noqa: E402
 from torch_lbo.spectral import hks  # noqa: E402
 
 VARIANTS = (
@@ -101,10 +101,7 @@ def variant_operators(dn, name, v, f, cache):
         if name == "ours-resolved":
             return ops, scaled_hks(evals, evecs, mass, 16, resolved=r).float(), secs
         if name == "ours-res":  # the basis itself cut at the nearest cluster gap below r
-            lam = evals.double().numpy()
-            ok = np.diff(lam[:r]) >= CLUSTER_GAP * lam[1:r] / np.arange(1, r)
-            below = [c for c in range(r - 1, 0, -1) if ok[c - 1]]
-            keep = r if r == lam.size else (below[0] if below else r)
+            keep = r if r == evals.shape[0] else cluster_cut(evals[:r].double().numpy(), r)
             ops = (frames, mass, L, evals[:keep], evecs[:, :keep], gx, gy)
             return ops, scaled_hks(evals[:keep], evecs[:, :keep], mass, 16).float(), secs
         lam, lr = evals.double(), float(evals[max(r - 1, 1)])

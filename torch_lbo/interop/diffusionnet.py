@@ -71,15 +71,9 @@ def _as_float64(x: Any) -> np.ndarray:
 
 
 def _as_csr(matrix: Any) -> sp.csr_matrix:
-    """A scipy CSR matrix from a scipy matrix or a torch sparse (COO / CSR) or dense tensor."""
+    """A float64 scipy CSR matrix from a scipy matrix or a torch sparse (COO / CSR) or dense tensor."""
     if isinstance(matrix, torch.Tensor):
-        if matrix.layout == torch.sparse_coo:
-            m = matrix.detach().cpu().coalesce()
-            idx = m.indices().numpy()
-            return sp.csr_matrix((m.values().double().numpy(), (idx[0], idx[1])), shape=tuple(m.shape))
-        if matrix.layout == torch.sparse_csr:
-            return _to_scipy(matrix.detach().cpu().double())
-        return sp.csr_matrix(matrix.detach().cpu().double().numpy())
+        return sp.csr_matrix(_as_float64(matrix)) if matrix.layout == torch.strided else _to_scipy(matrix)
     return sp.csr_matrix(matrix, dtype=np.float64)
 
 
