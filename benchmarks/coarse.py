@@ -7,7 +7,11 @@ relative to max |H|, rms and max, on a sphere, an ellipsoid (1.5, 1, 0.6) and a 
 r 0.45), each meshed regular / jittered / random-point (the remeshing benchmark's meshings) at
 icosphere levels 3 and 4 (~640 and ~2,560 vertices). Peers in the same run: cotan (mixed Voronoi
 mass), robust-laplacian, ``diffusion_operator`` (intrinsic Delaunay, ours) and eq. (14) (window
-geodesics). For the default, the share of rows at each order (``op.row_order``) and the rows per
+geodesics), and the default without its referee (``referee=False``: the plain fit, a diagnostic,
+not a peer). Beside mean curvature, the general-function probe: the Laplacian of a smooth ambient
+function that is no coordinate (``remeshing.smooth_test_function``) against its exact surface
+Laplacian, rms and max relative to its max (where cotan's superconvergence on x does not reach).
+``--seed`` shifts the jittered / random meshings' seeds. For the default, the share of rows at each order (``op.row_order``) and the rows per
 fallback reason (``op.row_fallback``, :func:`torch_lbo.fit.fallback_summary`; "cs": rows refitted
 at the curvature scale, also counted under their reason). The pass rule is issue #23's: default
 rms <= 1.5x the best peer's rms and max <= 2x the best peer's max. Last, the same orders and
@@ -47,7 +51,7 @@ def fallbacks(op):
     s = fallback_summary(op)
     share = {k: round(c, 3) for k, c in s["order"].items()}
     reasons = {k: c for k, c in s["reason"].items() if c}
-    text = f"orders {share} reasons {reasons} cs {s['curvature_scale']}"
+    text = f"orders {share} reasons {reasons} cs {s['curvature_scale']} refereed {s['refereed']}"
     return share, reasons, s["curvature_scale"], text
 
 
@@ -58,10 +62,18 @@ def errors(op, v, exact):
     return float(np.sqrt((err**2).mean())), float(err.max())
 
 
+def function_errors(op, fv, lap):
+    """rms and max of |L f - Delta_S f| relative to max |Delta_S f| (the general-function probe)."""
+    got = op(torch.as_tensor(fv, dtype=torch.float64)).detach().numpy()
+    err = np.abs(got - lap) / np.abs(lap).max()
+    return float(np.sqrt((err**2).mean())), float(err.max())
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--levels", type=int, nargs="+", default=[3, 4])
     ap.add_argument("--out")
+    ap.add_argument("--seed", type=int, default=0, help="added to each level's meshing seed (other meshes)")
     ap.add_argument("--no-bunny", dest="bunny", action="store_false", help="skip the bunny's orders and reasons")
     ap.add_argument(
         "--orders", type=int, nargs="*", default=[], help="also the local fit at these orders (default's other options)"
@@ -72,10 +84,12 @@ def main(argv=None):
     for sname, shape in SHAPES.items():
         for meshing in ("regular", "jittered", "random"):
             for level in args.levels:
-                v, f = remeshing.mesh_shape(shape, meshing, level, np.random.default_rng(level))
+                v, f = remeshing.mesh_shape(shape, meshing, level, np.random.default_rng(level + args.seed))
                 exact = remeshing.exact_mean_curvature(shape, v)
+                fv, lap = remeshing.exact_surface_laplacian(shape, v)
                 ops = {
                     "default": torch_lbo.LocalizedLBO(v, f, progress=False),
+                    "fit-noref": torch_lbo.LocalizedLBO(v, f, referee=False, progress=False),
                     "cotan": CotanLaplacian(v, f),
                     "robust": remeshing.RobustLaplacian(v, f),
                     "intrinsic": torch_lbo.diffusion_operator(v, f),
@@ -84,7 +98,10 @@ def main(argv=None):
                 for order in args.orders:
                     ops[f"order{order}"] = torch_lbo.LocalizedLBO(v, f, order=order, progress=False)
                 res = {name: errors(op, v, exact) for name, op in ops.items()}
-                peers = {k: r for k, r in res.items() if k != "default" and not k.startswith("order")}
+                fn = {name: function_errors(op, fv, lap) for name, op in ops.items()}
+                peers = {
+                    k: r for k, r in res.items() if k not in ("default", "fit-noref") and not k.startswith("order")
+                }
                 best_rms = min(r[0] for r in peers.values())
                 best_max = min(r[1] for r in peers.values())
                 d_rms, d_max = res["default"]
@@ -95,6 +112,7 @@ def main(argv=None):
                     "meshing": meshing,
                     "vertices": len(v),
                     "errors": res,
+                    "function_errors": fn,
                     "default_orders": share,
                     "default_reasons": reasons,
                     "default_curvature_scale": scaled,
@@ -110,9 +128,12 @@ def main(argv=None):
                     for k, r in res.items()
                     if k.startswith("order")
                 )
+                nr = res["fit-noref"]
+                fn_text = "  ".join(f"{k} {r[0]:.1e}" for k, r in fn.items())
                 print(
                     f"{sname:9s} {meshing:8s} {len(v):5d}  default {d_rms:.1e}/{d_max:.1e} "
-                    f"({fell})  {peer_text}  {'pass' if ok else 'FAIL'}",
+                    f"(no referee {nr[0]:.1e}/{nr[1]:.1e}; {fell})  {peer_text}  {'pass' if ok else 'FAIL'}\n"
+                    f"    general function rms: {fn_text}",
                     flush=True,
                 )
     print(f"{sum(r['pass'] for r in rows)} of {len(rows)} cells pass")

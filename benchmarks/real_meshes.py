@@ -6,7 +6,7 @@
 2. Retriangulation: the bunny and a smooth ellipsoid, (a) subdivided 1-to-4 with a tangential
    jitter of the new vertices and (b) decimated to half its faces (``fast_simplification``, if
    installed). The signed H = (Lx/2) . n (n: the original vertex normal) at the ORIGINAL vertices
-   is compared: median |dH| / median |H| per method (the subdivided mesh keeps the original
+   is compared: |dH| / median |H| per method, its median and 95th percentile (the subdivided mesh keeps the original
    vertices as its first vertices; the decimated mesh's Lx/2 is interpolated to them
    barycentrically at the closest point).
 
@@ -235,7 +235,8 @@ def retriangulation_table(quick: bool) -> str:
     except ImportError:
         have_decimator = False
     lines = [
-        "| mesh | retriangulation | V before / after | median abs dH / median abs H: cotan | default | eq. (14) |",
+        "| mesh | retriangulation | V before / after | abs dH / median abs H, median (95th percentile): cotan "
+        "| default | eq. (14) |",
         "|---|---|---|---|---|---|",
     ]
     sub = 3 if quick else 4
@@ -258,8 +259,9 @@ def retriangulation_table(quick: bool) -> str:
             for m in METHODS:
                 hn = at_original(v, vr, fr, mean_curvature_vectors(m, vr, fr), len(v))
                 h = (hn * normals).sum(1)
-                cells.append(np.median(np.abs(h - base[m])) / np.median(np.abs(base[m])))
-            lines.append(f"| {name} | {label} | {len(v)} / {len(vr)} | " + " | ".join(f"{c:.3g}" for c in cells) + " |")
+                rel = np.abs(h - base[m]) / np.median(np.abs(base[m]))
+                cells.append(f"{np.median(rel):.3g} ({np.percentile(rel, 95):.3g})")
+            lines.append(f"| {name} | {label} | {len(v)} / {len(vr)} | " + " | ".join(cells) + " |")
             print(lines[-1], flush=True)
     if not have_decimator:
         lines.append("")

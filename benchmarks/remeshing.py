@@ -118,6 +118,26 @@ def exact_mean_curvature(shape: dict, x: np.ndarray) -> np.ndarray:
     return ((n2 * tr - ghg) / (2 * n2**1.5)).numpy()
 
 
+def smooth_test_function(p: torch.Tensor) -> torch.Tensor:
+    """An ambient function that is no coordinate and no eigenfunction (the general-function probe)."""
+    return torch.sin(2 * p[0] + 0.5) * torch.cos(1.5 * p[1]) + p[2] ** 2 * torch.exp(0.3 * p[0])
+
+
+def exact_surface_laplacian(shape: dict, x: np.ndarray, fn=smooth_test_function) -> tuple[np.ndarray, np.ndarray]:
+    """(f, Delta_S f) at x for an ambient f: Delta_S f = tr Hess f - n^T Hess f n - kappa (grad f . n),
+    n = grad g / |grad g| and kappa = div n = 2 H (sign: Delta = div grad, H = +1/R on a sphere)."""
+    xt = torch.as_tensor(x, dtype=torch.float64)
+    g = torch.func.vmap(torch.func.grad(lambda p: implicit(shape, p)))(xt)
+    hg = torch.func.vmap(torch.func.hessian(lambda p: implicit(shape, p)))(xt)
+    n2 = (g**2).sum(1)
+    n = g / n2.sqrt()[:, None]
+    kappa = (n2 * hg.diagonal(dim1=1, dim2=2).sum(1) - torch.einsum("vi,vij,vj->v", g, hg, g)) / n2**1.5
+    gf = torch.func.vmap(torch.func.grad(fn))(xt)
+    hf = torch.func.vmap(torch.func.hessian(fn))(xt)
+    lap = hf.diagonal(dim1=1, dim2=2).sum(1) - torch.einsum("vi,vij,vj->v", n, hf, n) - kappa * (gf * n).sum(1)
+    return torch.func.vmap(fn)(xt).numpy(), lap.numpy()
+
+
 # ----------------------------------------------------------------------------------------------
 # meshings of the templates (unit sphere, or the uv square of the torus)
 # ----------------------------------------------------------------------------------------------

@@ -41,11 +41,12 @@ def test_sphere_defaults_within_one_percent(radius):
 
 
 def test_sphere_error_decreases_under_refinement():
+    # the fit's own convergence (on a sphere the referee makes every level exact: test_referee.py)
     errs = []
     for sub in (3, 4, 5):
         m = trimesh.creation.icosphere(subdivisions=sub, radius=2.0)
         rows = np.arange(0, len(m.vertices), max(1, len(m.vertices) // 150))
-        h = mean_curvature(m.vertices, m.faces, rows=rows).numpy()
+        h = mean_curvature(m.vertices, m.faces, rows=rows, referee=False).numpy()
         errs.append(np.abs(h * 2.0 - 1.0).max())
     assert errs[0] > errs[1] > errs[2], errs
 

@@ -12,7 +12,7 @@ from scipy.spatial import Delaunay
 
 from torch_lbo import LocalizedLBO
 from torch_lbo.experiments import jittered_icosphere
-from torch_lbo.fit import CURVATURE_SCALE, REASONS, fallback_summary, reason_names
+from torch_lbo.fit import CURVATURE_SCALE, REASONS, REFEREED, fallback_summary, reason_names
 from torch_lbo.fit.rows import fit_operator
 from torch_lbo.mesh.geometry import boundary_vertices
 
@@ -66,7 +66,11 @@ def _fit(v, f, **kw):
 
 def _check_consistent(level, code, asked):
     """The invariants between row_order and row_fallback; ``asked`` (R,) the order of each row's group."""
-    low, scaled = code & (CURVATURE_SCALE - 1), (code & CURVATURE_SCALE) != 0
+    low, scaled = code & (REFEREED - 1), (code & CURVATURE_SCALE) != 0
+    refereed = (code & REFEREED) != 0
+    assert (low[refereed] == CODE["none"]).all() and (level[refereed] == asked[refereed]).all(), (
+        "a refereed row fell back"
+    )
     at_m = level == asked
     assert (low[at_m & ~scaled] == CODE["none"]).all(), "a row at its order has a reason"
     assert (level[low == CODE["none"]] == asked[low == CODE["none"]]).all(), "a row with no reason fell back"
@@ -151,7 +155,7 @@ def test_the_weights_are_those_of_the_code_before_the_reasons():
     ref = np.load(DATA / "fit_reference.npz")
     t = trimesh.creation.torus(1.0, 0.05, major_sections=64, minor_sections=4)
     for name, (v, f) in {"jittered": jittered_icosphere(2), "cap": _cap(), "thin_torus": _arrays(t)}.items():
-        op = LocalizedLBO(v, f, progress=False)
+        op = LocalizedLBO(v, f, progress=False, referee=False)  # the fit's own rows (the referee: test_referee.py)
         for key, got in (
             ("indptr", op.crow_indices),
             ("indices", op.col_indices),

@@ -101,7 +101,7 @@ METHODS: dict[str, Method] = {
             4,
             "28 (48 on boundary rows, up to 56 on retried ones)",
             56,
-            ("order",),
+            ("order", "referee"),
             "generalised moving least squares on the surface (Liang & Zhao 2013; Mirzaei 2015); docs/local-fit.md",
         ),
         Method(
@@ -255,6 +255,7 @@ class BuildOptions:
     workers: int | None = None
     max_memory: float | None = None
     order: int = 4
+    referee: bool | None = None
     preset: str | None = None
     beta: float | None = None
     gamma: float | None = None
@@ -299,7 +300,7 @@ class BuildOptions:
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise ValueError(f"`method` must be one of {', '.join(map(repr, METHODS))}, got {method!r}{hint}")
         record = METHODS[method]
-        foreign = [k for k in (*KERNEL_OPTIONS, "order") if k not in record.options and _given(k, options)]
+        foreign = [k for k in (*KERNEL_OPTIONS, "order", "referee") if k not in record.options and _given(k, options)]
         if foreign:
             raise ValueError(_foreign_options_message(foreign, method))
         if "geodesic" in record.options:
@@ -320,6 +321,8 @@ class BuildOptions:
             raise ValueError(f"`workers` must be an integer >= 1 or None (every core), got {self.workers!r}")
         if isinstance(self.order, bool) or self.order not in (2, 3, 4, 5, 6):
             raise ValueError(f"`order` must be an integer in 2..6, got {self.order!r}")
+        if self.referee is not None and not isinstance(self.referee, bool):
+            raise TypeError(f"`referee` must be True, False or None (the method's default: on), got {self.referee!r}")
         if self.progress is not None and not isinstance(self.progress, bool):
             raise TypeError(f"`progress` must be True, False or None (automatic), got {self.progress!r}")
         if self.max_memory is not None and not float(self.max_memory) > 0:

@@ -11,6 +11,7 @@ from ..methods import BuildOptions, RowWeights, user_stacklevel
 from ..neighbourhoods import _kernels as stencil_kernels
 from . import _kernels, scale
 from .parallel import fit_rows
+from .referee import referee_rows
 from .rows import SurfaceGraph, default_boundary_order, default_neighbours
 
 __all__ = ["build_fit", "kernel_compilations"]
@@ -38,7 +39,7 @@ def build_fit(
     ----------
     vertices : (V, 3) float64, faces : (F, 3) int64, checked; rows : (R,) int64
     mass : (V,) float64, the lumped mass A(p)/3
-    options : the build's options (``order``, ``workers``, ``progress``, ``max_memory``)
+    options : the build's options (``order``, ``referee``, ``workers``, ``progress``, ``max_memory``)
     """
     order = options.order
     # boundary rows get a larger stencil (the next even order): count them for the guard
@@ -51,6 +52,12 @@ def build_fit(
     indptr, cols, vals, level, radius, reaches, reason = fit_rows(
         vertices, faces, rows, order, options.workers, options.progress, graph
     )
+    if options.referee is not False:
+
+        def refit(sub, m):
+            return fit_rows(vertices, faces, sub, m, options.workers, options.progress, graph)
+
+        referee_rows(vertices, faces, rows, indptr, cols, vals, level, reason, reaches, radius, order, refit, graph)
     return RowWeights(indptr, cols, vals, radius, np.diff(indptr), reaches, row_order=level, row_fallback=reason)
 
 

@@ -4,7 +4,9 @@ Every row of the fit records one int8 code beside its ``row_order`` (``op.row_fa
 reason in the low bits (:data:`REASONS`, code -> name -> meaning) and the flag
 :data:`CURVATURE_SCALE` (64) where the row was refitted at the surface's curvature scale
 (:mod:`torch_lbo.fit.scale`; the low bits then say why its k-nearest fit ended at order 2, and its
-order is m or 2 as resolved at that scale). A row retried on more neighbours keeps the code of the
+order is m or 2 as resolved at that scale), and the flag :data:`REFEREED` (32) where a coarse row
+took the intrinsic row's value on the surface's own height (:mod:`torch_lbo.fit.referee`; its
+order and reason are unchanged). A row retried on more neighbours keeps the code of the
 fit that was used. :func:`fallback_summary` counts them for a built operator. The tests behind each
 reason: docs/local-fit.md, "The method, step by step".
 """
@@ -15,7 +17,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-__all__ = ["CURVATURE_SCALE", "REASONS", "Reason", "fallback_summary", "reason_names"]
+__all__ = ["CURVATURE_SCALE", "REASONS", "REFEREED", "Reason", "fallback_summary", "reason_names"]
 
 
 class Reason(NamedTuple):
@@ -24,7 +26,7 @@ class Reason(NamedTuple):
     meaning: str
 
 
-#: the reasons, by code (``row_fallback & 63``)
+#: the reasons, by code (``row_fallback & 31``)
 REASONS = (
     Reason(0, "none", "kept the requested order m (the boundary order on boundary rows)"),
     Reason(1, "unstable", "order-m weights not finite, or their stability constant above the bound"),
@@ -39,16 +41,19 @@ NONE, UNSTABLE, INCONSISTENT, UNRESOLVED, CURVATURE, ORDER2_UNSTABLE, LONELY = (
 #: flag bit: the row was refitted at the curvature scale (its weights are that fit's)
 CURVATURE_SCALE = 64
 
-_REASON_MASK = CURVATURE_SCALE - 1
+#: flag bit: the referee gave the row the intrinsic row's value on the surface (:mod:`torch_lbo.fit.referee`)
+REFEREED = 32
+
+_REASON_MASK = REFEREED - 1
 
 
 def reason_names(codes: Any) -> list[str]:
-    """The name of each code (``"unresolved+curvature_scale"`` where the flag is set)."""
+    """The name of each code (``"unresolved+curvature_scale"``, ``"none+refereed"`` where a flag is set)."""
     names = {r.code: r.name for r in REASONS}
     out = []
     for c in np.asarray(codes, dtype=np.int64).ravel().tolist():
         name = names.get(c & _REASON_MASK, f"code {c & _REASON_MASK}")
-        out.append(name + ("+curvature_scale" if c & CURVATURE_SCALE else ""))
+        out.append(name + ("+curvature_scale" if c & CURVATURE_SCALE else "") + ("+refereed" if c & REFEREED else ""))
     return out
 
 
@@ -68,7 +73,8 @@ def fallback_summary(op: Any) -> dict[str, Any]:
     -------
     dict with ``rows`` (R), ``order`` ({order: share of rows}, ascending), ``reason`` ({name: rows},
     every name of :data:`REASONS`, in code order) and ``curvature_scale`` (rows refitted at the
-    curvature scale, also counted under their reason)
+    curvature scale, also counted under their reason) and ``refereed`` (rows the referee changed,
+    :mod:`torch_lbo.fit.referee`)
 
     Raises
     ------
@@ -92,4 +98,5 @@ def fallback_summary(op: Any) -> dict[str, Any]:
         "order": {int(o): float(c) / max(n, 1) for o, c in zip(values, counts, strict=True)},
         "reason": {r.name: int((reason == r.code).sum()) for r in REASONS},
         "curvature_scale": int(((codes & CURVATURE_SCALE) != 0).sum()),
+        "refereed": int(((codes & REFEREED) != 0).sum()),
     }

@@ -1,0 +1,132 @@
+r"""The referee: each coarse row's value on the surface itself, chosen a posteriori.
+
+Where a stencil spans a large part of the curvature radius (coarse meshes) the fit's error on the
+surface's own coordinates (L x = 2 H n) is its truncation of the height, while a one-ring row can
+be far more accurate there (the intrinsic Delaunay row on a symmetric lattice, where its errors
+cancel). That cancellation is special to the coordinate functions: on general smooth functions
+the same one-ring rows are 10-100x *less* accurate than the fit, so the row keeps its fit and
+gets one more exactness condition instead. Per candidate row, with n the direction of the fit's
+L x (so L x = s n):
+
+* b = n . L6 x (an order-6 fit on 48 neighbours: the referee), c = n . (M^-1 W x)_i (the
+  intrinsic Delaunay row, :func:`torch_lbo.fem.intrinsic.intrinsic_laplacian`);
+* where |c - b| < |s - b|: w <- w + (c - s) theta r / sum(theta r^2), theta the fit weights
+  (1 - d/eps)^4 and r the theta-weighted least-squares residual of the heights n . (x_j - x_i)
+  against the monomials of degree <= 5 in the tangent coordinates. The change annihilates every
+  polynomial of degree <= 5 (the row stays exact on the fit's polynomials, constants still map to
+  0) and makes n . L x = c; on other functions it is of the size of the fit's own error.
+
+Candidates: interior rows at the requested order whose stencil reaches no boundary, where
+stencil radius x |L x| / 2 > :data:`REFEREE_RESOLUTION` (0.41, 0.20, 0.10, 0.052, 0.026 on
+icospheres of 642 ... 163,842 vertices): finer rows' truncation, ~ (rho kappa)^4, is below ~1e-6
+and skipping them keeps the build cost at 164k and 1M vertices. Rows with H ~ 0 are never
+refereed. Refereed rows carry :data:`torch_lbo.fit.reasons.REFEREED` in ``op.row_fallback``.
+Measurements (18 coarse cells, general functions, cost): docs/local-fit.md, "The referee".
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..mesh.geometry import monomial_exponents
+from .reasons import REFEREED
+
+__all__ = ["REFEREE_RESOLUTION", "referee_rows"]
+
+#: rows with stencil radius x |H| above this are refereed (module docstring)
+REFEREE_RESOLUTION = 0.035
+
+#: the correction's polynomial degree: it annihilates monomials up to this degree (needs > 21 points)
+_DEGREE = 5
+
+#: a correction larger than this times the row's off-diagonal |w| sum is not applied (a stencil
+#: whose heights are nearly a degree-5 polynomial: the residual is too small to carry it without
+#: amplifying noise; measured |delta| / |w| 1.0-2.8 on icospheres, up to 12 on jittered tori)
+_MAX_CHANGE = 4.0
+
+
+def _apply_rows(indptr, cols, vals, x):
+    return sp.csr_matrix((vals, cols, indptr), shape=(len(indptr) - 1, x.shape[0])) @ x
+
+
+def referee_rows(vertices, faces, rows, indptr, cols, vals, level, reason, reaches, radius, order, fit_rows, graph):
+    """Referee the rows in place (``vals``, ``reason``); returns the number of rows changed.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float64, faces : (F, 3) int64; rows : (R,) int64, the built rows
+    indptr, cols, vals : the fit's CSR (R, V); ``vals`` is modified in place
+    level, reason, reaches, radius : (R,) per-row order, fallback code (modified in place: the
+        :data:`REFEREED` flag), whether the stencil holds a boundary vertex, stencil radius
+    order : the requested interior order
+    fit_rows : callable (rows, order) -> (indptr, cols, vals, level, ...), the fit of other rows
+    graph : the mesh's :class:`torch_lbo.neighbourhoods.surface.SurfaceGraph`
+    """
+    v = vertices
+    lx = _apply_rows(indptr, cols, vals, v)
+    s = np.linalg.norm(lx, axis=1)
+    count = np.diff(indptr)
+    need = monomial_exponents(_DEGREE).shape[0] + 4
+    cand = np.flatnonzero(
+        (level == order) & ~reaches & ~graph.on_boundary[rows] & (count >= need) & (radius * s / 2 > REFEREE_RESOLUTION)
+    )
+    if cand.size == 0:
+        return 0
+    from ..fem.intrinsic import intrinsic_laplacian
+
+    n = lx[cand] / s[cand, None]
+    ip6, ix6, w6, lv6 = fit_rows(rows[cand], 6)[:4]
+    b = (_apply_rows(ip6, ix6, w6, v) * n).sum(1)
+    w_int, mass = intrinsic_laplacian(v, faces)
+    c = ((w_int[rows[cand]] @ v) * n).sum(1) / mass[rows[cand]]
+    s_c = s[cand]
+    take = (lv6 == 6) & (np.abs(c - b) < np.abs(s_c - b))
+    cand, n, c, s_c = cand[take], n[take], c[take], s_c[take]
+    if cand.size == 0:
+        return 0
+    # dense (P, K) stencils of the taken rows, padded with weight 0
+    width = int(count[cand].max())
+    slot = np.arange(width)
+    filled = slot[None, :] < count[cand, None]
+    at = np.where(filled, indptr[cand, None] + slot[None, :], 0)
+    d = np.where(filled[..., None], v[cols[at]] - v[rows[cand], None, :], 0.0)
+    dist = np.linalg.norm(d, axis=2)
+    eps = 1.1 * dist.max(1)
+    theta = np.where(filled, (1 - dist / eps[:, None]) ** 4, 0.0)
+    # tangent frame (e1, e2, n) of each row
+    helper = np.where((np.abs(n[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    e1 = np.cross(n, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(n, e1)
+    pu = np.einsum("pkd,pd->pk", d, e1) / eps[:, None]
+    pv = np.einsum("pkd,pd->pk", d, e2) / eps[:, None]
+    z = np.einsum("pkd,pd->pk", d, n)
+    expo = monomial_exponents(_DEGREE)
+    root = np.sqrt(theta)
+    powers_u, powers_v = [np.ones_like(pu)], [np.ones_like(pv)]
+    for _ in range(_DEGREE):
+        powers_u.append(powers_u[-1] * pu)
+        powers_v.append(powers_v[-1] * pv)
+    design = np.stack([root * powers_u[a] * powers_v[b] for a, b in expo], axis=2)
+    q, _ = np.linalg.qr(design)
+    y = root * z
+    res = y - np.einsum("pkm,pm->pk", q, np.einsum("pkm,pk->pm", q, y))
+    den = (res * res).sum(1)
+    delta = (c - s_c)[:, None] * root * res / np.where(den > 0, den, 1.0)[:, None]
+    w = vals[at] * filled
+    offd = filled & (cols[at] != rows[cand, None])
+    size = np.abs(np.where(offd, w, 0.0)).sum(1)
+    ok = (den > 1e-24 * (y * y).sum(1)) & np.isfinite(delta).all(1)
+    ok &= np.abs(delta).sum(1) <= _MAX_CHANGE * size
+    hit = filled & ok[:, None]
+    vals[at[hit]] += delta[hit]
+    # delta sums to 0 only to the rounding of the QR (|delta| ~ |w|): the diagonal is set to minus
+    # the off-diagonal sum again, so constants map to exactly 0 as in every fit row
+    w = vals[at] * filled
+    diag = np.argmax(cols[at] == rows[cand, None], axis=1)
+    sums = np.where(offd, w, 0.0).sum(1)
+    pick = np.flatnonzero(ok)
+    vals[at[pick, diag[pick]]] = -sums[pick]
+    reason[cand[ok]] |= REFEREED
+    return int(ok.sum())
