@@ -47,12 +47,13 @@ BUNNY = Path(__file__).resolve().parent.parent / "tests" / "data" / "bunny_small
 
 
 def fallbacks(op):
-    """(share per order, {reason: rows} of the reasons present, rows at the curvature scale) and their text."""
+    """(share per order, {reason: rows} of the reasons present, rows at the curvature scale, their text,
+    rows refereed)."""
     s = fallback_summary(op)
     share = {k: round(c, 3) for k, c in s["order"].items()}
     reasons = {k: c for k, c in s["reason"].items() if c}
     text = f"orders {share} reasons {reasons} cs {s['curvature_scale']} refereed {s['refereed']}"
-    return share, reasons, s["curvature_scale"], text
+    return share, reasons, s["curvature_scale"], text, s["refereed"]
 
 
 def errors(op, v, exact):
@@ -105,7 +106,7 @@ def main(argv=None):
                 best_rms = min(r[0] for r in peers.values())
                 best_max = min(r[1] for r in peers.values())
                 d_rms, d_max = res["default"]
-                share, reasons, scaled, fell = fallbacks(ops["default"])
+                share, reasons, scaled, fell, refereed = fallbacks(ops["default"])
                 ok = d_rms <= 1.5 * best_rms and d_max <= 2 * best_max
                 row = {
                     "surface": sname,
@@ -116,6 +117,7 @@ def main(argv=None):
                     "default_orders": share,
                     "default_reasons": reasons,
                     "default_curvature_scale": scaled,
+                    "default_refereed": refereed,
                     "pass": ok,
                 }
                 rows.append(row)
@@ -141,7 +143,9 @@ def main(argv=None):
         print(f"order {order}: {sum(r['orders_pass'][f'order{order}'] for r in rows)} of {len(rows)} cells pass")
     if args.bunny:
         mesh = torch_lbo.load_mesh(BUNNY)
-        share, reasons, scaled, fell = fallbacks(torch_lbo.LocalizedLBO(mesh.vertices, mesh.faces, progress=False))
+        share, reasons, scaled, fell, refereed = fallbacks(
+            torch_lbo.LocalizedLBO(mesh.vertices, mesh.faces, progress=False)
+        )
         rows.append(
             {
                 "surface": "bunny",
@@ -149,6 +153,7 @@ def main(argv=None):
                 "default_orders": share,
                 "default_reasons": reasons,
                 "default_curvature_scale": scaled,
+                "default_refereed": refereed,
             }
         )
         print(f"bunny (tests/data/bunny_small.ply) {len(mesh.vertices)}  {fell}", flush=True)

@@ -35,7 +35,11 @@ from .reasons import REFEREED
 __all__ = ["REFEREE_RESOLUTION", "referee_rows"]
 
 #: rows with stencil radius x |H| above this are refereed (module docstring)
-REFEREE_RESOLUTION = 0.035
+REFEREE_RESOLUTION = 0.07
+
+#: the intrinsic value is taken where it is this much closer to the referee than the fit is (0.5
+#: and 0.25 were measured: they leave the coarse regular sphere and torus failing issue #23)
+_MARGIN = 1.0
 
 #: the correction's polynomial degree: it annihilates monomials up to this degree (needs > 21 points)
 _DEGREE = 5
@@ -48,6 +52,34 @@ _MAX_CHANGE = 4.0
 
 def _apply_rows(indptr, cols, vals, x):
     return sp.csr_matrix((vals, cols, indptr), shape=(len(indptr) - 1, x.shape[0])) @ x
+
+
+def _correction(root, pu, pv, z, eps, target, degree):
+    """(P, K) delta = target theta r / sum(theta r^2) (r: the heights' residual against the monomials
+    of ``degree``) and (P,) whether it does what it must, checked in floating point: delta . z =
+    target and delta . u = delta . v = 0 to 1e-6 of the target (else rounding carried it)."""
+    expo = monomial_exponents(degree)
+    powers_u, powers_v = [np.ones_like(pu)], [np.ones_like(pv)]
+    for _ in range(degree):
+        powers_u.append(powers_u[-1] * pu)
+        powers_v.append(powers_v[-1] * pv)
+    design = np.stack([root * powers_u[a] * powers_v[b] for a, b in expo], axis=2)
+    q, rmat = np.linalg.qr(design)
+    y = root * z
+    # the residual is ~(rho kappa)^4 of y on fine rows: y - Q Q^T y would carry Q's span error
+    # (rounding x cond(design) x |y|, measured larger than the residual at 32,000 points), so the
+    # fitted polynomial is subtracted with the design itself first and only the remainder projected
+    with np.errstate(all="ignore"):
+        coef = np.linalg.solve(rmat, np.einsum("pkm,pk->pm", q, y)[..., None])[..., 0]
+    y1 = y - np.einsum("pkm,pm->pk", design, coef)
+    res = y1 - np.einsum("pkm,pm->pk", q, np.einsum("pkm,pk->pm", q, y1))
+    den = (res * res).sum(1)
+    delta = target[:, None] * root * res / np.where(den > 0, den, 1.0)[:, None]
+    tol = 1e-6 * np.abs(target) + 1e-300
+    ok = (den > 0) & np.isfinite(delta).all(1)
+    ok &= np.abs((delta * z).sum(1) - target) <= tol
+    ok &= (np.abs((delta * pu).sum(1)) * eps <= tol) & (np.abs((delta * pv).sum(1)) * eps <= tol)
+    return np.where(ok[:, None], delta, 0.0), ok
 
 
 def referee_rows(vertices, faces, rows, indptr, cols, vals, level, reason, reaches, radius, order, fit_rows, graph):
@@ -81,7 +113,7 @@ def referee_rows(vertices, faces, rows, indptr, cols, vals, level, reason, reach
     w_int, mass = intrinsic_laplacian(v, faces)
     c = ((w_int[rows[cand]] @ v) * n).sum(1) / mass[rows[cand]]
     s_c = s[cand]
-    take = (lv6 == 6) & (np.abs(c - b) < np.abs(s_c - b))
+    take = (lv6 == 6) & (np.abs(c - b) < _MARGIN * np.abs(s_c - b))
     cand, n, c, s_c = cand[take], n[take], c[take], s_c[take]
     if cand.size == 0:
         return 0
@@ -102,22 +134,18 @@ def referee_rows(vertices, faces, rows, indptr, cols, vals, level, reason, reach
     pu = np.einsum("pkd,pd->pk", d, e1) / eps[:, None]
     pv = np.einsum("pkd,pd->pk", d, e2) / eps[:, None]
     z = np.einsum("pkd,pd->pk", d, n)
-    expo = monomial_exponents(_DEGREE)
     root = np.sqrt(theta)
-    powers_u, powers_v = [np.ones_like(pu)], [np.ones_like(pv)]
-    for _ in range(_DEGREE):
-        powers_u.append(powers_u[-1] * pu)
-        powers_v.append(powers_v[-1] * pv)
-    design = np.stack([root * powers_u[a] * powers_v[b] for a, b in expo], axis=2)
-    q, _ = np.linalg.qr(design)
-    y = root * z
-    res = y - np.einsum("pkm,pm->pk", q, np.einsum("pkm,pk->pm", q, y))
-    den = (res * res).sum(1)
-    delta = (c - s_c)[:, None] * root * res / np.where(den > 0, den, 1.0)[:, None]
+    target = c - s_c
+    delta, ok = _correction(root, pu, pv, z, eps, target, _DEGREE)
+    again = np.flatnonzero(~ok)
+    if again.size:
+        # degree 5 on ~28 points is nearly square where the outer weights vanish: its residual can be
+        # rounding noise (measured on a 32,000-point random sphere); degree 4 keeps 13 free directions
+        sub = (root[again], pu[again], pv[again], z[again], eps[again], target[again])
+        delta[again], ok[again] = _correction(*sub, _DEGREE - 1)
     w = vals[at] * filled
     offd = filled & (cols[at] != rows[cand, None])
     size = np.abs(np.where(offd, w, 0.0)).sum(1)
-    ok = (den > 1e-24 * (y * y).sum(1)) & np.isfinite(delta).all(1)
     ok &= np.abs(delta).sum(1) <= _MAX_CHANGE * size
     hit = filled & ok[:, None]
     vals[at[hit]] += delta[hit]
