@@ -43,7 +43,7 @@ def _naive_referee(v, f, plain, order6):
     """The referee row by row with numpy's lstsq: the module docstring's formula, written plainly."""
     indptr, cols, vals = _csr(plain)
     lx, l6 = _apply(plain, v), _apply(order6, v)
-    w_int, mass = intrinsic_laplacian(v, f)
+    w_int, mass = intrinsic_laplacian(v, f, rescale=False)
     lint = (w_int @ v) / mass[:, None]
     boundary = np.zeros(len(v), dtype=bool)  # closed meshes only here
     expo = monomial_exponents(5)

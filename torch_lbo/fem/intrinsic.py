@@ -28,7 +28,9 @@ __all__ = ["MOLLIFY_FACTOR", "build_intrinsic", "intrinsic_laplacian"]
 MOLLIFY_FACTOR = 1e-5
 
 
-def intrinsic_laplacian(vertices: np.ndarray, faces: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
+def intrinsic_laplacian(
+    vertices: np.ndarray, faces: np.ndarray, *, rescale: bool = True
+) -> tuple[sp.csr_matrix, np.ndarray]:
     """W (V, V) CSR, symmetric negative semi-definite, and the mass M (V,) > 0.
 
     W_ij = (cot a_ij + cot b_ij) / 2 >= 0 for i != j on the intrinsic Delaunay triangulation of
@@ -37,7 +39,9 @@ def intrinsic_laplacian(vertices: np.ndarray, faces: np.ndarray) -> tuple[sp.csr
     and gave spectra 1-4% closer to the sphere's than its barycentric mass (docs/spectral.md).
     l_ij is the chord; for an edge the flips created it is a little shorter than the intrinsic
     length, so M is rescaled to the triangulation's total area (a change of ~1e-3 on open meshes,
-    none on closed Delaunay ones), and floored at 5% of the barycentric mass for safety.
+    none on closed Delaunay ones; ``rescale=False`` keeps the local dual areas, as the fit's referee
+    does: a row's value then depends only on its neighbourhood), and floored at 5% of the
+    barycentric mass for safety.
     Sign convention: W approximates the weak form of Delta, so (M^-1 W f)(x) ~ Delta f(x) and
     -W is the stiffness matrix.
     """
@@ -58,7 +62,7 @@ def intrinsic_laplacian(vertices: np.ndarray, faces: np.ndarray) -> tuple[sp.csr
     off = coo.row != coo.col
     length2 = ((v[coo.row[off]] - v[coo.col[off]]) ** 2).sum(axis=1)
     dual = np.bincount(coo.row[off], weights=coo.data[off] * length2, minlength=v.shape[0]) / 4.0
-    if dual.sum() > 0:
+    if rescale and dual.sum() > 0:
         dual *= barycentric.sum() / dual.sum()
     return w, np.maximum(dual, 0.05 * barycentric)
 

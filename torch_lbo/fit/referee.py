@@ -82,6 +82,25 @@ def _correction(root, pu, pv, z, eps, target, degree):
     return np.where(ok[:, None], delta, 0.0), ok
 
 
+def _intrinsic_rows(intrinsic_laplacian, v, faces, at):
+    """(P, 3) (M^-1 W x) at the vertices ``at``: on the whole mesh, or where they are few (< 1/4 of
+    the vertices) on the faces within three rings of them, so that a large mesh with a few coarse
+    rows does not pay a whole intrinsic Delaunay build (the rows three rings in are the same:
+    checked on the bunny and a random sphere, to rounding)."""
+    if 4 * at.size >= v.shape[0]:
+        w, mass = intrinsic_laplacian(v, faces, rescale=False)
+        return (w[at] @ v) / mass[at, None]
+    near = np.zeros(v.shape[0], dtype=bool)
+    near[at] = True
+    for _ in range(3):
+        near[faces[near[faces].any(1)]] = True
+    sub = faces[near[faces].any(1)]
+    used, local = np.unique(sub, return_inverse=True)
+    w, mass = intrinsic_laplacian(v[used], local.reshape(sub.shape), rescale=False)
+    pos = np.searchsorted(used, at)
+    return (w[pos] @ v[used]) / mass[pos, None]
+
+
 def referee_rows(vertices, faces, rows, indptr, cols, vals, level, reason, reaches, radius, order, fit_rows, graph):
     """Referee the rows in place (``vals``, ``reason``); returns the number of rows changed.
 
@@ -110,8 +129,7 @@ def referee_rows(vertices, faces, rows, indptr, cols, vals, level, reason, reach
     n = lx[cand] / s[cand, None]
     ip6, ix6, w6, lv6 = fit_rows(rows[cand], 6)[:4]
     b = (_apply_rows(ip6, ix6, w6, v) * n).sum(1)
-    w_int, mass = intrinsic_laplacian(v, faces)
-    c = ((w_int[rows[cand]] @ v) * n).sum(1) / mass[rows[cand]]
+    c = (_intrinsic_rows(intrinsic_laplacian, v, faces, rows[cand]) * n).sum(1)
     s_c = s[cand]
     take = (lv6 == 6) & (np.abs(c - b) < _MARGIN * np.abs(s_c - b))
     cand, n, c, s_c = cand[take], n[take], c[take], s_c[take]
