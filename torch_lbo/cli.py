@@ -36,6 +36,7 @@ def _demo(args: argparse.Namespace) -> int:
     import trimesh
 
     from .curvature import mean_curvature
+    from .fit.reasons import REFEREED
     from .module import LocalizedLBO
 
     radius = args.radius
@@ -75,7 +76,15 @@ def _demo(args: argparse.Namespace) -> int:
         print(
             f"  build: {built:.2f} s, {op.nnz / len(v):.0f} entries per row; mean curvature H (exact 1/R = {1 / radius:.6g}):"
         )
-        print(f"  relative error  max {rel.max():.3%}   mean {rel.mean():.3%}   median {np.median(rel):.3%}")
+        print(f"  relative error  max {rel.max():.2e}   mean {rel.mean():.2e}   median {np.median(rel):.2e}")
+        refereed = getattr(op, "row_fallback", None)
+        if refereed is not None and int(((refereed.numpy() & REFEREED) != 0).sum()):
+            # on a sphere the coarse rows' referee takes the one-ring's value, exact there: say so
+            plain = mean_curvature(v, f, operator=LocalizedLBO(v, f, **options, referee=False, progress=False)).numpy()
+            print(
+                f"  ({int(((refereed.numpy() & REFEREED) != 0).sum())} coarse rows refereed: on a sphere the "
+                f"one-ring's value is exact; the plain fit, referee=False: max {np.abs(plain * radius - 1.0).max():.2e})"
+            )
         maps.append((name, h, rel))
     path = picture_path(
         None if args.out is None else (str(as_path(args.out, "--out")) if args.out else ""), "torch_lbo_demo.png"
