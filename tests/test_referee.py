@@ -175,3 +175,13 @@ def test_referee_option_is_checked():
         LocalizedLBO(v, f, referee="yes")
     with pytest.raises(ValueError, match="`referee` does not apply to method='intrinsic-delaunay'"):
         LocalizedLBO(v, f, method="intrinsic-delaunay", referee=True)
+
+
+def test_blocks_give_the_same_rows(monkeypatch):
+    """The correction runs in blocks of rows (bounded memory): any block size gives the same operator."""
+    import torch_lbo.fit.referee as referee
+
+    v, f = jittered_icosphere(3)
+    whole = LocalizedLBO(v, f, progress=False).values.numpy()
+    monkeypatch.setattr(referee, "_BLOCK", 37)
+    assert (LocalizedLBO(v, f, progress=False).values.numpy() == whole).all()

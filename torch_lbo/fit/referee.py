@@ -49,6 +49,9 @@ _DEGREE = 5
 #: amplifying noise; measured |delta| / |w| 1.0-2.8 on icospheres, up to 12 on jittered tori)
 _MAX_CHANGE = 4.0
 
+#: rows corrected per batch (peak ~ _BLOCK x 28 x 21 x 8 bytes x a few: ~100 MB)
+_BLOCK = 4096
+
 
 def _apply_rows(indptr, cols, vals, x):
     return sp.csr_matrix((vals, cols, indptr), shape=(len(indptr) - 1, x.shape[0])) @ x
@@ -135,6 +138,17 @@ def referee_rows(vertices, faces, rows, indptr, cols, vals, level, reason, reach
     cand, n, c, s_c = cand[take], n[take], c[take], s_c[take]
     if cand.size == 0:
         return 0
+    changed = 0
+    for b0 in range(0, cand.size, _BLOCK):  # bounded memory: (block, k, 21) design matrices
+        part = slice(b0, b0 + _BLOCK)
+        ok = _correct_block(v, rows, indptr, cols, vals, count, cand[part], n[part], c[part] - s_c[part])
+        reason[cand[part][ok]] |= REFEREED
+        changed += int(ok.sum())
+    return changed
+
+
+def _correct_block(v, rows, indptr, cols, vals, count, cand, n, target):
+    """Add the correction to the rows ``cand`` (positions in ``rows``) in place; (P,) which were changed."""
     # dense (P, K) stencils of the taken rows, padded with weight 0
     width = int(count[cand].max())
     slot = np.arange(width)
@@ -153,7 +167,6 @@ def referee_rows(vertices, faces, rows, indptr, cols, vals, level, reason, reach
     pv = np.einsum("pkd,pd->pk", d, e2) / eps[:, None]
     z = np.einsum("pkd,pd->pk", d, n)
     root = np.sqrt(theta)
-    target = c - s_c
     delta, ok = _correction(root, pu, pv, z, eps, target, _DEGREE)
     again = np.flatnonzero(~ok)
     if again.size:
@@ -174,5 +187,4 @@ def referee_rows(vertices, faces, rows, indptr, cols, vals, level, reason, reach
     sums = np.where(offd, w, 0.0).sum(1)
     pick = np.flatnonzero(ok)
     vals[at[pick, diag[pick]]] = -sums[pick]
-    reason[cand[ok]] |= REFEREED
-    return int(ok.sum())
+    return ok
