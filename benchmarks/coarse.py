@@ -43,6 +43,13 @@ SHAPES = {
 }
 
 
+#: thinner tubes at the same vertex counts (``--thin-tori``): where the default is not the best choice
+THIN_TORI = {
+    "torus r0.4": {"kind": "torus", "R": 1.0, "r": 0.4},
+    "torus r0.3": {"kind": "torus", "R": 1.0, "r": 0.3},
+}
+
+
 BUNNY = Path(__file__).resolve().parent.parent / "tests" / "data" / "bunny_small.ply"
 
 
@@ -74,6 +81,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--levels", type=int, nargs="+", default=[3, 4])
     ap.add_argument("--out")
+    ap.add_argument("--thin-tori", action="store_true", help="also tori of tube radius 0.4 and 0.3 (not #23's cells)")
     ap.add_argument("--seed", type=int, default=0, help="added to each level's meshing seed (other meshes)")
     ap.add_argument("--no-bunny", dest="bunny", action="store_false", help="skip the bunny's orders and reasons")
     ap.add_argument(
@@ -82,7 +90,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     warnings.filterwarnings("ignore", message=".*fell back.*")
     rows = []
-    for sname, shape in SHAPES.items():
+    shapes = {**SHAPES, **(THIN_TORI if args.thin_tori else {})}
+    for sname, shape in shapes.items():
         for meshing in ("regular", "jittered", "random"):
             for level in args.levels:
                 v, f = remeshing.mesh_shape(shape, meshing, level, np.random.default_rng(level + args.seed))
