@@ -63,10 +63,15 @@ def fallbacks(op):
     return share, reasons, s["curvature_scale"], text, s["refereed"]
 
 
-def errors(op, v, exact):
+def row_errors(op, v, exact):
+    """(V,) error of |L x| / 2 against |H| per vertex, relative to max |H|."""
     lx = op(torch.as_tensor(v, dtype=torch.float64)).detach().numpy()
-    got = 0.5 * np.linalg.norm(lx, axis=1)
-    err = np.abs(got - np.abs(exact)) / np.abs(exact).max()
+    return np.abs(0.5 * np.linalg.norm(lx, axis=1) - np.abs(exact)) / np.abs(exact).max()
+
+
+def errors(op, v, exact):
+    """rms and max of :func:`row_errors`."""
+    err = row_errors(op, v, exact)
     return float(np.sqrt((err**2).mean())), float(err.max())
 
 

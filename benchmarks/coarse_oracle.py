@@ -19,7 +19,6 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-import torch
 
 import torch_lbo
 from torch_lbo.baselines import CotanLaplacian
@@ -27,12 +26,6 @@ from torch_lbo.baselines import CotanLaplacian
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import coarse  # noqa: E402
 import remeshing  # noqa: E402
-
-
-def row_errors(op, v, exact):
-    """(V,) error of |L x| / 2 against |H| per vertex, relative to max |H|."""
-    lx = op(torch.as_tensor(v, dtype=torch.float64)).detach().numpy()
-    return np.abs(0.5 * np.linalg.norm(lx, axis=1) - np.abs(exact)) / np.abs(exact).max()
 
 
 def main(argv=None):
@@ -49,11 +42,11 @@ def main(argv=None):
                 v, f = remeshing.mesh_shape(shape, meshing, level, np.random.default_rng(level))
                 exact = remeshing.exact_mean_curvature(shape, v)
                 e = {
-                    "order4": row_errors(torch_lbo.LocalizedLBO(v, f, progress=False), v, exact),
-                    "order6": row_errors(torch_lbo.LocalizedLBO(v, f, order=6, progress=False), v, exact),
-                    "cotan": row_errors(CotanLaplacian(v, f), v, exact),
-                    "robust": row_errors(remeshing.RobustLaplacian(v, f), v, exact),
-                    "intrinsic": row_errors(torch_lbo.diffusion_operator(v, f), v, exact),
+                    "order4": coarse.row_errors(torch_lbo.LocalizedLBO(v, f, progress=False), v, exact),
+                    "order6": coarse.row_errors(torch_lbo.LocalizedLBO(v, f, order=6, progress=False), v, exact),
+                    "cotan": coarse.row_errors(CotanLaplacian(v, f), v, exact),
+                    "robust": coarse.row_errors(remeshing.RobustLaplacian(v, f), v, exact),
+                    "intrinsic": coarse.row_errors(torch_lbo.diffusion_operator(v, f), v, exact),
                 }
                 peers = [stat(e[k]) for k in ("cotan", "robust", "intrinsic")]
                 best_rms, best_max = min(p[0] for p in peers), min(p[1] for p in peers)

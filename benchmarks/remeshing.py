@@ -107,15 +107,20 @@ def implicit(shape: dict, x: torch.Tensor) -> torch.Tensor:
     return n - radius(shape, x / n)
 
 
-def exact_mean_curvature(shape: dict, x: np.ndarray) -> np.ndarray:
-    """H = (|grad g|^2 tr Hess g - grad g^T Hess g grad g) / (2 |grad g|^3): +1/R on a sphere."""
-    xt = torch.as_tensor(x, dtype=torch.float64)
+def _normal_and_curvature(shape: dict, xt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Unit normals n = grad g / |grad g| (V, 3) and H = (|grad g|^2 tr Hess g - grad g^T Hess g
+    grad g) / (2 |grad g|^3) (V,) of the implicit surface at xt: +1/R on a sphere."""
     g = torch.func.vmap(torch.func.grad(lambda p: implicit(shape, p)))(xt)
     hess = torch.func.vmap(torch.func.hessian(lambda p: implicit(shape, p)))(xt)
     n2 = (g**2).sum(1)
     tr = hess.diagonal(dim1=1, dim2=2).sum(1)
     ghg = torch.einsum("vi,vij,vj->v", g, hess, g)
-    return ((n2 * tr - ghg) / (2 * n2**1.5)).numpy()
+    return g / n2.sqrt()[:, None], (n2 * tr - ghg) / (2 * n2**1.5)
+
+
+def exact_mean_curvature(shape: dict, x: np.ndarray) -> np.ndarray:
+    """H at x (V,): +1/R on a sphere (:func:`_normal_and_curvature`)."""
+    return _normal_and_curvature(shape, torch.as_tensor(x, dtype=torch.float64))[1].numpy()
 
 
 def smooth_test_function(p: torch.Tensor) -> torch.Tensor:
@@ -127,11 +132,8 @@ def exact_surface_laplacian(shape: dict, x: np.ndarray, fn=smooth_test_function)
     """(f, Delta_S f) at x for an ambient f: Delta_S f = tr Hess f - n^T Hess f n - kappa (grad f . n),
     n = grad g / |grad g| and kappa = div n = 2 H (sign: Delta = div grad, H = +1/R on a sphere)."""
     xt = torch.as_tensor(x, dtype=torch.float64)
-    g = torch.func.vmap(torch.func.grad(lambda p: implicit(shape, p)))(xt)
-    hg = torch.func.vmap(torch.func.hessian(lambda p: implicit(shape, p)))(xt)
-    n2 = (g**2).sum(1)
-    n = g / n2.sqrt()[:, None]
-    kappa = (n2 * hg.diagonal(dim1=1, dim2=2).sum(1) - torch.einsum("vi,vij,vj->v", g, hg, g)) / n2**1.5
+    n, h = _normal_and_curvature(shape, xt)
+    kappa = 2 * h
     gf = torch.func.vmap(torch.func.grad(fn))(xt)
     hf = torch.func.vmap(torch.func.hessian(fn))(xt)
     lap = hf.diagonal(dim1=1, dim2=2).sum(1) - torch.einsum("vi,vij,vj->v", n, hf, n) - kappa * (gf * n).sum(1)

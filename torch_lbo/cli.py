@@ -36,7 +36,7 @@ def _demo(args: argparse.Namespace) -> int:
     import trimesh
 
     from .curvature import mean_curvature
-    from .fit.reasons import REFEREED
+    from .fit.reasons import fallback_summary
     from .module import LocalizedLBO
 
     radius = args.radius
@@ -77,12 +77,12 @@ def _demo(args: argparse.Namespace) -> int:
             f"  build: {built:.2f} s, {op.nnz / len(v):.0f} entries per row; mean curvature H (exact 1/R = {1 / radius:.6g}):"
         )
         print(f"  relative error  max {rel.max():.2e}   mean {rel.mean():.2e}   median {np.median(rel):.2e}")
-        refereed = getattr(op, "row_fallback", None)
-        if refereed is not None and int(((refereed.numpy() & REFEREED) != 0).sum()):
+        refereed = fallback_summary(op)["refereed"] if getattr(op, "row_fallback", None) is not None else 0
+        if refereed:
             # on a sphere the coarse rows' referee takes the one-ring's value, exact there: say so
             plain = mean_curvature(v, f, operator=LocalizedLBO(v, f, **options, referee=False, progress=False)).numpy()
             print(
-                f"  ({int(((refereed.numpy() & REFEREED) != 0).sum())} coarse rows refereed: on a sphere the "
+                f"  ({refereed} coarse rows refereed: on a sphere the "
                 f"one-ring's value is exact; the plain fit, referee=False: max {np.abs(plain * radius - 1.0).max():.2e})"
             )
         maps.append((name, h, rel))

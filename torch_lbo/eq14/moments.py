@@ -24,7 +24,7 @@ import logging
 
 import numpy as np
 
-from ..mesh.geometry import monomial_exponents
+from ..mesh.geometry import monomial_exponents, tangent_basis
 
 __all__ = ["CORRECTIONS", "DEGREES", "correct_weights", "log_levels", "tangent_frames"]
 
@@ -94,13 +94,6 @@ def _condition(gram: np.ndarray) -> np.ndarray:
         return np.where(ev[:, 0] > 0, ev[:, -1] / ev[:, 0], np.inf)
 
 
-def _frame_from_normals(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    helper = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
-    e1 = np.cross(n, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    return e1, np.cross(n, e1)
-
-
 def tangent_frames(
     rel: np.ndarray, w: np.ndarray, row_ptr: np.ndarray, normals: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -123,7 +116,7 @@ def tangent_frames(
     n, e1, e2 : (R, 3) each, orthonormal, n with the orientation of ``normals``
     """
     n = normals.copy()
-    e1, e2 = _frame_from_normals(n)
+    e1, e2 = tangent_basis(n)
     for rows in _row_chunks(row_ptr):
         _, _, r, ww = _padded(row_ptr, rows, rel, w)
         u, v, h = _project(r, e1[rows]), _project(r, e2[rows]), _project(r, n[rows])
@@ -138,7 +131,7 @@ def tangent_frames(
         coef[ok] = np.linalg.solve(gram[ok], rhs[ok][..., None])[..., 0]
         tilt = n[rows] - coef[:, :1] * e1[rows] - coef[:, 1:2] * e2[rows]
         n[rows] = tilt / np.linalg.norm(tilt, axis=1, keepdims=True)
-    e1, e2 = _frame_from_normals(n)
+    e1, e2 = tangent_basis(n)
     return n, e1, e2
 
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..mesh.geometry import monomial_exponents, unique_edges, vertex_normals
+from ..mesh.geometry import monomial_exponents, tangent_basis, unique_edges, vertex_normals
 from ..neighbourhoods.surface import SurfaceGraph, stencil_arrays
 
 __all__ = ["EdgeNodes", "Fits", "edge_nodes", "height_fits"]
@@ -63,21 +63,13 @@ class EdgeNodes:
     fits: Fits
 
 
-def _tangent_frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit tangents (V, 3) each, orthogonal to the normals and to each other."""
-    helper = np.where(np.abs(normals[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-    e1 = np.cross(normals, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    return e1, np.cross(normals, e1)
-
-
 def height_fits(vertices: np.ndarray, faces: np.ndarray, degree: int = 3, stencil: int = _STENCIL) -> Fits:
     """Per-vertex height functions over the tangent plane of the vertex normal (:class:`Fits`):
     z = sum_m coef_m (u/s)^a (v/s)^b over the monomials of ``monomial_exponents(degree,
     constant=False)``, s the stencil radius, by weighted least squares on the surface stencil."""
     n = vertices.shape[0]
     normals = vertex_normals(vertices, faces)
-    e1, e2 = _tangent_frames(normals)
+    e1, e2 = tangent_basis(normals)
     graph = SurfaceGraph(vertices, faces, normals)
     cols, dist = stencil_arrays(graph, np.arange(n, dtype=np.int64), stencil, min_normal_dot=_MIN_NORMAL_DOT)
     valid = cols < n

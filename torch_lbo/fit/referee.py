@@ -29,7 +29,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from ..mesh.geometry import monomial_exponents
+from ..fem.intrinsic import intrinsic_laplacian
+from ..mesh.geometry import monomial_exponents, tangent_basis
 from .reasons import REFEREED
 
 __all__ = ["REFEREE_RESOLUTION", "referee_rows"]
@@ -85,7 +86,7 @@ def _correction(root, pu, pv, z, eps, target, degree):
     return np.where(ok[:, None], delta, 0.0), ok
 
 
-def _intrinsic_rows(intrinsic_laplacian, v, faces, at):
+def _intrinsic_rows(v, faces, at):
     """(P, 3) (M^-1 W x) at the vertices ``at``: on the whole mesh, or where they are few (< 1/4 of
     the vertices) on the faces within three rings of them, so that a large mesh with a few coarse
     rows does not pay a whole intrinsic Delaunay build (the rows three rings in are the same:
@@ -127,12 +128,10 @@ def referee_rows(vertices, faces, rows, indptr, cols, vals, level, reason, reach
     )
     if cand.size == 0:
         return 0
-    from ..fem.intrinsic import intrinsic_laplacian
-
     n = lx[cand] / s[cand, None]
     ip6, ix6, w6, lv6 = fit_rows(rows[cand], 6)[:4]
     b = (_apply_rows(ip6, ix6, w6, v) * n).sum(1)
-    c = (_intrinsic_rows(intrinsic_laplacian, v, faces, rows[cand]) * n).sum(1)
+    c = (_intrinsic_rows(v, faces, rows[cand]) * n).sum(1)
     s_c = s[cand]
     take = (lv6 == 6) & (np.abs(c - b) < _MARGIN * np.abs(s_c - b))
     cand, n, c, s_c = cand[take], n[take], c[take], s_c[take]
@@ -158,11 +157,7 @@ def _correct_block(v, rows, indptr, cols, vals, count, cand, n, target):
     dist = np.linalg.norm(d, axis=2)
     eps = 1.1 * dist.max(1)
     theta = np.where(filled, (1 - dist / eps[:, None]) ** 4, 0.0)
-    # tangent frame (e1, e2, n) of each row
-    helper = np.where((np.abs(n[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
-    e1 = np.cross(n, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(n, e1)
+    e1, e2 = tangent_basis(n)
     pu = np.einsum("pkd,pd->pk", d, e1) / eps[:, None]
     pv = np.einsum("pkd,pd->pk", d, e2) / eps[:, None]
     z = np.einsum("pkd,pd->pk", d, n)

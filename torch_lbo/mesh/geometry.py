@@ -17,6 +17,7 @@ __all__ = [
     "lumped_mass",
     "monomial_exponents",
     "one_ring_areas",
+    "tangent_basis",
     "unique_edges",
     "vertex_components",
     "vertex_normals",
@@ -91,6 +92,15 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     )
     norm = np.linalg.norm(n, axis=1, keepdims=True)
     return n / np.where(norm > 0, norm, 1.0)
+
+
+def tangent_basis(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit tangents (V, 3) each, orthogonal to the unit normals (V, 3) and to each other:
+    e1 = n x (the x axis, or the y axis where |n_x| >= 0.9), normalised; e2 = n x e1."""
+    helper = np.where(np.abs(normals[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    e1 = np.cross(normals, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    return e1, np.cross(normals, e1)
 
 
 def vertex_components(n_vertices: int, faces: np.ndarray) -> np.ndarray:
