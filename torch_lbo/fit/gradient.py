@@ -30,6 +30,7 @@ from ..neighbourhoods.surface import SurfaceGraph, stencil_arrays
 from ._kernels import frames_design
 from .group import default_neighbours
 from .rows import _check_neighbours, _check_order
+from .scale import fails_resolution
 
 __all__ = ["fit_gradient"]
 
@@ -152,7 +153,11 @@ def fit_gradient(
         pmat = pmat.transpose(0, 2, 1)
         # the order-m fit, and order 2 on the same stencil for the resolution test
         coef_m, w_m, rms_m = _solve_fit(pmat, wt, z, nmon)
-        _, _, rms_2 = _solve_fit(pmat, wt, z, 6)
+        coef_mid, _, rms_2 = _solve_fit(pmat, wt, z, 6)
+        # the Laplacian's resolution test (fit.scale.fails_resolution) on the order-2 chart:
+        # Hessian (h_uu, h_uv, h_vv) and residual, in units of eps
+        info_mid = np.stack([2 * coef_mid[:, 3], coef_mid[:, 4], 2 * coef_mid[:, 5], rms_2], 1)
+        unresolved = fails_resolution(rms_m, np.nan_to_num(info_mid), _RESOLVED)
         # order 2 on the k2 nearest (more local), and the tangent plane, the fallbacks
         dk2 = np.partition(np.where(mask, dist, np.inf), min(k2, k) - 1, axis=1)[:, min(k2, k) - 1]
         dk2 = np.where(np.isfinite(dk2) & (dk2 > 0), dk2, eps / support)
@@ -173,7 +178,7 @@ def fit_gradient(
             ok = fin & (stab <= _MAX_STABILITY) & ~chosen & ~lonely
             if m == order and order > 2:
                 # the order-m height fit no better than order 2's on the same stencil: unresolved
-                ok &= ~((rms_m > _RESOLVED * rms_2) & (rms_2 > 1e-9))
+                ok &= ~unresolved
             out[ok] = weights[ok]
             nrm[ok] = normal[ok]
             lev[ok] = m

@@ -15,7 +15,7 @@ from ..mesh.geometry import monomial_exponents
 from ..neighbourhoods.surface import stencil_arrays
 from . import reasons as why
 from ._kernels import curvature_norm, fit_weights, frames_design, orders_agree
-from .scale import MAX_UNRESOLVED_CURVATURE, curvature_scale_rows
+from .scale import curvature_scale_rows, fails_resolution
 
 __all__ = ["choose_level", "default_neighbours", "fit_group"]
 
@@ -111,10 +111,11 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
             # order m fits the height no better than order 2 on the same stencil: the stencil sees
             # a kink, noise or detail it does not resolve (residuals at rounding level, e.g. on a
             # plane, say nothing: floor in units of eps) ...
-            unres = (choice == order) & (info_hi[:, 3] > resolved * info_mid[:, 3]) & (info_mid[:, 3] > 1e-9)
-            # ... unless the stencil is wider than the curvature radius (a very coarse mesh), where
-            # order 2 is no steadier (icosphere 1: |H - 1| 0.47 instead of 0.24)
-            unres &= curvature_norm(info_mid) <= MAX_UNRESOLVED_CURVATURE
+            # ... unless the stencil is wider than the curvature radius (a very coarse mesh, where
+            # order 2 is no steadier: icosphere 1, |H - 1| 0.47 instead of 0.24) or what order 2
+            # misses is a smooth surface's Taylor remainder (a coarse mesh of a thin tube, whose
+            # wide stencil no order fits much better): scale.fails_resolution
+            unres = (choice == order) & fails_resolution(info_hi[:, 3], info_mid, resolved)
             # such rows get order 2 on the whole stencil with the smoother (1 - d/eps)^2 weights:
             # with the fit's sharper weights it still resolves a chord-midpoint kink (measured)
             idx = np.flatnonzero(unres)

@@ -34,7 +34,7 @@ from ..mesh.geometry import monomial_exponents
 from ..neighbourhoods.surface import stencil_arrays
 from ._kernels import curvature_norm, fit_weights, frames_design, orders_agree
 
-__all__ = ["curvature_scale_rows"]
+__all__ = ["curvature_scale_rows", "fails_resolution", "smooth_remainder"]
 
 #: radii searched per row, geometrically from its start to its stop radius
 SCALE_STEPS = 5
@@ -49,7 +49,39 @@ _SEARCH_FACTOR = 16
 #: radius; beyond, order 2 is no steadier: icosphere 1, |H - 1| 0.47 instead of 0.24)
 MAX_UNRESOLVED_CURVATURE = 2.0
 
+#: an order-2 height residual at most this times (eps |II|)^3 (units of eps) is the Taylor remainder
+#: of a smooth surface, not noise or a kink: measured 0.0007-0.0011 on tori of tube radius 0.3 and
+#: 0.4 at ~640 vertices (regular, jittered, random-point; eps |II| 1.7-2.0), against 0.004-0.06
+#: (10th-50th percentile) on the bunny's unresolved rows and its 1-to-4 refinements, 0.07-0.18 on
+#: a noisy scanned sphere
+SMOOTH_REMAINDER = 0.002
+
 _QUADRATIC = monomial_exponents(2)
+
+
+def smooth_remainder(info_mid: np.ndarray) -> np.ndarray:
+    """(R,) rows whose order-2 height fit (a :func:`fit_weights` info array, units of eps) misses
+    by no more than a smooth surface's Taylor remainder, ``resid <= SMOOTH_REMAINDER (eps |II|)^3``.
+
+    Where the stencil is wide against the curvature radius (a coarse mesh of a thin tube: eps |II|
+    near 2), order 4 cannot fit the height much better than order 2 either (their residuals scale
+    like (eps |II|)^3 and (eps |II|)^5), so the resolution test alone would call a smooth surface
+    unresolved; noise, a kink or detail leave a residual 4-100x larger than this.
+    """
+    return info_mid[:, 3] <= SMOOTH_REMAINDER * curvature_norm(info_mid) ** 3
+
+
+def fails_resolution(resid_hi: np.ndarray, info_mid: np.ndarray, resolved: float) -> np.ndarray:
+    """(R,) the resolution test of an order-m row (docs/local-fit.md, rule 3): its height fit's
+    residual ``resid_hi`` (R,) exceeds ``resolved`` times the order-2 fit's on the same stencil and
+    weights (``info_mid``, a :func:`fit_weights` info array, units of eps): the stencil sees a kink,
+    noise or detail it does not resolve. Not failed below a rounding floor of the residual (a
+    plane), where the stencil is wider than the curvature radius (eps |II| > MAX_UNRESOLVED_CURVATURE:
+    order 2 is no steadier there), nor where the residual is a smooth surface's Taylor remainder
+    (:func:`smooth_remainder`)."""
+    fails = (resid_hi > resolved * info_mid[:, 3]) & (info_mid[:, 3] > 1e-9)
+    fails &= curvature_norm(info_mid) <= MAX_UNRESOLVED_CURVATURE
+    return fails & ~smooth_remainder(info_mid)
 
 
 @njit(cache=True)
@@ -187,7 +219,8 @@ def _scale_block(
         radius = _crossing(grid, np.nan_to_num(curv, nan=0.0), target)
         # order m where it resolves the surface at R* (the resolution test of fit_group there)
         _, hi, mid, _ = _fit(pts, dist, radius, nrm, support, 4, expo_hi, 6)
-    hi_ok = (hi[:, 3] <= resolved * mid[:, 3]) & (curvature_norm(mid) <= MAX_UNRESOLVED_CURVATURE)
+    hi_ok = (hi[:, 3] <= resolved * mid[:, 3]) | smooth_remainder(mid)
+    hi_ok &= curvature_norm(mid) <= MAX_UNRESOLVED_CURVATURE
     level = np.where(hi_ok, order, 2).astype(np.int8)
     # m points within the radius, spread out; the fit on them
     slots = _farthest_points(pts, keep & (dist <= radius[:, None]), k, np.empty((rows.size, k), dtype=np.int64))
