@@ -185,3 +185,35 @@ def test_blocks_give_the_same_rows(monkeypatch):
     whole = LocalizedLBO(v, f, progress=False).values.numpy()
     monkeypatch.setattr(referee, "_BLOCK", 37)
     assert (LocalizedLBO(v, f, progress=False).values.numpy() == whole).all()
+
+
+def test_least_squares_residuals_match_a_per_row_lstsq():
+    # the correction's compiled Householder residual against numpy's lstsq row by row: full rank,
+    # padded slots (weight 0: zero rows of the design), a nearly polynomial y (the fine rows' case:
+    # the residual is 1e-9 of y and must keep its digits), and an exactly rank-deficient design (NaN)
+    from torch_lbo.fit._kernels import least_squares_residuals
+
+    rng = np.random.default_rng(5)
+    p, k, m = 40, 28, 21
+    design = rng.normal(size=(p, k, m))
+    design[:, -4:, :] = 0.0
+    y = rng.normal(size=(p, k))
+    y[:, -4:] = 0.0
+    coef = rng.normal(size=(p, m))
+    noise = y[1].copy()
+    y[1] = design[1] @ coef[1] + 1e-9 * noise
+    design[2, :, 5] = design[2, :, 4]  # two equal columns
+    got = least_squares_residuals(design, y)
+    for r in range(p):
+        if r == 2:
+            continue
+        # row 1: the exact residual is 1e-9 x its noise's (lstsq on y itself rounds at 1e-14); measured
+        # 3e-7 relative, projecting y in one step (q q^T y) 5e-6
+        data = noise if r == 1 else y[r]
+        ref = data - design[r] @ np.linalg.lstsq(design[r], data, rcond=None)[0]
+        ref = 1e-9 * ref if r == 1 else ref
+        scale = np.abs(ref).max()
+        assert_allclose(got[r], ref, rtol=0, atol=2e-6 * scale if r == 1 else 1e-12, err_msg=f"row {r}")
+    # orthogonal to the design's columns
+    assert np.abs(np.einsum("pkm,pk->pm", np.delete(design, 2, 0), np.delete(got, 2, 0))).max() < 1e-12
+    assert not np.isfinite(got[2]).all() or np.abs(design[2].T @ got[2]).max() < 1e-10

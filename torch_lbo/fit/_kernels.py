@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["curvature_norm", "fit_weights", "orders_agree"]
+__all__ = ["curvature_norm", "fit_weights", "least_squares_residuals", "orders_agree"]
 
 
 @njit(cache=True)
@@ -295,3 +295,97 @@ def frames_design(pts: np.ndarray, wt: np.ndarray, normal0: np.ndarray, expo: np
         frames,
     )
     return (uu, vv, zz, pmat, frames) if with_frames else (uu, vv, zz, pmat)
+
+
+@njit(cache=True)
+def _householder(at, k, m, vs, beta):  # pragma: no cover - compiled
+    """In place: the Householder QR of A (k, m), k >= m, stored transposed (``at`` (m, k): column c
+    of A is at[c], contiguous): R in at[c, :c+1]; the reflectors I - beta_j v_j v_j^T in vs[j]
+    (v_j[j] = 1, zeros before), beta (m,)."""
+    for j in range(m):
+        norm = 0.0
+        for i in range(j, k):
+            norm += at[j, i] * at[j, i]
+        norm = np.sqrt(norm)
+        for i in range(k):
+            vs[j, i] = 0.0
+        if norm == 0.0:
+            beta[j] = 0.0
+            continue
+        alpha = -norm if at[j, j] >= 0 else norm
+        v0 = at[j, j] - alpha
+        vs[j, j] = 1.0
+        for i in range(j + 1, k):
+            vs[j, i] = at[j, i] / v0
+        beta[j] = -v0 / alpha
+        for c in range(j, m):
+            _reflect(vs, beta, at[c], k, j)
+
+
+@njit(cache=True)
+def _reflect(vs, beta, x, k, j):  # pragma: no cover - compiled
+    s = 0.0
+    for i in range(j, k):
+        s += vs[j, i] * x[i]
+    s *= beta[j]
+    for i in range(j, k):
+        x[i] -= s * vs[j, i]
+
+
+@njit(cache=True)
+def _residuals(design, y, out):  # pragma: no cover - compiled
+    rows, k, m = design.shape
+    at = np.empty((m, k))
+    vs = np.empty((m, k))
+    beta = np.empty(m)
+    x = np.empty(k)
+    coef = np.empty(m)
+    for r in range(rows):
+        for i in range(k):
+            for c in range(m):
+                at[c, i] = design[r, i, c]
+        _householder(at, k, m, vs, beta)
+        # the coefficients (Q^T y, then R's back substitution), NaN where R is singular
+        for i in range(k):
+            x[i] = y[r, i]
+        for j in range(m):
+            _reflect(vs, beta, x, k, j)
+        singular = False
+        for j in range(m - 1, -1, -1):
+            s = x[j]
+            for c in range(j + 1, m):
+                s -= at[c, j] * coef[c]
+            if at[j, j] == 0.0:
+                singular = True
+                break
+            coef[j] = s / at[j, j]
+        if singular:
+            for i in range(k):
+                out[r, i] = np.nan
+            continue
+        # y minus the fitted polynomial, evaluated with the design itself (small on fine rows) ...
+        for i in range(k):
+            s = y[r, i]
+            for c in range(m):
+                s -= design[r, i, c] * coef[c]
+            x[i] = s
+        # ... and only that remainder projected onto the design's orthogonal complement
+        for j in range(m):
+            _reflect(vs, beta, x, k, j)
+        for j in range(m):
+            x[j] = 0.0
+        for j in range(m - 1, -1, -1):
+            _reflect(vs, beta, x, k, j)
+        for i in range(k):
+            out[r, i] = x[i]
+
+
+def least_squares_residuals(design: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(P, K) the residual of each row's least-squares fit of ``y`` (P, K) by the columns of
+    ``design`` (P, K, M), K >= M: y - D argmin |D c - y|, by Householder QR, with the fitted
+    polynomial subtracted using D itself before the projection (the residual can be ~1e-8 of y on
+    fine rows; projecting y directly would leave rounding x cond(D) x |y|). NaN rows where R is
+    exactly singular."""
+    out = np.empty(y.shape)
+    _residuals(np.ascontiguousarray(design, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64), out)
+    return out

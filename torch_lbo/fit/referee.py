@@ -31,6 +31,7 @@ import scipy.sparse as sp
 
 from ..fem.intrinsic import intrinsic_laplacian
 from ..mesh.geometry import monomial_exponents, tangent_basis
+from ._kernels import least_squares_residuals
 from .reasons import REFEREED
 
 __all__ = ["REFEREE_RESOLUTION", "referee_rows"]
@@ -68,15 +69,10 @@ def _correction(root, pu, pv, z, eps, target, degree):
         powers_u.append(powers_u[-1] * pu)
         powers_v.append(powers_v[-1] * pv)
     design = np.stack([root * powers_u[a] * powers_v[b] for a, b in expo], axis=2)
-    q, rmat = np.linalg.qr(design)
-    y = root * z
-    # the residual is ~(rho kappa)^4 of y on fine rows: y - Q Q^T y would carry Q's span error
-    # (rounding x cond(design) x |y|, measured larger than the residual at 32,000 points), so the
-    # fitted polynomial is subtracted with the design itself first and only the remainder projected
-    with np.errstate(all="ignore"):
-        coef = np.linalg.solve(rmat, np.einsum("pkm,pk->pm", q, y)[..., None])[..., 0]
-    y1 = y - np.einsum("pkm,pm->pk", design, coef)
-    res = y1 - np.einsum("pkm,pm->pk", q, np.einsum("pkm,pk->pm", q, y1))
+    # the residual is ~(rho kappa)^4 of y on fine rows: least_squares_residuals subtracts the fitted
+    # polynomial with the design itself before projecting (projecting y directly would carry the
+    # projection's rounding x cond(design) x |y|, measured larger than the residual at 32,000 points)
+    res = least_squares_residuals(design, root * z)
     den = (res * res).sum(1)
     delta = target[:, None] * root * res / np.where(den > 0, den, 1.0)[:, None]
     tol = 1e-6 * np.abs(target) + 1e-300
