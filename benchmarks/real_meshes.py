@@ -3,7 +3,8 @@
 1. Wild values: per mesh, the vertices whose |H| = |Lx|/2 exceeds 10x the 99th percentile of
    cotan's |H| on the same mesh, for cotan, the default operator (local fit, GMLS order 4) and
    eq. (14) (``method="eq14", geodesic="euclidean"``), and the non-finite entries of each.
-2. Retriangulation: the bunny and a smooth ellipsoid, (a) subdivided 1-to-4 with a tangential
+2. Retriangulation: the bunny and three smooth surfaces (an ellipsoid, a lattice torus, a sphere
+   with bumps), (a) subdivided 1-to-4 with a tangential
    jitter of the new vertices and (b) decimated to half its faces (``fast_simplification``, if
    installed). The signed H = (Lx/2) . n (n: the original vertex normal) at the ORIGINAL vertices
    is compared: |dH| / median |H| per method, its median and 95th percentile (the subdivided mesh keeps the original
@@ -109,6 +110,46 @@ def folded_sheet(h=0.025, gap=0.06, length=1.0, width=0.75):
 def ellipsoid(sub=4):
     m = trimesh.creation.icosphere(subdivisions=sub)
     return np.asarray(m.vertices) * np.array([1.0, 0.8, 0.6]), np.asarray(m.faces, dtype=np.int64)
+
+
+def lattice_torus(nu=64, nv=24, big=1.0, small=0.4):
+    """A (nu x nv) parameter lattice of the torus (R, r) = (big, small)."""
+    u, w = np.meshgrid(2 * np.pi * np.arange(nu) / nu, 2 * np.pi * np.arange(nv) / nv, indexing="ij")
+    idx = np.arange(nu * nv).reshape(nu, nv)
+    a, b = idx, np.roll(idx, -1, 0)
+    c, d = np.roll(idx, -1, 1), np.roll(b, -1, 1)
+    f = np.vstack([np.stack([a, b, d], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3)])
+    u, w = u.ravel(), w.ravel()
+    v = np.stack([(big + small * np.cos(w)) * np.cos(u), (big + small * np.cos(w)) * np.sin(u), small * np.sin(w)], 1)
+    return v, f.astype(np.int64)
+
+
+def onto_torus(p, big=1.0, small=0.4):
+    """Closest point on the torus (R, r) = (big, small)."""
+    rho = np.maximum(np.hypot(p[:, 0], p[:, 1]), 1e-300)
+    centre = np.stack([big * p[:, 0] / rho, big * p[:, 1] / rho, np.zeros(len(p))], 1)
+    d = p - centre
+    return centre + small * d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+#: a sphere with bumps, r(d) = 1 + 0.08 mean_j cos(5 d . a_j) (the remeshing benchmark's bumps5)
+_BUMP_DIRS = np.array([[1.0, 0.0, 0.0], [0.0, 0.6, 0.8], [0.48, -0.64, 0.6]])
+
+
+def _bump_radius(d):
+    return 1.0 + 0.08 * np.cos(5.0 * d @ _BUMP_DIRS.T).mean(1)
+
+
+def bumpy_sphere(sub=4):
+    m = trimesh.creation.icosphere(subdivisions=sub)
+    d = np.asarray(m.vertices)
+    return d * _bump_radius(d)[:, None], np.asarray(m.faces, dtype=np.int64)
+
+
+def onto_bumps(p):
+    """Radial projection onto the bumpy sphere."""
+    d = p / np.linalg.norm(p, axis=1, keepdims=True)
+    return d * _bump_radius(d)[:, None]
 
 
 def hostile_meshes(quick: bool) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -243,11 +284,13 @@ def retriangulation_table(quick: bool) -> str:
     surfaces = {
         "bunny_small.ply": (bunny(), "hermite"),
         f"ellipsoid 1 x 0.8 x 0.6 (icosphere {sub})": (ellipsoid(sub), onto_ellipsoid),
+        "torus R 1, r 0.4 (64 x 24 lattice)": (lattice_torus(), onto_torus),
+        f"sphere with bumps of frequency 5 (icosphere {sub})": (bumpy_sphere(sub), onto_bumps),
     }
     for name, ((v, f), smooth) in surfaces.items():
         normals = np.asarray(trimesh.Trimesh(v, f, process=False).vertex_normals)
         base = {m: (mean_curvature_vectors(m, v, f) * normals).sum(1) for m in METHODS}
-        smooth_label = "Hermite edge midpoints" if smooth == "hermite" else "new vertices on the ellipsoid"
+        smooth_label = "Hermite edge midpoints" if smooth == "hermite" else "new vertices on the surface"
         variants = {
             "1-to-4 (chord midpoints) + tangential jitter 0.2": subdivide_jitter(v, f),
             f"1-to-4 ({smooth_label}) + tangential jitter 0.2": subdivide_jitter(v, f, place=smooth),
