@@ -204,6 +204,15 @@ def test_least_squares_residuals_match_a_per_row_lstsq():
     y[1] = design[1] @ coef[1] + 1e-9 * noise
     design[2, :, 5] = design[2, :, 4]  # two equal columns
     got = least_squares_residuals(design, y)
+    # per-row counts (the referee's stencils of different sizes): the same residuals, zeros beyond
+    counts = np.full(p, k - 4)
+    counts[7] = 25
+    short = least_squares_residuals(design, y, counts)
+    assert_allclose(np.delete(short, [2, 7], 0), np.delete(got, [2, 7], 0), rtol=0, atol=1e-13)
+    ref7 = y[7, :25] - design[7, :25] @ np.linalg.lstsq(design[7, :25], y[7, :25], rcond=None)[0]
+    assert_allclose(short[7, :25], ref7, rtol=0, atol=1e-12)
+    assert (short[:, 24:] == 0).all() and (short[7, 25:] == 0).all()
+    assert np.isnan(least_squares_residuals(design[:1], y[:1], [m - 1])[0, : m - 1]).all()  # fewer points than M
     for r in range(p):
         if r == 2:
             continue

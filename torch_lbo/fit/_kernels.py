@@ -299,9 +299,9 @@ def frames_design(pts: np.ndarray, wt: np.ndarray, normal0: np.ndarray, expo: np
 
 @njit(cache=True)
 def _householder(at, k, m, vs, beta):  # pragma: no cover - compiled
-    """In place: the Householder QR of A (k, m), k >= m, stored transposed (``at`` (m, k): column c
-    of A is at[c], contiguous): R in at[c, :c+1]; the reflectors I - beta_j v_j v_j^T in vs[j]
-    (v_j[j] = 1, zeros before), beta (m,)."""
+    """In place: the Householder QR of A (k, m), k >= m, stored transposed (``at`` (m, >= k): column
+    c of A is at[c, :k], contiguous): R in at[c, :c+1]; the reflectors I - beta_j v_j v_j^T in
+    vs[j, :k] (v_j[j] = 1, zeros before), beta (m,)."""
     for j in range(m):
         norm = 0.0
         for i in range(j, k):
@@ -333,14 +333,22 @@ def _reflect(vs, beta, x, k, j):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _residuals(design, y, out):  # pragma: no cover - compiled
-    rows, k, m = design.shape
-    at = np.empty((m, k))
-    vs = np.empty((m, k))
+def _residuals(design, y, counts, out):  # pragma: no cover - compiled
+    rows, width, m = design.shape
+    at = np.empty((m, width))
+    vs = np.empty((m, width))
     beta = np.empty(m)
-    x = np.empty(k)
+    x = np.empty(width)
     coef = np.empty(m)
     for r in range(rows):
+        # only the row's own slots (a padded slot is a zero row of the design: it changes nothing)
+        k = counts[r]
+        for i in range(k, width):
+            out[r, i] = 0.0
+        if k < m:
+            for i in range(k):
+                out[r, i] = np.nan
+            continue
         for i in range(k):
             for c in range(m):
                 at[c, i] = design[r, i, c]
@@ -380,12 +388,14 @@ def _residuals(design, y, out):  # pragma: no cover - compiled
             out[r, i] = x[i]
 
 
-def least_squares_residuals(design: np.ndarray, y: np.ndarray) -> np.ndarray:
+def least_squares_residuals(design: np.ndarray, y: np.ndarray, counts: np.ndarray | None = None) -> np.ndarray:
     """(P, K) the residual of each row's least-squares fit of ``y`` (P, K) by the columns of
-    ``design`` (P, K, M), K >= M: y - D argmin |D c - y|, by Householder QR, with the fitted
-    polynomial subtracted using D itself before the projection (the residual can be ~1e-8 of y on
-    fine rows; projecting y directly would leave rounding x cond(D) x |y|). NaN rows where R is
-    exactly singular."""
+    ``design`` (P, K, M): y - D argmin |D c - y|, by Householder QR, with the fitted polynomial
+    subtracted using D itself before the projection (the residual can be ~1e-8 of y on fine rows;
+    projecting y directly would leave rounding x cond(D) x |y|). ``counts`` (P,): each row's
+    leading slots that hold points (default all K; the others are returned as 0). NaN rows where
+    R is exactly singular or a row has fewer points than M."""
     out = np.empty(y.shape)
-    _residuals(np.ascontiguousarray(design, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64), out)
+    counts = np.full(y.shape[0], y.shape[1], dtype=np.int64) if counts is None else np.asarray(counts, np.int64)
+    _residuals(np.ascontiguousarray(design, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64), counts, out)
     return out

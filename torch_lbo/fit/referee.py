@@ -59,7 +59,7 @@ def _apply_rows(indptr, cols, vals, x):
     return sp.csr_matrix((vals, cols, indptr), shape=(len(indptr) - 1, x.shape[0])) @ x
 
 
-def _correction(root, pu, pv, z, eps, target, degree):
+def _correction(root, pu, pv, z, eps, target, degree, counts):
     """(P, K) delta = target theta r / sum(theta r^2) (r: the heights' residual against the monomials
     of ``degree``) and (P,) whether it does what it must, checked in floating point: delta . z =
     target and delta . u = delta . v = 0 to 1e-6 of the target (else rounding carried it)."""
@@ -72,7 +72,7 @@ def _correction(root, pu, pv, z, eps, target, degree):
     # the residual is ~(rho kappa)^4 of y on fine rows: least_squares_residuals subtracts the fitted
     # polynomial with the design itself before projecting (projecting y directly would carry the
     # projection's rounding x cond(design) x |y|, measured larger than the residual at 32,000 points)
-    res = least_squares_residuals(design, root * z)
+    res = least_squares_residuals(design, root * z, counts)
     den = (res * res).sum(1)
     delta = target[:, None] * root * res / np.where(den > 0, den, 1.0)[:, None]
     tol = 1e-6 * np.abs(target) + 1e-300
@@ -158,13 +158,13 @@ def _correct_block(v, rows, indptr, cols, vals, count, cand, n, target):
     pv = np.einsum("pkd,pd->pk", d, e2) / eps[:, None]
     z = np.einsum("pkd,pd->pk", d, n)
     root = np.sqrt(theta)
-    delta, ok = _correction(root, pu, pv, z, eps, target, _DEGREE)
+    delta, ok = _correction(root, pu, pv, z, eps, target, _DEGREE, count[cand])
     again = np.flatnonzero(~ok)
     if again.size:
         # degree 5 on ~28 points is nearly square where the outer weights vanish: its residual can be
         # rounding noise (measured on a 32,000-point random sphere); degree 4 keeps 13 free directions
         sub = (root[again], pu[again], pv[again], z[again], eps[again], target[again])
-        delta[again], ok[again] = _correction(*sub, _DEGREE - 1)
+        delta[again], ok[again] = _correction(*sub, _DEGREE - 1, count[cand][again])
     w = vals[at] * filled
     offd = filled & (cols[at] != rows[cand, None])
     size = np.abs(np.where(offd, w, 0.0)).sum(1)
