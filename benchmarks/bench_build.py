@@ -15,7 +15,8 @@ whose cost is per row, two builds of ``--sample-rows`` and 3x as many random row
 give the fixed cost and the cost per row; a configuration whose estimate exceeds
 ``--max-seconds`` is reported as that estimate, marked "(estimated)", instead of being built.
 Heat builds are always run: their cost is per colour, not per row; so are the default operator's
-(``fit-default``, the local fit, and ``fit-order2``). Ratios are
+(``fit-default``, the local fit, ``fit-plain``, the same without the coarse rows' referee, and
+``fit-order2``). Ratios are
 against robust-laplacian measured in the same run, and for the heat backend also against one
 potpourri3d solve per vertex.
 """
@@ -38,8 +39,10 @@ CONFIGS = {
     "heat-default": {"geodesic": "heat"},
     "euclidean-regular": {"geodesic": "euclidean", "preset": "regular"},
     "euclidean-default": {"geodesic": "euclidean"},
-    # the default operator (local fit, no kernel option given) and its order-2 variant
+    # the default operator (local fit, no kernel option given), without its coarse rows' referee,
+    # and its order-2 variant
     "fit-default": {},
+    "fit-plain": {"referee": False},
     "fit-order2": {"order": 2},
 }
 
@@ -88,6 +91,9 @@ def main() -> None:
     import potpourri3d as pp3d
     import robust_laplacian
 
+    # load the compiled kernels (numba's disk cache, ~1 s once per process) outside the timings
+    tv, tf = torus(12)
+    LocalizedLBO(tv, tf, progress=False)
     print("| vertices | method | build | / robust-laplacian | vs. one heat solve per vertex | nonzeros |")
     print("|---|---|---|---|---|---|")
     for size in args.sizes:

@@ -55,7 +55,10 @@ def build_fit(
     if options.referee is not False:
 
         def refit(sub, m):
-            return fit_rows(vertices, faces, sub, m, options.workers, options.progress, graph)
+            # the referee is the order-m fit at the row's own scale: rows that fail it are not
+            # used, so their curvature-scale refit (most of the cost on coarse anisotropic meshes)
+            # is skipped
+            return fit_rows(vertices, faces, sub, m, options.workers, options.progress, graph, curvature_scale=0.0)
 
         referee_rows(vertices, faces, rows, indptr, cols, vals, level, reason, reaches, radius, order, refit, graph)
     return RowWeights(indptr, cols, vals, radius, np.diff(indptr), reaches, row_order=level, row_fallback=reason)

@@ -30,7 +30,7 @@ class _Mesh:
     graph: SurfaceGraph | None = None
 
 
-def _chunk(rows: np.ndarray, order: int):
+def _chunk(rows: np.ndarray, order: int, curvature_scale: float = 1.0):
     return fit_operator(
         _Mesh.vertices,
         _Mesh.faces,
@@ -40,6 +40,7 @@ def _chunk(rows: np.ndarray, order: int):
         graph=_Mesh.graph,
         stencil_info=True,
         reasons=True,
+        curvature_scale=curvature_scale,
     )
 
 
@@ -51,10 +52,12 @@ def fit_rows(
     workers: int | None,
     progress: bool | None,
     graph: SurfaceGraph | None = None,
+    curvature_scale: float = 1.0,
 ) -> tuple[np.ndarray, ...]:
     """(indptr, indices int32, values float64, level int8, radius float64, reaches_boundary bool,
     reason int8 (:mod:`torch_lbo.fit.reasons`)) of the given rows, in their order; ``graph`` the
-    mesh's SurfaceGraph if already built."""
+    mesh's SurfaceGraph if already built; ``curvature_scale`` as :func:`fit_operator`'s (0: the rows
+    that end at order 2 are not refitted at the surface's curvature scale)."""
     workers = worker_count(workers)
     chunks = [rows[a : a + CHUNK_ROWS] for a in range(0, len(rows), CHUNK_ROWS)]
     parallel = workers > 1 and len(chunks) > 1 and "fork" in mp.get_all_start_methods()
@@ -68,12 +71,13 @@ def fit_rows(
                 # one row here first: the compiled kernels are loaded once, before the fork, not per worker
                 fit_operator(vertices, faces, rows[:1], order=order, graph=_Mesh.graph)
                 with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=mp.get_context("fork")) as pool:
-                    for chunk, part in zip(chunks, pool.map(_chunk, chunks, [order] * len(chunks)), strict=True):
+                    jobs = pool.map(_chunk, chunks, [order] * len(chunks), [curvature_scale] * len(chunks))
+                    for chunk, part in zip(chunks, jobs, strict=True):
                         parts.append(part)
                         bar.update(len(chunk))
             else:
                 for chunk in chunks:
-                    parts.append(_chunk(chunk, order))
+                    parts.append(_chunk(chunk, order, curvature_scale))
                     bar.update(len(chunk))
     finally:
         _Mesh.vertices = _Mesh.faces = _Mesh.graph = None

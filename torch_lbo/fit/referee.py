@@ -8,8 +8,9 @@ the same one-ring rows are 10-100x *less* accurate than the fit, so the row keep
 gets one more exactness condition instead. Per candidate row, with n the direction of the fit's
 L x (so L x = s n):
 
-* b = n . L6 x (an order-6 fit on 48 neighbours: the referee), c = n . (M^-1 W x)_i (the
-  intrinsic Delaunay row, :func:`torch_lbo.fem.intrinsic.intrinsic_laplacian`);
+* b = n . L6 x (an order-6 fit on 48 neighbours at the row's own scale: the referee; a row whose
+  order-6 fit falls back is not refereed, and is not refitted at the curvature scale), c = n .
+  (M^-1 W x)_i (the intrinsic Delaunay row, :func:`torch_lbo.fem.intrinsic.intrinsic_laplacian`);
 * where |c - b| < |s - b|: w <- w + (c - s) theta r / sum(theta r^2), theta the fit weights
   (1 - d/eps)^4 and r the theta-weighted least-squares residual of the heights n . (x_j - x_i)
   against the monomials of degree <= 5 in the tangent coordinates. The change annihilates every
