@@ -253,18 +253,33 @@ def pencils():
     return out
 
 
-def test_eigs_returns_the_k_smallest_for_every_k(pencils):
+def _check_k_smallest(pencils, ks):
     from torch_lbo.spectral import _stiffness_and_mass
 
     for name, op in pencils:
         a, mass, _ = _stiffness_and_mass(op)
         dense = eigh(a.toarray(), np.diag(mass), eigvals_only=True)
-        for k in range(1, 61):
+        for k in ks:
             basis = eigs(op, k, heat_correction=False)
             assert basis.certified
             assert_allclose(
                 basis.evals.numpy(), np.maximum(dense[:k], 0), rtol=1e-8, atol=1e-8 * dense[k], err_msg=f"{name}, k={k}"
             )
+
+
+#: the k that cut an icosphere's degenerate clusters (l^2 + 2l + 1 = 4, 9, 16, 25, 36, 49 and one
+#: either side), where ARPACK without the certificate returned a wrong spectrum (issue #22: cotan
+#: at 24, 25, 31, 32, 41; eq. (14) at 23, 48, 49, 57, 58), and the ends
+_CUTTING_K = (1, 2, 3, 4, 5, 8, 9, 10, 15, 16, 17, 23, 24, 25, 26, 31, 32, 35, 36, 37, 41, 48, 49, 50, 57, 58, 60)
+
+
+def test_eigs_returns_the_k_smallest_where_k_cuts_a_cluster(pencils):
+    _check_k_smallest(pencils, _CUTTING_K)
+
+
+@pytest.mark.slow
+def test_eigs_returns_the_k_smallest_for_every_k(pencils):
+    _check_k_smallest(pencils, range(1, 61))
 
 
 @pytest.mark.slow

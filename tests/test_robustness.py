@@ -106,6 +106,7 @@ print((rss("VmHWM") - before) / (op.nnz * (4 + op.values.element_size())))
 """
 
 
+@pytest.mark.slow  # 17-21 s each on 2 cores
 @pytest.mark.skipif(not os.path.exists("/proc/self/clear_refs"), reason="needs Linux /proc to read peak memory")
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 def test_build_peak_memory_is_near_the_stored_operator(dtype):
