@@ -30,6 +30,7 @@ import numpy as np
 import trimesh
 
 from torch_lbo import LocalizedLBO
+from torch_lbo.experiments import lattice_torus
 
 CONFIGS = {
     "exact-regular": {"geodesic": "exact", "preset": "regular"},
@@ -47,21 +48,10 @@ CONFIGS = {
 }
 
 
-def torus(n: int, major: float = 1.0, minor: float = 0.4) -> tuple[np.ndarray, np.ndarray]:
-    """An n x n torus lattice, each quad split along the same diagonal (three-directional)."""
-    u, w = np.meshgrid(np.arange(n) * 2 * np.pi / n, np.arange(n) * 2 * np.pi / n, indexing="ij")
-    ring = major + minor * np.cos(w)
-    v = np.stack([ring * np.cos(u), ring * np.sin(u), minor * np.sin(w)], -1).reshape(-1, 3)
-    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-    a, b = i * n + j, ((i + 1) % n) * n + j
-    c, d = ((i + 1) % n) * n + (j + 1) % n, i * n + (j + 1) % n
-    f = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
-    return v, f
-
-
 def make_mesh(kind: str, size: int) -> tuple[np.ndarray, np.ndarray]:
     if kind == "torus":
-        return torus(round(float(np.sqrt(size))))
+        n = round(float(np.sqrt(size)))
+        return lattice_torus(n, n)
     sub = min(range(10), key=lambda k: abs(10 * 4**k + 2 - size))
     m = trimesh.creation.icosphere(subdivisions=sub)
     v = np.asarray(m.vertices)
@@ -92,7 +82,7 @@ def main() -> None:
     import robust_laplacian
 
     # load the compiled kernels (numba's disk cache, ~1 s once per process) outside the timings
-    tv, tf = torus(12)
+    tv, tf = lattice_torus(12, 12)
     LocalizedLBO(tv, tf, progress=False)
     print("| vertices | method | build | / robust-laplacian | vs. one heat solve per vertex | nonzeros |")
     print("|---|---|---|---|---|---|")

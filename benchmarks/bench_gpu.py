@@ -25,17 +25,13 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 
 from torch_lbo import LocalizedLBO
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_build import torus  # noqa: E402  (the benchmarks' one torus lattice)
+from torch_lbo.experiments import lattice_torus
 
 # peak memory bandwidth in GB/s of cards we may be lent, by name fragment
 _BANDWIDTH = {"H200": 4800.0, "H100 SXM": 3350.0, "H100 PCIe": 2000.0, "H100": 3350.0, "A100": 2039.0, "L4": 300.0}
@@ -115,7 +111,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     print("| V | nnz | C | dtype | kernel | fwd+bwd ms | rel. err out | rel. err grad | GB/s | of card |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for size in sizes:
-        v, f = torus(round(float(np.sqrt(size))))
+        n = round(float(np.sqrt(size)))
+        v, f = lattice_torus(n, n)
         op = LocalizedLBO(v, f, progress=not args.dry_run)
         for c in channels:
             x64 = torch.randn(len(v), c, generator=gen, dtype=torch.float64)

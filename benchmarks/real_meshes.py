@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 
 from torch_lbo import LocalizedLBO, load_mesh
 from torch_lbo.baselines import CotanLaplacian
-from torch_lbo.experiments import random_sphere
+from torch_lbo.experiments import lattice_torus, random_sphere
 
 BUNNY = Path(__file__).resolve().parents[1] / "tests" / "data" / "bunny_small.ply"
 METHODS = ("cotan", "default", "eq14")
@@ -110,18 +110,6 @@ def folded_sheet(h=0.025, gap=0.06, length=1.0, width=0.75):
 def ellipsoid(sub=4):
     m = trimesh.creation.icosphere(subdivisions=sub)
     return np.asarray(m.vertices) * np.array([1.0, 0.8, 0.6]), np.asarray(m.faces, dtype=np.int64)
-
-
-def lattice_torus(nu=64, nv=24, big=1.0, small=0.4):
-    """A (nu x nv) parameter lattice of the torus (R, r) = (big, small)."""
-    u, w = np.meshgrid(2 * np.pi * np.arange(nu) / nu, 2 * np.pi * np.arange(nv) / nv, indexing="ij")
-    idx = np.arange(nu * nv).reshape(nu, nv)
-    a, b = idx, np.roll(idx, -1, 0)
-    c, d = np.roll(idx, -1, 1), np.roll(b, -1, 1)
-    f = np.vstack([np.stack([a, b, d], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3)])
-    u, w = u.ravel(), w.ravel()
-    v = np.stack([(big + small * np.cos(w)) * np.cos(u), (big + small * np.cos(w)) * np.sin(u), small * np.sin(w)], 1)
-    return v, f.astype(np.int64)
 
 
 def onto_torus(p, big=1.0, small=0.4):
@@ -284,7 +272,7 @@ def retriangulation_table(quick: bool) -> str:
     surfaces = {
         "bunny_small.ply": (bunny(), "hermite"),
         f"ellipsoid 1 x 0.8 x 0.6 (icosphere {sub})": (ellipsoid(sub), onto_ellipsoid),
-        "torus R 1, r 0.4 (64 x 24 lattice)": (lattice_torus(), onto_torus),
+        "torus R 1, r 0.4 (64 x 24 lattice)": (lattice_torus(64, 24, 1.0, 0.4), onto_torus),
         f"sphere with bumps of frequency 5 (icosphere {sub})": (bumpy_sphere(sub), onto_bumps),
     }
     for name, ((v, f), smooth) in surfaces.items():

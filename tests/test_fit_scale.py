@@ -8,6 +8,7 @@ import torch
 import trimesh
 
 from torch_lbo import LocalizedLBO, load_mesh
+from torch_lbo.experiments import lattice_torus, torus_normals_and_curvature
 from torch_lbo.fit.reasons import UNRESOLVED
 from torch_lbo.fit.rows import fit_operator
 from torch_lbo.fit.scale import _crossing, _farthest_points, smooth_remainder
@@ -117,19 +118,6 @@ def test_rescaled_rows_bitwise_identical_for_any_number_of_workers():
     assert torch.equal(a.values, b.values) and torch.equal(a.row_order, b.row_order)
 
 
-def _torus(nu, nv, R=1.0, r=0.3):
-    """A (nu x nv) lattice torus: vertices, faces, outward normals and the exact H (+ outside)."""
-    u, w = np.meshgrid(2 * np.pi * np.arange(nu) / nu, 2 * np.pi * np.arange(nv) / nv, indexing="ij")
-    idx = np.arange(nu * nv).reshape(nu, nv)
-    a, b = idx, np.roll(idx, -1, 0)
-    c, d = np.roll(idx, -1, 1), np.roll(b, -1, 1)
-    f = np.vstack([np.stack([a, b, d], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3)])
-    u, w = u.ravel(), w.ravel()
-    v = np.stack([(R + r * np.cos(w)) * np.cos(u), (R + r * np.cos(w)) * np.sin(u), r * np.sin(w)], 1)
-    n = np.stack([np.cos(w) * np.cos(u), np.cos(w) * np.sin(u), np.sin(w)], 1)
-    return v, f, n, (R + 2 * r * np.cos(w)) / (2 * r * (R + r * np.cos(w)))
-
-
 def test_smooth_remainder_is_the_taylor_remainder_not_noise():
     # (eps |II|)^3 scaling: a residual of 0.001 (eps |II|)^3 is smooth, 10x that is not
     curv = np.array([0.5, 1.0, 1.8, 1.8])
@@ -144,7 +132,8 @@ def test_coarse_thin_tube_is_not_called_unresolved():
     # vertices): each 28-point stencil spans about a radian of the tube, so order 4 fits the height
     # only ~3x better than order 2 (the resolution test's bound), but what order 2 misses is the
     # Taylor remainder; before this rule 230 of the 644 rows fell to order 2 (rms 0.16 of max |H|)
-    v, f, n, exact = _torus(46, 14)
+    v, f = lattice_torus(46, 14, 1.0, 0.3)
+    n, exact = torus_normals_and_curvature(v, 1.0, 0.3)
     reason = fit_operator(v, f, reasons=True)[-1]
     assert ((reason & 31) == UNRESOLVED).sum() == 0
     for referee, bound in ((False, 0.05), (True, 0.02)):  # measured 0.034, 0.013

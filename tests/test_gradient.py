@@ -10,6 +10,7 @@ import trimesh
 from numpy.testing import assert_allclose
 
 import torch_lbo
+from torch_lbo.experiments import lattice_torus, torus_normals_and_curvature
 from torch_lbo.fit.gradient import fit_gradient
 from torch_lbo.mesh.geometry import monomial_exponents
 from torch_lbo.neighbourhoods.surface import surface_neighbours
@@ -204,15 +205,8 @@ def test_coarse_thin_tube_keeps_the_fits_order():
     # 14 vertices around a tube of radius 0.3: the Laplacian's resolution test (fit.scale.
     # fails_resolution) keeps order 4 where what order 2 misses is the Taylor remainder; before,
     # 230 of the 644 rows fell to order 2 and the gradient of z + x^2 had rms 2.7e-2 (now 8.9e-3)
-    nu, nv, big, small = 46, 14, 1.0, 0.3
-    u, w = np.meshgrid(2 * np.pi * np.arange(nu) / nu, 2 * np.pi * np.arange(nv) / nv, indexing="ij")
-    idx = np.arange(nu * nv).reshape(nu, nv)
-    a, b = idx, np.roll(idx, -1, 0)
-    c, d = np.roll(idx, -1, 1), np.roll(b, -1, 1)
-    f = np.vstack([np.stack([a, b, d], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3)])
-    u, w = u.ravel(), w.ravel()
-    v = np.stack([(big + small * np.cos(w)) * np.cos(u), (big + small * np.cos(w)) * np.sin(u), small * np.sin(w)], 1)
-    n = np.stack([np.cos(w) * np.cos(u), np.cos(w) * np.sin(u), np.sin(w)], 1)
+    v, f = lattice_torus(46, 14, 1.0, 0.3)
+    n, _ = torus_normals_and_curvature(v, 1.0, 0.3)
     indptr, indices, values, _, level = fit_gradient(v, f)
     assert (level == 4).all(), np.bincount(level + 1)
     fn = v[:, 2] + v[:, 0] ** 2

@@ -15,9 +15,11 @@ from .meshes import (
     graph_vertices,
     grid_points,
     jittered_icosphere,
+    lattice_torus,
     midpoint_subdivision,
     random_sphere,
     regular_grid,
+    torus_normals_and_curvature,
     unstructured_grid,
 )
 from .paper import (
@@ -54,6 +56,7 @@ __all__ = [
     "graph_vertices",
     "grid_points",
     "jittered_icosphere",
+    "lattice_torus",
     "max_curvature_error",
     "method_operator",
     "midpoint_subdivision",
@@ -63,5 +66,6 @@ __all__ = [
     "random_sphere",
     "regular_grid",
     "table1_points",
+    "torus_normals_and_curvature",
     "unstructured_grid",
 ]

@@ -13,9 +13,11 @@ __all__ = [
     "graph_vertices",
     "grid_points",
     "jittered_icosphere",
+    "lattice_torus",
     "midpoint_subdivision",
     "random_sphere",
     "regular_grid",
+    "torus_normals_and_curvature",
     "unstructured_grid",
 ]
 
@@ -135,3 +137,33 @@ def random_sphere(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     flip = (nrm * v[f].mean(1)).sum(1) < 0
     f[flip] = f[flip][:, ::-1]
     return v, f
+
+
+def lattice_torus(nu: int, nv: int, major: float = 1.0, minor: float = 0.4) -> tuple[np.ndarray, np.ndarray]:
+    """The (nu x nv) parameter lattice of the torus of radii (``major``, ``minor``).
+
+    Vertex i * nv + j sits at u = 2 pi i / nu around the axis and w = 2 pi j / nv around the tube;
+    each quad is split along its (i, j)-(i+1, j+1) diagonal. Returns (V, 3) float64 vertices and
+    (2 V, 3) int64 outward faces.
+    """
+    u, w = np.meshgrid(2 * np.pi * np.arange(nu) / nu, 2 * np.pi * np.arange(nv) / nv, indexing="ij")
+    ring = major + minor * np.cos(w.ravel())
+    u = u.ravel()
+    v = np.stack([ring * np.cos(u), ring * np.sin(u), minor * np.sin(w.ravel())], 1)
+    idx = np.arange(nu * nv).reshape(nu, nv)
+    a, b = idx, np.roll(idx, -1, 0)
+    c, d = np.roll(b, -1, 1), np.roll(a, -1, 1)
+    f = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    return v, f.astype(np.int64)
+
+
+def torus_normals_and_curvature(
+    points: np.ndarray, major: float = 1.0, minor: float = 0.4
+) -> tuple[np.ndarray, np.ndarray]:
+    """Outward unit normals (P, 3) and mean curvature H (P,) of the torus (``major``, ``minor``) at
+    points on it: H = (R + 2 r cos w) / (2 r (R + r cos w)), positive outside (+1/R on a sphere:
+    Delta x = -2 H n)."""
+    rho = np.hypot(points[:, 0], points[:, 1])
+    u, w = np.arctan2(points[:, 1], points[:, 0]), np.arctan2(points[:, 2], rho - major)
+    n = np.stack([np.cos(w) * np.cos(u), np.cos(w) * np.sin(u), np.sin(w)], 1)
+    return n, (major + 2 * minor * np.cos(w)) / (2 * minor * (major + minor * np.cos(w)))
