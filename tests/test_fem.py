@@ -10,7 +10,7 @@ from scipy.linalg import eigh
 
 import torch_lbo
 from torch_lbo.baselines import CotanLaplacian
-from torch_lbo.fem.nodes import edge_nodes
+from torch_lbo.fem.nodes import edge_nodes, height_fits
 from torch_lbo.fem.p2 import _element_matrices, p2_matrices, p2_mesh, vertex_quadrature
 from torch_lbo.fem.pencil import count_below, nested_dissection, smallest_eigenpairs
 from torch_lbo.spectral import eigs
@@ -201,7 +201,9 @@ def test_p2_is_exact_on_quadratics_of_a_flat_mesh():
     assert_allclose(w @ v[:, 0], 0.5, rtol=1e-12, err_msg="hat weights integrate linear functions")
 
 
-def test_edge_nodes_converge_to_the_sphere_at_fourth_order():
+def test_edge_nodes_converge_to_the_sphere_at_fifth_order_or_better():
+    # quartic height fits: max node error 1.8e-4, 2.2e-6, 3.4e-8 on icospheres 2-4 (rates 6.3, 6.0 on
+    # this symmetric lattice); the cubic fits gave rates 4.0, 3.7
     errs = []
     for sub in (2, 3, 4):
         v, f = icosphere(sub)
@@ -209,12 +211,27 @@ def test_edge_nodes_converge_to_the_sphere_at_fourth_order():
         assert nodes.fitted.all()
         errs.append(np.abs(np.linalg.norm(nodes.points, axis=1) - 1).max())
     rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
-    assert (rates > 3.5).all(), (errs, rates)
+    assert (rates > 5).all(), (errs, rates)
+    assert errs[1] < 5e-6, errs
     v, f = random_sphere(2000)
     chord = np.abs(
         np.linalg.norm(0.5 * (v[edge_nodes(v, f).edges[:, 0]] + v[edge_nodes(v, f).edges[:, 1]]), axis=1) - 1
     )
     assert np.abs(np.linalg.norm(edge_nodes(v, f).points, axis=1) - 1).max() < 0.05 * chord.max()
+
+
+def test_height_fits_fall_back_to_the_cubic_on_small_stencils():
+    """A stencil that cannot carry the quartic (14 coefficients on fewer than 17 points) fits the
+    cubic on the same points: its coefficients lead, the quartic ones are 0."""
+    v, f = icosphere(3)
+    quartic_or_cubic = height_fits(v, f, 4, 14)
+    cubic = height_fits(v, f, 3, 14)
+    assert quartic_or_cubic.ok.all() and cubic.ok.all()
+    assert_allclose(quartic_or_cubic.coef[:, :9], cubic.coef, atol=0, err_msg="the cubic fit, unchanged")
+    assert (quartic_or_cubic.coef[:, 9:] == 0).all()
+    assert not height_fits(v, f, 4, 14, fallback=None).ok.any(), "without a fallback no fit is usable"
+    full = height_fits(v, f, 4)  # the default 20-point stencil carries the quartic
+    assert full.ok.all() and (np.abs(full.coef[:, 9:]).max(axis=1) > 0).all()
 
 
 # --- the certified eigensolver --------------------------------------------------------------
@@ -404,15 +421,19 @@ def test_p2_basis_on_the_sphere():
 
 
 def test_p2_convergence_on_an_ellipsoid():
-    """No closed form: the error against a finer P2 solve falls >= 8x per 4x vertices."""
+    """No closed form: the error against a finer P2 solve falls >= 8x per 4x vertices (measured
+    15.5x from 642 to 2,562 vertices; 7.8x from 162 to 642, where the degree-4 edge nodes already
+    made the coarse mesh 3.7x more accurate than degree 3 did)."""
     scale = np.array([1.5, 1.0, 0.6])
     vals = []
-    for sub in (2, 3, 5):
+    for sub in (3, 4, 5):
         v, f = icosphere(sub)
         vals.append(eigs(v * scale, f, k=16).evals.numpy()[1:])
     ref = vals[-1]
     e1, e2 = (np.abs(x / ref - 1).max() for x in vals[:2])
     assert e1 / e2 >= 8, (e1, e2)
+    # the edge nodes' degree-4 height fits (degree 3 gave 5.2e-4 and 3.0e-5: nodes.py)
+    assert e1 < 4e-4 and e2 < 2.5e-5, (e1, e2)
 
 
 def test_p2_neumann_on_a_hemisphere():

@@ -3,12 +3,18 @@
 A P2 element needs a sixth node on each edge, on the surface near the edge's midpoint. The
 chord midpoint is O(h^2) off the surface, which makes the elements linear in disguise; the
 isoparametric rate (eigenvalue error O(h^3) from the geometry, Demlow 2009) needs the node
-O(h^3)-close. Each vertex x fits a height function z = p(u, v) of degree 3 (no constant: it
+O(h^3)-close. Each vertex x fits a height function z = p(u, v) of degree 4 (no constant: it
 passes through x) to its surface stencil in a tangent frame around its normal, by weighted
 least squares; the node of edge (x, y) is the mean of the two fits' points above the chord
-midpoint, each O(h^4) from the surface. A vertex whose stencil cannot carry the fit (too few
-neighbours, a poorly conditioned fit, a crease) gives instead the cubic Hermite estimate from
-the vertex normals, and an edge whose lift would exceed half its length keeps the chord midpoint.
+midpoint, each O(h^5) from the surface. Degree 4 rather than 3 because the node's error is the
+geometry's share of every eigenvalue and of the area (the constant mode, which dominates the
+heat kernel at long times): on the same 20-point stencils it placed the nodes 30-50x closer to
+a sphere and 6-30x closer to a torus at 640-2,600 vertices, and took the P2 area error of a
+642-vertex random-point torus from -2.4e-3 to 4e-6 (measured, docs/spectral.md). A vertex whose
+stencil cannot carry degree 4 (fewer than 17 usable points, a poorly conditioned fit) fits
+degree 3; one that cannot carry that either (a crease, too few neighbours) gives instead the
+cubic Hermite estimate from the vertex normals, and an edge whose lift would exceed half its
+length keeps the chord midpoint.
 Nodes of boundary edges go on the boundary curve instead (:func:`_boundary_nodes`).
 """
 
@@ -23,7 +29,8 @@ from ..neighbourhoods.surface import SurfaceGraph, stencil_arrays
 
 __all__ = ["EdgeNodes", "Fits", "edge_nodes", "height_fits"]
 
-# Stencil size of the height fits: the vertex and 19 neighbours (about two rings), for 9 unknowns.
+# Stencil size of the height fits: the vertex and 19 neighbours (about two rings), for 14 unknowns
+# (degree 4; 20, 22, 24 and 26 were measured: 20 placed the nodes best on coarse tori, docs/spectral.md).
 _STENCIL = 20
 # A fit whose normal matrix is worse conditioned than this (in stencil-radius units) is not used.
 _MAX_CONDITION = 1e8
@@ -63,10 +70,15 @@ class EdgeNodes:
     fits: Fits
 
 
-def height_fits(vertices: np.ndarray, faces: np.ndarray, degree: int = 3, stencil: int = _STENCIL) -> Fits:
+def height_fits(
+    vertices: np.ndarray, faces: np.ndarray, degree: int = 4, stencil: int = _STENCIL, fallback: int | None = 3
+) -> Fits:
     """Per-vertex height functions over the tangent plane of the vertex normal (:class:`Fits`):
     z = sum_m coef_m (u/s)^a (v/s)^b over the monomials of ``monomial_exponents(degree,
-    constant=False)``, s the stencil radius, by weighted least squares on the surface stencil."""
+    constant=False)``, s the stencil radius, by weighted least squares on the surface stencil.
+    Vertices whose stencil cannot carry ``degree`` fit ``fallback`` (< degree, or None for none)
+    on the same stencil: its coefficients lead ``coef`` (the monomials are degree-ordered), the
+    higher ones are 0."""
     n = vertices.shape[0]
     normals = vertex_normals(vertices, faces)
     e1, e2 = tangent_basis(normals)
@@ -83,16 +95,28 @@ def height_fits(vertices: np.ndarray, faces: np.ndarray, degree: int = 3, stenci
     design = u[..., None] ** expo[:, 0] * v[..., None] ** expo[:, 1]  # (V, k, N)
     rho = np.where(valid, dist / scale[:, None], 2.0)
     weight = np.clip(1.0 - rho**2 / 1.21, 0.0, None) ** 2  # smooth, zero just past the stencil
-    gram = np.einsum("vkn,vk,vkm->vnm", design, weight, design)
-    rhs = np.einsum("vkn,vk,vk->vn", design, weight, z)
-    eig = np.linalg.eigvalsh(gram)
-    # the vertex itself (rel = 0) adds nothing: the fit passes through it by construction
-    enough = (weight > 0).sum(axis=1) >= expo.shape[0] + 3
-    ok = enough & np.isfinite(eig).all(axis=1) & (eig[:, 0] > eig[:, -1] / _MAX_CONDITION)
     coef = np.zeros((n, expo.shape[0]))
-    if ok.any():
-        coef[ok] = np.linalg.solve(gram[ok], rhs[ok][..., None])[..., 0]
-    ok &= np.isfinite(coef).all(axis=1)
+    ok = np.zeros(n, dtype=bool)
+    todo = np.arange(n)
+    for deg in (degree,) if fallback is None or fallback >= degree else (degree, fallback):
+        nm = monomial_exponents(deg, constant=False).shape[0]  # the leading nm columns of the design
+        d, w = design[todo, :, :nm], weight[todo]
+        gram = np.einsum("vkn,vk,vkm->vnm", d, w, d)
+        rhs = np.einsum("vkn,vk,vk->vn", d, w, z[todo])
+        eig = np.linalg.eigvalsh(gram)
+        # the vertex itself (rel = 0) adds nothing: the fit passes through it by construction
+        good = (
+            ((w > 0).sum(axis=1) >= nm + 3) & np.isfinite(eig).all(axis=1) & (eig[:, 0] > eig[:, -1] / _MAX_CONDITION)
+        )
+        if good.any():
+            sol = np.linalg.solve(gram[good], rhs[good][..., None])[..., 0]
+            fine = np.isfinite(sol).all(axis=1)
+            at = todo[good][fine]
+            coef[at, :nm] = sol[fine]
+            ok[at] = True
+        todo = np.flatnonzero(~ok)
+        if todo.size == 0:
+            break
     return Fits(normals, e1, e2, coef, scale, ok, expo)
 
 
@@ -108,20 +132,21 @@ def _lift(vertices, fits: Fits, edges, side: int, point: np.ndarray) -> np.ndarr
     return vertices[x] + u * s * e1[x] + v * s * e2[x] + height[:, None] * normals[x]
 
 
-def edge_nodes(vertices: np.ndarray, faces: np.ndarray, degree: int = 3) -> EdgeNodes:
+def edge_nodes(vertices: np.ndarray, faces: np.ndarray, degree: int = 4) -> EdgeNodes:
     """A node on the surface for every edge of the mesh (module docstring).
 
     Parameters
     ----------
     vertices : (V, 3) float64, faces : (F, 3) int64, checked
-    degree : the height fits' degree (2 gives O(h^3) nodes, 3 O(h^4))
+    degree : the height fits' degree (2 gives O(h^3) nodes, 3 O(h^4), 4 O(h^5)); vertices that
+        cannot carry it fit one degree lower (:func:`height_fits`)
 
     Returns
     -------
     EdgeNodes
     """
     edges = unique_edges(faces)
-    fits = height_fits(vertices, faces, degree)
+    fits = height_fits(vertices, faces, degree, fallback=degree - 1 if degree > 2 else None)
     normals, ok = fits.normals, fits.ok
     a, b = edges[:, 0], edges[:, 1]
     chord = vertices[b] - vertices[a]
