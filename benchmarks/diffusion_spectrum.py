@@ -23,7 +23,9 @@ Sections (every ratio is against a baseline measured in the same run):
   against a fine reference.
 - ``hks``: HKS at a short, a medium and a long time on the remeshing benchmark's shapes, regular
   against random-point meshing of the same shape (the random mesh's HKS against the regular mesh's
-  interpolated at the same surface points), P2 basis against cotan's, k = 64.
+  interpolated at the same surface points by a degree-4 local fit), P2 basis against cotan's,
+  k = 64 completed to the next gap; with the interpolant's own floor and each meshing's error
+  against a 10k-vertex P2 solve of the shape.
 - ``cost``: the compact W's build on a 163,842-vertex icosphere against robust-laplacian; P2
   ``eigs`` with k = 128 at 10,242 vertices against cotan + scipy ``eigsh``; with ``--big``, P2
   ``eigs`` k = 128 at 163,842 vertices (time, peak memory).
@@ -145,9 +147,16 @@ def robust(v, f):
 
 
 def eigsh_vals(stiff, mass, k=49):
+    """The k smallest eigenvalues of (stiff, diag(mass)) by scipy's shift-invert ARPACK, asked for
+    k + 16 pairs from a fixed start vector: with exactly k, ARPACK (random start) sometimes skips
+    a member of a near-degenerate cluster at the cut (seen 2026-12-24 on cotan's regular 2,562
+    icosphere, l = 6 ends at k = 49: an l = 7 value came back, error 0.31 instead of 0.015)."""
     from scipy.sparse.linalg import eigsh
 
-    return np.sort(eigsh(sp.csc_matrix(stiff), k=k, M=sp.diags(mass).tocsc(), sigma=-1e-8)[0])
+    n = stiff.shape[0]
+    v0 = np.random.default_rng(0).standard_normal(n)
+    vals = eigsh(sp.csc_matrix(stiff), k=min(k + 16, n - 2), M=sp.diags(mass).tocsc(), sigma=-1e-8, v0=v0)[0]
+    return np.sort(vals)[:k]
 
 
 def section_spectrum(args):
@@ -400,27 +409,34 @@ def section_basis(args):
     return out
 
 
-def quadratic_interpolant(points, values, normals, queries, neighbours=20):
-    """values (V, C) at ``points`` (V, 3) evaluated at ``queries`` (Q, 3) by a local quadratic fit
-    over the query's nearest points, in the tangent plane of the nearest point's normal: O(h^3),
-    the same for every method, so that the comparison is not limited by the interpolation."""
+def local_interpolant(points, values, normals, queries, degree=4, neighbours=None):
+    """values (V, C) at ``points`` (V, 3) evaluated at ``queries`` (Q, 3) by a local polynomial fit
+    of ``degree`` over the query's nearest points (default about 2.2x the number of monomials), in
+    the tangent plane of the nearest point's normal, weights (1 - d/eps)^4: O(h^(degree+1)), the
+    same for every method, so that the comparison is not limited by the interpolation. Degree 4,
+    not 2: the quadratic fit's own error on the benchmark's tori at t = 0.5 (6.4e-4-6.8e-4,
+    measured by interpolating a 10k-vertex reference) was as large as the P2 differences it was
+    measuring; degree 4 brings it to 0.8e-4 (printed as ``floor`` by section_hks)."""
     from scipy.spatial import cKDTree
 
-    _, idx = cKDTree(points).query(queries, k=neighbours)
+    from torch_lbo.mesh.geometry import monomial_exponents
+
+    expo = monomial_exponents(degree)
+    k = neighbours or int(np.ceil(2.2 * len(expo)))
+    dist, idx = cKDTree(points).query(queries, k=k)
     n = normals[idx[:, 0]]
     helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
     e1 = np.cross(n, helper)
     e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
     e2 = np.cross(n, e1)
     rel = points[idx] - queries[:, None]
-    h = np.linalg.norm(rel, axis=2).max(1, keepdims=True)
-    u, v = np.einsum("qki,qi->qk", rel, e1) / h, np.einsum("qki,qi->qk", rel, e2) / h
-    design = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], -1)  # (Q, k, 6)
-    weight = np.exp(-((np.linalg.norm(rel, axis=2) / (0.6 * h)) ** 2))  # the nearest dominate
-    gram = np.einsum("qkm,qk,qkn->qmn", design, weight, design)
-    gram += 1e-9 * np.trace(gram, axis1=1, axis2=2)[:, None, None] * np.eye(6)  # lattice rows
-    rhs = np.einsum("qkm,qk,qkc->qmc", design, weight, values[idx])
-    sol = np.linalg.solve(gram, rhs)  # (Q, 6, C)
+    eps = 1.1 * dist.max(1, keepdims=True)
+    u, v = np.einsum("qki,qi->qk", rel, e1) / eps, np.einsum("qki,qi->qk", rel, e2) / eps
+    root = (1 - dist / eps) ** 2  # square root of the weights
+    design = np.stack([u**a * v**b for a, b in expo], -1) * root[..., None]  # (Q, k, M)
+    rhs = values[idx] * root[..., None]  # (Q, k, C)
+    q, r = np.linalg.qr(design)  # least squares by QR: the degree-4 normal equations lose digits
+    sol = np.linalg.solve(r, np.einsum("qkm,qkc->qmc", q, rhs))  # (Q, M, C)
     return sol[:, 0]  # the fit's value at the query (u = v = 0)
 
 
@@ -432,34 +448,47 @@ def section_hks(args):
 
     rng = np.random.default_rng(1)
     k = 64
+    gap = 0.2  # both bases end at a gap (eigs' cluster_gap): a cut through a cluster is no property of the surface
     times = np.array([0.02, 0.1, 0.5])  # short, medium, long, on shapes scaled to area 4 pi
     per_family = 1 if args.quick else 2
     rows = []
+
+    def rel(a, b):
+        return (np.sqrt(((a - b) ** 2).mean(0)) / np.sqrt((b**2).mean(0))).tolist()
+
+    def fmt(x):
+        return ", ".join(f"{y:.1e}" for y in x)
+
     for kind in range(5):
         for s in range(per_family):
             shape = remeshing.random_shape(kind, rng)
             meshes = {m: remeshing.mesh_shape(shape, m, 3, np.random.default_rng(s)) for m in ("regular", "random")}
+            meshes["fine"] = remeshing.mesh_shape(shape, "regular", 5, np.random.default_rng(s))
             scale = np.sqrt(4 * np.pi / trimesh.Trimesh(*meshes["regular"], process=False).area)
-            (vr, fr), (vx, fx) = ((v * scale, f) for v, f in meshes.values())
-            nr = vertex_normals(vr, fr)
-            row = {"kind": int(kind)}
+            (vr, fr), (vx, fx), (vf, ff) = ((v * scale, f) for v, f in meshes.values())
+            nr, nf = vertex_normals(vr, fr), vertex_normals(vf, ff)
+            row = {"kind": int(kind), "vertices": [len(vr), len(vx), len(vf)]}
+            # a 10k-vertex P2 reference: what the interpolant itself loses (its floor) and each
+            # meshing's own error
+            href = torch_lbo.spectral.hks(*eigs(vf, ff, k=k, cluster_gap=gap), torch.as_tensor(times)).numpy()
+            ref_r, ref_x = local_interpolant(vf, href, nf, vr), local_interpolant(vf, href, nf, vx)
+            row["floor"] = rel(local_interpolant(vr, ref_r, nr, vx), ref_x)
             for name, solve in (
-                ("p2", lambda v, f: eigs(v, f, k=k)),
-                ("cotan", lambda v, f: eigs(CotanLaplacian(v, f), k)),
+                ("p2", lambda v, f: eigs(v, f, k=k, cluster_gap=gap)),
+                ("cotan", lambda v, f: eigs(CotanLaplacian(v, f), k, cluster_gap=gap)),
             ):
                 hr = torch_lbo.spectral.hks(*solve(vr, fr), torch.as_tensor(times)).numpy()
                 hx = torch_lbo.spectral.hks(*solve(vx, fx), torch.as_tensor(times)).numpy()
-                at = quadratic_interpolant(vr, hr, nr, vx)
-                row[name] = (np.sqrt(((hx - at) ** 2).mean(0)) / np.sqrt((at**2).mean(0))).tolist()
+                row[name] = rel(hx, local_interpolant(vr, hr, nr, vx))
+                row[name + "_vs_reference"] = [rel(hr, ref_r), rel(hx, ref_x)]
             row["ratio"] = (np.array(row["p2"]) / np.array(row["cotan"])).tolist()
             rows.append(row)
             print(
-                f"HKS kind {kind}: regular vs random, relative rms at t = {times.tolist()}: P2 "
-                + ", ".join(f"{x:.1e}" for x in row["p2"])
-                + "  cotan "
-                + ", ".join(f"{x:.1e}" for x in row["cotan"])
-                + "  ratio "
-                + ", ".join(f"{x:.3f}" for x in row["ratio"]),
+                f"HKS kind {kind}: regular vs random, relative rms at t = {times.tolist()}: P2 {fmt(row['p2'])}"
+                f"  cotan {fmt(row['cotan'])}  ratio "
+                + ", ".join(f"{x:.3f}" for x in row["ratio"])
+                + f"  (interpolant floor {fmt(row['floor'])}; P2 against the reference, regular "
+                f"{fmt(row['p2_vs_reference'][0])}, random {fmt(row['p2_vs_reference'][1])})",
                 flush=True,
             )
     ratios = np.array([r["ratio"] for r in rows])
@@ -467,9 +496,14 @@ def section_hks(args):
     print(
         "HKS P2 / cotan difference, median per time: "
         + ", ".join(f"{x:.3f}" for x in per_time)
-        + f"; worst {ratios.max():.3f}"
+        + f"; worst {ratios.max():.3f}; cells <= 0.1: {(ratios <= 0.1).sum()} of {ratios.size}"
     )
-    return {"rows": rows, "median_ratio_per_time": per_time.tolist(), "worst_ratio": float(ratios.max())}
+    return {
+        "rows": rows,
+        "median_ratio_per_time": per_time.tolist(),
+        "worst_ratio": float(ratios.max()),
+        "cells_within_tenth": int((ratios <= 0.1).sum()),
+    }
 
 
 def section_cost(args):
