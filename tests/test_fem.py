@@ -234,6 +234,17 @@ def test_height_fits_fall_back_to_the_cubic_on_small_stencils():
     assert full.ok.all() and (np.abs(full.coef[:, 9:]).max(axis=1) > 0).all()
 
 
+def test_height_fits_do_not_depend_on_the_block_size(monkeypatch):
+    import torch_lbo.fem.nodes as nodes
+
+    v, f = random_sphere(700)
+    whole = height_fits(v, f)
+    monkeypatch.setattr(nodes, "_BLOCK", 97)
+    blocked = height_fits(v, f)
+    assert_allclose(blocked.coef, whole.coef, rtol=0, atol=0, err_msg="blocked fits")
+    assert (blocked.ok == whole.ok).all()
+
+
 # --- the certified eigensolver --------------------------------------------------------------
 
 

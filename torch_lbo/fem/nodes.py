@@ -38,6 +38,8 @@ _MAX_CONDITION = 1e8
 _MAX_TURN = np.radians(40.0)
 # Neighbours whose normal turns more than ~84 degrees from the vertex's are not on its sheet.
 _MIN_NORMAL_DOT = 0.1
+# Vertices per block of height fits: bounds the (block, 20, 14) work arrays (~40 MB each).
+_BLOCK = 16384
 
 
 @dataclass
@@ -85,38 +87,41 @@ def height_fits(
     graph = SurfaceGraph(vertices, faces, normals)
     cols, dist = stencil_arrays(graph, np.arange(n, dtype=np.int64), stencil, min_normal_dot=_MIN_NORMAL_DOT)
     valid = cols < n
-    rel = vertices[np.where(valid, cols, 0)] - vertices[:, None, :]
     scale = np.where(valid, dist, 0.0).max(axis=1)
     scale = np.where(scale > 0, scale, 1.0)
-    u = np.einsum("vki,vi->vk", rel, e1) / scale[:, None]
-    v = np.einsum("vki,vi->vk", rel, e2) / scale[:, None]
-    z = np.einsum("vki,vi->vk", rel, normals) / scale[:, None]
     expo = monomial_exponents(degree, constant=False)
-    design = u[..., None] ** expo[:, 0] * v[..., None] ** expo[:, 1]  # (V, k, N)
-    rho = np.where(valid, dist / scale[:, None], 2.0)
-    weight = np.clip(1.0 - rho**2 / 1.21, 0.0, None) ** 2  # smooth, zero just past the stencil
+    degrees = (degree,) if fallback is None or fallback >= degree else (degree, fallback)
     coef = np.zeros((n, expo.shape[0]))
     ok = np.zeros(n, dtype=bool)
-    todo = np.arange(n)
-    for deg in (degree,) if fallback is None or fallback >= degree else (degree, fallback):
-        nm = monomial_exponents(deg, constant=False).shape[0]  # the leading nm columns of the design
-        d, w = design[todo, :, :nm], weight[todo]
-        gram = np.einsum("vkn,vk,vkm->vnm", d, w, d)
-        rhs = np.einsum("vkn,vk,vk->vn", d, w, z[todo])
-        eig = np.linalg.eigvalsh(gram)
-        # the vertex itself (rel = 0) adds nothing: the fit passes through it by construction
-        good = (
-            ((w > 0).sum(axis=1) >= nm + 3) & np.isfinite(eig).all(axis=1) & (eig[:, 0] > eig[:, -1] / _MAX_CONDITION)
-        )
-        if good.any():
-            sol = np.linalg.solve(gram[good], rhs[good][..., None])[..., 0]
-            fine = np.isfinite(sol).all(axis=1)
-            at = todo[good][fine]
-            coef[at, :nm] = sol[fine]
-            ok[at] = True
-        todo = np.flatnonzero(~ok)
-        if todo.size == 0:
-            break
+    for b0 in range(0, n, _BLOCK):  # bounded memory: (block, k, N) design matrices
+        rows = np.arange(b0, min(b0 + _BLOCK, n))
+        c, sc = np.where(valid[rows], cols[rows], 0), scale[rows, None]
+        rel = vertices[c] - vertices[rows, None, :]
+        u = np.einsum("vki,vi->vk", rel, e1[rows]) / sc
+        v = np.einsum("vki,vi->vk", rel, e2[rows]) / sc
+        z = np.einsum("vki,vi->vk", rel, normals[rows]) / sc
+        design = u[..., None] ** expo[:, 0] * v[..., None] ** expo[:, 1]  # (B, k, N)
+        rho = np.where(valid[rows], dist[rows] / sc, 2.0)
+        weight = np.clip(1.0 - rho**2 / 1.21, 0.0, None) ** 2  # smooth, zero just past the stencil
+        todo = np.arange(rows.size)
+        for deg in degrees:
+            nm = monomial_exponents(deg, constant=False).shape[0]  # the leading nm columns of the design
+            d, w = design[todo, :, :nm], weight[todo]
+            gram = np.einsum("vkn,vk,vkm->vnm", d, w, d)
+            rhs = np.einsum("vkn,vk,vk->vn", d, w, z[todo])
+            eig = np.linalg.eigvalsh(gram)
+            # the vertex itself (rel = 0) adds nothing: the fit passes through it by construction
+            good = ((w > 0).sum(axis=1) >= nm + 3) & np.isfinite(eig).all(axis=1)
+            good &= eig[:, 0] > eig[:, -1] / _MAX_CONDITION
+            if good.any():
+                sol = np.linalg.solve(gram[good], rhs[good][..., None])[..., 0]
+                fine = np.isfinite(sol).all(axis=1)
+                at = rows[todo[good][fine]]
+                coef[at, :nm] = sol[fine]
+                ok[at] = True
+            todo = np.flatnonzero(~ok[rows])
+            if todo.size == 0:
+                break
     return Fits(normals, e1, e2, coef, scale, ok, expo)
 
 
