@@ -28,6 +28,9 @@ nothing of it is copied here; it needs scikit-learn). Sections:
                   stopping at the resolved count r (lambda_r = lambda_{r-1})
     ours-res      ours with the basis itself (HKS and diffusion) cut to the resolved count, at
                   the nearest cluster gap below it (ablation)
+    ours-taperV   ours with the HKS and the diffusion's modes rolled off by a rule of the vertex
+                  count alone (cos^2 in lambda between Weyl's lambda of modes V/24 and V/8), the
+                  same on every meshing of a size (ablation); ours-taperV-hks: the HKS only
   Reported: held-out accuracy (and regression RMS) per meshing, mean and std over seeds; the
   precompute time per mesh; the epoch time.
 - ``gradient``: the gradient of the degree-3 harmonic xyz on jittered and random-point unit
@@ -61,6 +64,8 @@ VARIANTS = (
     "ours-taperA",
     "ours-taperC",
     "ours-res",
+    "ours-taperV",
+    "ours-taperV-hks",
     "ours-rawhks",
     "ours-cut",
     "ours-dngrad",
@@ -110,6 +115,19 @@ def variant_operators(dn, name, v, f, cache):
         times = torch.logspace(-2, 0, 16, dtype=torch.float64)
         raw = hks(lam, evecs.double() * w.sqrt(), times)
         trace = (w[None] * torch.exp(-lam[None, :] * times[:, None])).sum(1) / mass.double().sum()
+        return ops, (raw / trace).float(), secs
+    if name in ("ours-taperV", "ours-taperV-hks"):
+        # the same roll-off on every mesh of a vertex count, not a per-mesh resolved count: cos^2
+        # in lambda over Weyl's lambda of modes V/24 .. V/8 (27 .. 80 at 642 vertices)
+        lam = evals.double()
+        area = float(mass.double().sum())
+        lo, hi = (4 * np.pi * (len(v) / d) / area for d in (24, 8))
+        w = torch.cos(0.5 * torch.pi * ((lam - lo) / (hi - lo)).clamp(0, 1)) ** 2
+        times = torch.logspace(-2, 0, 16, dtype=torch.float64)
+        raw = hks(lam, evecs.double() * w.sqrt(), times)
+        trace = (w[None] * torch.exp(-lam[None, :] * times[:, None])).sum(1) / mass.double().sum()
+        if name == "ours-taperV":  # the diffusion too: mode j enters its projection with weight w_j
+            ops = (frames, mass, L, evals, (evecs.double() * w.sqrt()).to(evecs.dtype), gx, gy)
         return ops, (raw / trace).float(), secs
     raw = name in ("dn", "ours-rawhks", "dn-k32")
     feats = dn.geometry.compute_hks_autoscale(evals, evecs, 16) if raw else scaled_hks(evals, evecs, mass, 16)

@@ -245,6 +245,19 @@ def test_height_fits_do_not_depend_on_the_block_size(monkeypatch):
     assert (blocked.ok == whole.ok).all()
 
 
+def test_height_fits_keep_the_cubic_where_the_quartic_fits_noise():
+    """A noisy sphere: the quartic's residual is not clearly below the cubic's, so most vertices
+    keep the cubic; on the clean sphere every vertex takes the quartic."""
+    v, f = random_sphere(900)
+    clean = height_fits(v, f)
+    assert (np.abs(clean.coef[:, 9:]).max(axis=1) > 0).all(), "clean: the quartic everywhere"
+    edge = np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1).mean()
+    noisy = v + 0.05 * edge * np.random.default_rng(1).normal(size=v.shape)
+    fits = height_fits(noisy, f)
+    cubic_only = (fits.coef[:, 9:] == 0).all(axis=1)
+    assert fits.ok.all() and cubic_only.mean() > 0.6, cubic_only.mean()  # measured 0.84 (1% noise: 0.85)
+
+
 # --- the certified eigensolver --------------------------------------------------------------
 
 

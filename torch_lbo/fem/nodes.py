@@ -10,11 +10,13 @@ midpoint, each O(h^5) from the surface. Degree 4 rather than 3 because the node'
 geometry's share of every eigenvalue and of the area (the constant mode, which dominates the
 heat kernel at long times): on the same 20-point stencils it placed the nodes 30-50x closer to
 a sphere and 6-30x closer to a torus at 640-2,600 vertices, and took the P2 area error of a
-642-vertex random-point torus from -2.4e-3 to 4e-6 (measured, docs/spectral.md). A vertex whose
-stencil cannot carry degree 4 (fewer than 17 usable points, a poorly conditioned fit) fits
-degree 3; one that cannot carry that either (a crease, too few neighbours) gives instead the
-cubic Hermite estimate from the vertex normals, and an edge whose lift would exceed half its
-length keeps the chord midpoint.
+642-vertex random-point torus from -2.4e-3 to 4e-6 (measured, docs/spectral.md). A vertex keeps
+the cubic fit of the same stencil where the quartic does not fit the heights clearly better
+(residual above half the cubic's: on a noisy scan the extra terms fit the noise; every vertex of
+the smooth test surfaces passes, half of the shipped bunny's do not) or where its stencil cannot
+carry degree 4 (fewer than 17 usable points, a poorly conditioned fit). One that cannot carry
+the cubic either (a crease, too few neighbours) gives instead the cubic Hermite estimate from the
+vertex normals, and an edge whose lift would exceed half its length keeps the chord midpoint.
 Nodes of boundary edges go on the boundary curve instead (:func:`_boundary_nodes`).
 """
 
@@ -38,6 +40,13 @@ _MAX_CONDITION = 1e8
 _MAX_TURN = np.radians(40.0)
 # Neighbours whose normal turns more than ~84 degrees from the vertex's are not on its sheet.
 _MIN_NORMAL_DOT = 0.1
+# The higher degree is used where its heights' residual is at most this times the lower degree's
+# (in stencil-radius units, plus a rounding floor): on smooth surfaces the quartic leaves
+# 0.02-0.15 of the cubic's residual in the median and <= 0.43 at the 99th percentile (spheres,
+# ellipsoids, tori, regular and random-point, 640 vertices); on the shipped bunny scan 0.55 in the
+# median, 0.82 at the 90th percentile: there a quartic mostly fits the scan's noise.
+_RESOLVES = 0.5
+_RESIDUAL_FLOOR = 1e-12
 # Vertices per block of height fits: bounds the (block, 20, 14) work arrays (~40 MB each).
 _BLOCK = 16384
 
@@ -78,9 +87,10 @@ def height_fits(
     """Per-vertex height functions over the tangent plane of the vertex normal (:class:`Fits`):
     z = sum_m coef_m (u/s)^a (v/s)^b over the monomials of ``monomial_exponents(degree,
     constant=False)``, s the stencil radius, by weighted least squares on the surface stencil.
-    Vertices whose stencil cannot carry ``degree`` fit ``fallback`` (< degree, or None for none)
-    on the same stencil: its coefficients lead ``coef`` (the monomials are degree-ordered), the
-    higher ones are 0."""
+    Vertices whose stencil cannot carry ``degree``, or where it leaves more than ``_RESOLVES``
+    times the residual of ``fallback`` (< degree, or None for none) on the same stencil, fit
+    ``fallback``: its coefficients lead ``coef`` (the monomials are degree-ordered), the higher
+    ones are 0."""
     n = vertices.shape[0]
     normals = vertex_normals(vertices, faces)
     e1, e2 = tangent_basis(normals)
@@ -103,26 +113,39 @@ def height_fits(
         design = u[..., None] ** expo[:, 0] * v[..., None] ** expo[:, 1]  # (B, k, N)
         rho = np.where(valid[rows], dist[rows] / sc, 2.0)
         weight = np.clip(1.0 - rho**2 / 1.21, 0.0, None) ** 2  # smooth, zero just past the stencil
-        todo = np.arange(rows.size)
-        for deg in degrees:
-            nm = monomial_exponents(deg, constant=False).shape[0]  # the leading nm columns of the design
-            d, w = design[todo, :, :nm], weight[todo]
-            gram = np.einsum("vkn,vk,vkm->vnm", d, w, d)
-            rhs = np.einsum("vkn,vk,vk->vn", d, w, z[todo])
-            eig = np.linalg.eigvalsh(gram)
-            # the vertex itself (rel = 0) adds nothing: the fit passes through it by construction
-            good = ((w > 0).sum(axis=1) >= nm + 3) & np.isfinite(eig).all(axis=1)
-            good &= eig[:, 0] > eig[:, -1] / _MAX_CONDITION
-            if good.any():
-                sol = np.linalg.solve(gram[good], rhs[good][..., None])[..., 0]
-                fine = np.isfinite(sol).all(axis=1)
-                at = rows[todo[good][fine]]
-                coef[at, :nm] = sol[fine]
-                ok[at] = True
-            todo = np.flatnonzero(~ok[rows])
-            if todo.size == 0:
-                break
+        fits = [_solve_heights(design, weight, z, monomial_exponents(deg, constant=False).shape[0]) for deg in degrees]
+        sol, good, res = fits[0]
+        if len(fits) > 1:
+            # the lower degree where it is the only usable fit, or where the higher one does not
+            # fit the heights clearly better (noise, not surface: module docstring)
+            low_sol, low_good, low_res = fits[1]
+            better = res <= _RESOLVES * low_res + _RESIDUAL_FLOOR
+            take_low = low_good & ~(good & better)
+            sol = np.where(take_low[:, None], np.pad(low_sol, ((0, 0), (0, sol.shape[1] - low_sol.shape[1]))), sol)
+            good = good | low_good
+        coef[rows[good]] = sol[good]
+        ok[rows[good]] = True
     return Fits(normals, e1, e2, coef, scale, ok, expo)
+
+
+def _solve_heights(design, weight, z, nm):
+    """The height fit on the leading ``nm`` columns of ``design`` (B, k, N): (B, nm) coefficients
+    (0 where not usable), (B,) usable, (B,) weighted rms residual of the heights (inf where not)."""
+    d = design[:, :, :nm]
+    gram = np.einsum("vkn,vk,vkm->vnm", d, weight, d)
+    rhs = np.einsum("vkn,vk,vk->vn", d, weight, z)
+    eig = np.linalg.eigvalsh(gram)
+    # the vertex itself (rel = 0) adds nothing: the fit passes through it by construction
+    good = ((weight > 0).sum(axis=1) >= nm + 3) & np.isfinite(eig).all(axis=1)
+    good &= eig[:, 0] > eig[:, -1] / _MAX_CONDITION
+    sol = np.zeros((d.shape[0], nm))
+    if good.any():
+        sol[good] = np.linalg.solve(gram[good], rhs[good][..., None])[..., 0]
+    good &= np.isfinite(sol).all(axis=1)
+    sol[~good] = 0.0
+    res = z - np.einsum("vkn,vn->vk", d, sol)
+    res = np.sqrt((weight * res * res).sum(axis=1) / np.maximum(weight.sum(axis=1), 1e-300))
+    return sol, good, np.where(good, res, np.inf)
 
 
 def _lift(vertices, fits: Fits, edges, side: int, point: np.ndarray) -> np.ndarray:
