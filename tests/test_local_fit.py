@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 import trimesh
+from numpy.testing import assert_allclose
 from scipy.spatial import Delaunay
 
 from torch_lbo.experiments import jittered_icosphere
@@ -218,6 +219,50 @@ def test_surface_neighbours_basic():
     d = np.linalg.norm(v - v[3], axis=1)
     # the 12 selected of row 3 are (through the surface) among its nearest
     assert st.data[st.indptr[1] :].max() <= np.sort(d)[20]
+
+
+def _reference_stencil(graph, x, k, target, max_rings, min_normal_dot):
+    """One row by the definition: rings over the edge graph until ``target`` vertices are reached,
+    then the k nearest admissible ones by float32 squared distance, ties by index (slow)."""
+    adj = graph.adjacency
+    reached, ring, prev = [x], [x], -1
+    for _ in range(max_rings):
+        nxt = [w for u in ring for w in adj.indices[adj.indptr[u] : adj.indptr[u + 1]] if w not in reached]
+        nxt = list(dict.fromkeys(nxt))
+        reached += nxt
+        ring = nxt
+        if len(reached) >= target or len(reached) == prev:
+            break
+        prev = len(reached)
+    pos, nrm = graph.pos32, graph.nrm32
+    keyed = []
+    for w in reached:
+        if w == x:
+            keyed.append((np.float32(-1.0), w))
+        elif float(np.dot(nrm[w], nrm[x])) > np.float32(min_normal_dot):
+            d = pos[w] - pos[x]
+            keyed.append((np.float32(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]), w))
+    return sorted(w for _, w in sorted(keyed)[:k])
+
+
+def test_stencil_kernel_matches_the_definition():
+    """The compiled top-k search against sorting every reached vertex, on a jittered sphere and
+    on two close sheets of opposing normals (rows must not take the other sheet's vertices)."""
+    from torch_lbo.neighbourhoods.surface import SurfaceGraph, stencil_arrays
+
+    v, f = jittered_icosphere(2)
+    top = v.copy()
+    top[:, 2] = np.abs(top[:, 2])  # a closed lens: two sheets meeting at the rim
+    for verts in (v, top):
+        graph = SurfaceGraph(verts, f)
+        rows = np.arange(len(verts))
+        for k, mnd in ((12, 0.0), (28, 0.5), (60, -2.0)):
+            cols, dist = stencil_arrays(graph, rows, k, mnd)
+            for x in rows[::7]:
+                want = _reference_stencil(graph, int(x), k, int(np.ceil(1.5 * k)), 64, mnd)
+                got = cols[x][cols[x] < len(verts)].tolist()
+                assert got == want, (k, mnd, int(x))
+                assert_allclose(dist[x][: len(got)], np.linalg.norm(verts[got] - verts[x], axis=1), rtol=1e-15)
 
 
 def test_bad_inputs_raise():

@@ -18,7 +18,8 @@ def _stencils(
 ):  # pragma: no cover
     n = pos.shape[0]
     queue = np.empty(n, dtype=np.int64)
-    dist = np.empty(n, dtype=np.float32)
+    top_d = np.empty(k, dtype=np.float32)
+    top_i = np.empty(k, dtype=np.int64)
     for r in range(rows.shape[0]):
         x = rows[r]
         # rings over the edge graph (the adjacency holds self loops: ring 1 is x and its neighbours)
@@ -39,30 +40,34 @@ def _stencils(
             if tail >= target or tail == prev or ring == max_rings:
                 break
             prev = tail
-        # the k nearest admissible candidates, float32 squared distance, ties by index
+        # the k nearest admissible candidates, float32 squared distance, ties by index: a sorted
+        # top-k list that each candidate enters only if it beats the k-th (the same k as sorting
+        # all ~2-4 k candidates, whose insertion sort was most of this kernel's time)
         px, py, pz = pos[x, 0], pos[x, 1], pos[x, 2]
         nx, ny, nz = nrm[x, 0], nrm[x, 1], nrm[x, 2]
+        m = 0
         for h in range(tail):
             w = queue[h]
-            dx, dy, dz = pos[w, 0] - px, pos[w, 1] - py, pos[w, 2] - pz
             if w == x:
-                dist[h] = -1.0
+                dw = np.float32(-1.0)
             elif nrm[w, 0] * nx + nrm[w, 1] * ny + nrm[w, 2] * nz > min_normal_dot:
-                dist[h] = dx * dx + dy * dy + dz * dz
+                dx, dy, dz = pos[w, 0] - px, pos[w, 1] - py, pos[w, 2] - pz
+                dw = dx * dx + dy * dy + dz * dz
             else:
-                dist[h] = np.inf
-        # insertion sort of the candidates by (distance, index)
-        for h in range(1, tail):
-            dw, w = dist[h], queue[h]
-            g = h - 1
-            while g >= 0 and (dist[g] > dw or (dist[g] == dw and queue[g] > w)):
-                dist[g + 1] = dist[g]
-                queue[g + 1] = queue[g]
+                continue  # an opposing normal: never in the stencil
+            if m == k and (top_d[k - 1] < dw or (top_d[k - 1] == dw and top_i[k - 1] < w)):
+                continue
+            g = m - 1 if m < k else k - 2
+            while g >= 0 and (top_d[g] > dw or (top_d[g] == dw and top_i[g] > w)):
+                top_d[g + 1] = top_d[g]
+                top_i[g + 1] = top_i[g]
                 g -= 1
-            dist[g + 1] = dw
-            queue[g + 1] = w
+            top_d[g + 1] = dw
+            top_i[g + 1] = w
+            if m < k:
+                m += 1
         for j in range(k):
-            out[r, j] = queue[j] if j < tail and dist[j] < np.inf else n
+            out[r, j] = top_i[j] if j < m else n
         out[r].sort()
         for j in range(k):  # float64 distances of the kept ones (inf in empty slots)
             w = out[r, j]
