@@ -29,14 +29,10 @@ from ..mesh.geometry import monomial_exponents
 from ..neighbourhoods.surface import SurfaceGraph, stencil_arrays
 from ._kernels import frames_design
 from .group import default_neighbours
-from .rows import _check_neighbours, _check_order
+from .rows import MAX_STABILITY, RESOLVED, _check_neighbours, _check_order
 from .scale import fails_resolution
 
 __all__ = ["fit_gradient"]
-
-#: the Laplacian's default thresholds (fit.rows.fit_operator): stability bound and resolution ratio
-_MAX_STABILITY = 1e4
-_RESOLVED = 0.3
 
 
 def _solve_fit(pmat, wt, z, nm):
@@ -157,7 +153,7 @@ def fit_gradient(
         # the Laplacian's resolution test (fit.scale.fails_resolution) on the order-2 chart:
         # Hessian (h_uu, h_uv, h_vv) and residual, in units of eps
         info_mid = np.stack([2 * coef_mid[:, 3], coef_mid[:, 4], 2 * coef_mid[:, 5], rms_2], 1)
-        unresolved = fails_resolution(rms_m, np.nan_to_num(info_mid), _RESOLVED)
+        unresolved = fails_resolution(rms_m, np.nan_to_num(info_mid), RESOLVED)
         # order 2 on the k2 nearest (more local), and the tangent plane, the fallbacks
         dk2 = np.partition(np.where(mask, dist, np.inf), min(k2, k) - 1, axis=1)[:, min(k2, k) - 1]
         dk2 = np.where(np.isfinite(dk2) & (dk2 > 0), dk2, eps / support)
@@ -175,7 +171,7 @@ def fit_gradient(
             weights = np.where(offd[..., None], weights, 0.0)
             fin = np.isfinite(weights).all((1, 2)) & np.isfinite(normal).all(1)
             stab = np.abs(np.nan_to_num(weights, nan=np.inf)).sum((1, 2))
-            ok = fin & (stab <= _MAX_STABILITY) & ~chosen & ~lonely
+            ok = fin & (stab <= MAX_STABILITY) & ~chosen & ~lonely
             if m == order and order > 2:
                 # the order-m height fit no better than order 2's on the same stencil: unresolved
                 ok &= ~unresolved

@@ -27,12 +27,22 @@ from .group import _DEFAULT_K, default_neighbours, fit_group
 from .reasons import LONELY
 
 __all__ = [
+    "MAX_STABILITY",
+    "RESOLVED",
     "SurfaceGraph",
     "default_boundary_order",
     "default_neighbours",
     "fit_operator",
     "surface_neighbours",
 ]
+
+
+#: default stability bound of the order choice (sum |w| of a row's off-diagonal weights, in units
+#: of eps^-2; typical rows 40-110): :func:`fit_operator`'s ``max_stability``, also the gradient's
+MAX_STABILITY = 1e4
+#: default resolution ratio (order m must fit the height this much better than order 2):
+#: :func:`fit_operator`'s ``resolved``, also the gradient's
+RESOLVED = 0.3
 
 
 def default_boundary_order(order: int) -> int:
@@ -53,10 +63,10 @@ def fit_operator(
     weight_power: float = 4.0,
     min_normal_dot: float = 0.0,
     adaptive: bool = True,
-    max_stability: float = 1e4,
+    max_stability: float = MAX_STABILITY,
     consistency: float = 0.5,
     max_curvature: float = 8.0,
-    resolved: float = 0.3,
+    resolved: float = RESOLVED,
     curvature_scale: float = 1.0,
     block: int = 4096,
     graph: SurfaceGraph | None = None,
