@@ -201,9 +201,7 @@ def test_p2_is_exact_on_quadratics_of_a_flat_mesh():
     assert_allclose(w @ v[:, 0], 0.5, rtol=1e-12, err_msg="hat weights integrate linear functions")
 
 
-def test_edge_nodes_converge_to_the_sphere_at_fifth_order_or_better():
-    # quartic height fits: max node error 1.8e-4, 2.2e-6, 3.4e-8 on icospheres 2-4 (rates 6.3, 6.0 on
-    # this symmetric lattice); the cubic fits gave rates 4.0, 3.7
+def test_edge_nodes_converge_to_the_sphere_at_fourth_order():
     errs = []
     for sub in (2, 3, 4):
         v, f = icosphere(sub)
@@ -211,8 +209,10 @@ def test_edge_nodes_converge_to_the_sphere_at_fifth_order_or_better():
         assert nodes.fitted.all()
         errs.append(np.abs(np.linalg.norm(nodes.points, axis=1) - 1).max())
     rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
-    assert (rates > 5).all(), (errs, rates)
-    assert errs[1] < 5e-6, errs
+    assert (rates > 3.5).all(), (errs, rates)
+    # degree 4 (not the default, nodes.py): max error 1.8e-4, 2.2e-6, 3.4e-8, rates 6.3 and 6.0
+    quartic = [np.abs(np.linalg.norm(edge_nodes(*icosphere(sub), degree=4).points, axis=1) - 1).max() for sub in (2, 3)]
+    assert np.log2(quartic[0] / quartic[1]) > 5 and quartic[1] < 5e-6, quartic
     v, f = random_sphere(2000)
     chord = np.abs(
         np.linalg.norm(0.5 * (v[edge_nodes(v, f).edges[:, 0]] + v[edge_nodes(v, f).edges[:, 1]]), axis=1) - 1
@@ -224,13 +224,13 @@ def test_height_fits_fall_back_to_the_cubic_on_small_stencils():
     """A stencil that cannot carry the quartic (14 coefficients on fewer than 17 points) fits the
     cubic on the same points: its coefficients lead, the quartic ones are 0."""
     v, f = icosphere(3)
-    quartic_or_cubic = height_fits(v, f, 4, 14)
+    quartic_or_cubic = height_fits(v, f, 4, 14, fallback=3)
     cubic = height_fits(v, f, 3, 14)
     assert quartic_or_cubic.ok.all() and cubic.ok.all()
     assert_allclose(quartic_or_cubic.coef[:, :9], cubic.coef, atol=0, err_msg="the cubic fit, unchanged")
     assert (quartic_or_cubic.coef[:, 9:] == 0).all()
     assert not height_fits(v, f, 4, 14, fallback=None).ok.any(), "without a fallback no fit is usable"
-    full = height_fits(v, f, 4)  # the default 20-point stencil carries the quartic
+    full = height_fits(v, f, 4, fallback=3)  # the default 20-point stencil carries the quartic
     assert full.ok.all() and (np.abs(full.coef[:, 9:]).max(axis=1) > 0).all()
 
 
@@ -238,9 +238,9 @@ def test_height_fits_do_not_depend_on_the_block_size(monkeypatch):
     import torch_lbo.fem.nodes as nodes
 
     v, f = random_sphere(700)
-    whole = height_fits(v, f)
+    whole = height_fits(v, f, 4, fallback=3)
     monkeypatch.setattr(nodes, "_BLOCK", 97)
-    blocked = height_fits(v, f)
+    blocked = height_fits(v, f, 4, fallback=3)
     assert_allclose(blocked.coef, whole.coef, rtol=0, atol=0, err_msg="blocked fits")
     assert (blocked.ok == whole.ok).all()
 
@@ -249,11 +249,11 @@ def test_height_fits_keep_the_cubic_where_the_quartic_fits_noise():
     """A noisy sphere: the quartic's residual is not clearly below the cubic's, so most vertices
     keep the cubic; on the clean sphere every vertex takes the quartic."""
     v, f = random_sphere(900)
-    clean = height_fits(v, f)
+    clean = height_fits(v, f, 4, fallback=3)
     assert (np.abs(clean.coef[:, 9:]).max(axis=1) > 0).all(), "clean: the quartic everywhere"
     edge = np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1).mean()
     noisy = v + 0.05 * edge * np.random.default_rng(1).normal(size=v.shape)
-    fits = height_fits(noisy, f)
+    fits = height_fits(noisy, f, 4, fallback=3)
     cubic_only = (fits.coef[:, 9:] == 0).all(axis=1)
     assert fits.ok.all() and cubic_only.mean() > 0.6, cubic_only.mean()  # measured 0.84 (1% noise: 0.85)
 
@@ -446,8 +446,7 @@ def test_p2_basis_on_the_sphere():
 
 def test_p2_convergence_on_an_ellipsoid():
     """No closed form: the error against a finer P2 solve falls >= 8x per 4x vertices (measured
-    15.5x from 642 to 2,562 vertices; 7.8x from 162 to 642, where the degree-4 edge nodes already
-    made the coarse mesh 3.7x more accurate than degree 3 did)."""
+    17.1x from 642 to 2,562 vertices, 15.1x from 162 to 642)."""
     scale = np.array([1.5, 1.0, 0.6])
     vals = []
     for sub in (3, 4, 5):
@@ -456,8 +455,7 @@ def test_p2_convergence_on_an_ellipsoid():
     ref = vals[-1]
     e1, e2 = (np.abs(x / ref - 1).max() for x in vals[:2])
     assert e1 / e2 >= 8, (e1, e2)
-    # the edge nodes' degree-4 height fits (degree 3 gave 5.2e-4 and 3.0e-5: nodes.py)
-    assert e1 < 4e-4 and e2 < 2.5e-5, (e1, e2)
+    assert e1 < 6e-4 and e2 < 3.5e-5, (e1, e2)  # measured 5.2e-4, 3.0e-5
 
 
 def test_p2_neumann_on_a_hemisphere():

@@ -3,20 +3,21 @@
 A P2 element needs a sixth node on each edge, on the surface near the edge's midpoint. The
 chord midpoint is O(h^2) off the surface, which makes the elements linear in disguise; the
 isoparametric rate (eigenvalue error O(h^3) from the geometry, Demlow 2009) needs the node
-O(h^3)-close. Each vertex x fits a height function z = p(u, v) of degree 4 (no constant: it
+O(h^3)-close. Each vertex x fits a height function z = p(u, v) of degree 3 (no constant: it
 passes through x) to its surface stencil in a tangent frame around its normal, by weighted
 least squares; the node of edge (x, y) is the mean of the two fits' points above the chord
-midpoint, each O(h^5) from the surface. Degree 4 rather than 3 because the node's error is the
-geometry's share of every eigenvalue and of the area (the constant mode, which dominates the
-heat kernel at long times): on the same 20-point stencils it placed the nodes 30-50x closer to
-a sphere and 6-30x closer to a torus at 640-2,600 vertices, and took the P2 area error of a
-642-vertex random-point torus from -2.4e-3 to 4e-6 (measured, docs/spectral.md). A vertex keeps
-the cubic fit of the same stencil where the quartic does not fit the heights clearly better
-(residual above half the cubic's: on a noisy scan the extra terms fit the noise; every vertex of
-the smooth test surfaces passes, half of the shipped bunny's do not) or where its stencil cannot
-carry degree 4 (fewer than 17 usable points, a poorly conditioned fit). One that cannot carry
-the cubic either (a crease, too few neighbours) gives instead the cubic Hermite estimate from the
-vertex normals, and an edge whose lift would exceed half its length keeps the chord midpoint.
+midpoint, each O(h^4) from the surface. A vertex whose stencil cannot carry the fit (too few
+neighbours, a poorly conditioned fit, a crease) gives instead the cubic Hermite estimate from
+the vertex normals, and an edge whose lift would exceed half its length keeps the chord midpoint.
+
+``edge_nodes(..., degree=4)`` fits quartics instead (cubic where the quartic does not halve the
+cubic's height residual, or cannot be carried). It is not the default: on isotropic meshes it
+places the nodes 6-50x closer to the surface, but on anisotropic lattices, whose 20-point
+stencils lie on few grid lines, some quartic fits are wild at the chord midpoints although
+their residual is small (the remeshing benchmark's anisotropic torus: node error up to 0.12,
+P2 area +2.6% against the cubic's -4.5e-4; a 36 x 18 torus lattice: +1.3% against -8.1e-4;
+docs/spectral.md). A guard comparing the two degrees' nodes fixed those cases in a first test
+and is not shipped, not having been validated beyond tori.
 Nodes of boundary edges go on the boundary curve instead (:func:`_boundary_nodes`).
 """
 
@@ -31,8 +32,8 @@ from ..neighbourhoods.surface import SurfaceGraph, stencil_arrays
 
 __all__ = ["EdgeNodes", "Fits", "edge_nodes", "height_fits"]
 
-# Stencil size of the height fits: the vertex and 19 neighbours (about two rings), for 14 unknowns
-# (degree 4; 20, 22, 24 and 26 were measured: 20 placed the nodes best on coarse tori, docs/spectral.md).
+# Stencil size of the height fits: the vertex and 19 neighbours (about two rings), for 9 unknowns
+# (14 at degree 4: 20, 22, 24 and 26 were measured, 20 placed the nodes best on coarse tori).
 _STENCIL = 20
 # A fit whose normal matrix is worse conditioned than this (in stencil-radius units) is not used.
 _MAX_CONDITION = 1e8
@@ -47,7 +48,7 @@ _MIN_NORMAL_DOT = 0.1
 # median, 0.82 at the 90th percentile: there a quartic mostly fits the scan's noise.
 _RESOLVES = 0.5
 _RESIDUAL_FLOOR = 1e-12
-# Vertices per block of height fits: bounds the (block, 20, 14) work arrays (~40 MB each).
+# Vertices per block of height fits: bounds the (block, 20, N) work arrays (~40 MB each at N = 14).
 _BLOCK = 16384
 
 
@@ -82,7 +83,7 @@ class EdgeNodes:
 
 
 def height_fits(
-    vertices: np.ndarray, faces: np.ndarray, degree: int = 4, stencil: int = _STENCIL, fallback: int | None = 3
+    vertices: np.ndarray, faces: np.ndarray, degree: int = 3, stencil: int = _STENCIL, fallback: int | None = None
 ) -> Fits:
     """Per-vertex height functions over the tangent plane of the vertex normal (:class:`Fits`):
     z = sum_m coef_m (u/s)^a (v/s)^b over the monomials of ``monomial_exponents(degree,
@@ -160,21 +161,22 @@ def _lift(vertices, fits: Fits, edges, side: int, point: np.ndarray) -> np.ndarr
     return vertices[x] + u * s * e1[x] + v * s * e2[x] + height[:, None] * normals[x]
 
 
-def edge_nodes(vertices: np.ndarray, faces: np.ndarray, degree: int = 4) -> EdgeNodes:
+def edge_nodes(vertices: np.ndarray, faces: np.ndarray, degree: int = 3) -> EdgeNodes:
     """A node on the surface for every edge of the mesh (module docstring).
 
     Parameters
     ----------
     vertices : (V, 3) float64, faces : (F, 3) int64, checked
-    degree : the height fits' degree (2 gives O(h^3) nodes, 3 O(h^4), 4 O(h^5)); vertices that
-        cannot carry it fit one degree lower (:func:`height_fits`)
+    degree : the height fits' degree (2 gives O(h^3) nodes, 3 O(h^4), 4 O(h^5) on isotropic
+        meshes but wild nodes on anisotropic lattices: module docstring); at degree 4 vertices
+        fit the cubic where the quartic does not resolve better (:func:`height_fits`)
 
     Returns
     -------
     EdgeNodes
     """
     edges = unique_edges(faces)
-    fits = height_fits(vertices, faces, degree, fallback=degree - 1 if degree > 2 else None)
+    fits = height_fits(vertices, faces, degree, fallback=3 if degree > 3 else None)
     normals, ok = fits.normals, fits.ok
     a, b = edges[:, 0], edges[:, 1]
     chord = vertices[b] - vertices[a]
