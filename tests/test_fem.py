@@ -258,6 +258,18 @@ def test_height_fits_keep_the_cubic_where_the_quartic_fits_noise():
     assert fits.ok.all() and cubic_only.mean() > 0.6, cubic_only.mean()  # measured 0.84 (1% noise: 0.85)
 
 
+def test_edge_nodes_on_an_anisotropic_lattice_keep_the_area():
+    """A 36 x 18 torus lattice (R 1, r 0.4): the default (cubic) nodes give the P2 area to 8.1e-4;
+    quartic fits, wild at the chord midpoints of stencils on few grid lines, gave +1.3e-2."""
+    from torch_lbo.experiments import lattice_torus
+
+    v, f = lattice_torus(36, 18, 1.0, 0.4)
+    area = p2_matrices(p2_mesh(v, f))[1].sum()
+    assert abs(area / (4 * np.pi**2 * 0.4) - 1) < 1.5e-3, area
+    quartic = p2_matrices(p2_mesh(v, f, edge_nodes(v, f, degree=4)))[1].sum()
+    assert abs(quartic / (4 * np.pi**2 * 0.4) - 1) > 5e-3, "the documented failure of degree 4 (docs/spectral.md)"
+
+
 # --- the certified eigensolver --------------------------------------------------------------
 
 
