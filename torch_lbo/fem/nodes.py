@@ -16,8 +16,8 @@ places the nodes 6-50x closer to the surface, but on anisotropic lattices, whose
 stencils lie on few grid lines, some quartic fits are wild at the chord midpoints although
 their residual is small (the remeshing benchmark's anisotropic torus: node error up to 0.12,
 P2 area +2.6% against the cubic's -4.5e-4; a 36 x 18 torus lattice: +1.3% against -8.1e-4;
-docs/spectral.md). A guard comparing the two degrees' nodes fixed those cases in a first test
-and is not shipped, not having been validated beyond tori.
+docs/spectral.md). A guard comparing the two degrees' nodes fixed those cases but made a
+random-point torus worse than either degree: not shipped.
 Nodes of boundary edges go on the boundary curve instead (:func:`_boundary_nodes`).
 """
 
