@@ -80,6 +80,17 @@ def dn_operators(dn, v, f, k):
     return tuple(ops)  # frames, massvec, L, evals, evecs, gradX, gradY
 
 
+def _rolled_off(evals, evecs, mass, lo, hi):
+    """Per-mode weights w (k,) = cos^2 roll-off in lambda from 1 at ``lo`` to 0 at ``hi``, and the
+    heat-trace-scaled HKS (V, 16) at DiffusionNet's times with mode j weighted by w_j (float32)."""
+    lam = evals.double()
+    w = torch.cos(0.5 * torch.pi * ((lam - lo) / (hi - lo)).clamp(0, 1)) ** 2
+    times = torch.logspace(-2, 0, 16, dtype=torch.float64)
+    raw = hks(lam, evecs.double() * w.sqrt(), times)
+    trace = (w[None] * torch.exp(-lam[None, :] * times[:, None])).sum(1) / mass.double().sum()
+    return w, (raw / trace).float()
+
+
 def variant_operators(dn, name, v, f, cache):
     """(tuple, hks (V, 16), seconds) of one variant; shared pieces come from ``cache`` (per mesh)."""
     k = 32 if name.endswith("k32") else 128
@@ -109,26 +120,17 @@ def variant_operators(dn, name, v, f, cache):
             keep = r if r == evals.shape[0] else cluster_cut(evals[:r].double().numpy(), r)
             ops = (frames, mass, L, evals[:keep], evecs[:, :keep], gx, gy)
             return ops, scaled_hks(evals[:keep], evecs[:, :keep], mass, 16).float(), secs
-        lam, lr = evals.double(), float(evals[max(r - 1, 1)])
-        lo, hi = (0.5 * lr, lr) if name == "ours-taperA" else (lr, 1.5 * lr)
-        w = torch.cos(0.5 * torch.pi * ((lam - lo) / (hi - lo)).clamp(0, 1)) ** 2
-        times = torch.logspace(-2, 0, 16, dtype=torch.float64)
-        raw = hks(lam, evecs.double() * w.sqrt(), times)
-        trace = (w[None] * torch.exp(-lam[None, :] * times[:, None])).sum(1) / mass.double().sum()
-        return ops, (raw / trace).float(), secs
+        lr = float(evals[max(r - 1, 1)])
+        _, feats = _rolled_off(evals, evecs, mass, *((0.5 * lr, lr) if name == "ours-taperA" else (lr, 1.5 * lr)))
+        return ops, feats, secs
     if name in ("ours-taperV", "ours-taperV-hks"):
         # the same roll-off on every mesh of a vertex count, not a per-mesh resolved count: cos^2
         # in lambda over Weyl's lambda of modes V/24 .. V/8 (27 .. 80 at 642 vertices)
-        lam = evals.double()
         area = float(mass.double().sum())
-        lo, hi = (4 * np.pi * (len(v) / d) / area for d in (24, 8))
-        w = torch.cos(0.5 * torch.pi * ((lam - lo) / (hi - lo)).clamp(0, 1)) ** 2
-        times = torch.logspace(-2, 0, 16, dtype=torch.float64)
-        raw = hks(lam, evecs.double() * w.sqrt(), times)
-        trace = (w[None] * torch.exp(-lam[None, :] * times[:, None])).sum(1) / mass.double().sum()
+        w, feats = _rolled_off(evals, evecs, mass, *(4 * np.pi * (len(v) / d) / area for d in (24, 8)))
         if name == "ours-taperV":  # the diffusion too: mode j enters its projection with weight w_j
             ops = (frames, mass, L, evals, (evecs.double() * w.sqrt()).to(evecs.dtype), gx, gy)
-        return ops, (raw / trace).float(), secs
+        return ops, feats, secs
     raw = name in ("dn", "ours-rawhks", "dn-k32")
     feats = dn.geometry.compute_hks_autoscale(evals, evecs, 16) if raw else scaled_hks(evals, evecs, mass, 16)
     return ops, feats.float(), secs
