@@ -28,9 +28,10 @@ nothing of it is copied here; it needs scikit-learn). Sections:
                   stopping at the resolved count r (lambda_r = lambda_{r-1})
     ours-res      ours with the basis itself (HKS and diffusion) cut to the resolved count, at
                   the nearest cluster gap below it (ablation)
-    ours-taperV   ours with the HKS and the diffusion's modes rolled off by a rule of the vertex
-                  count alone (cos^2 in lambda between Weyl's lambda of modes V/24 and V/8), the
-                  same on every meshing of a size (ablation); ours-taperV-hks: the HKS only
+    ours-taperV   ``get_operators(..., taper=True)``: the HKS's and the diffusion's modes rolled
+                  off by a rule of the vertex count alone (``taper_evecs``: cos^2 in lambda between
+                  Weyl's lambda of modes V/24 and V/8), the same on every meshing of a size; evecs
+                  are then not mass-orthonormal; ours-taperV-hks: the HKS only (ablation)
   Reported: held-out accuracy (and regression RMS) per meshing, mean and std over seeds; the
   precompute time per mesh; the epoch time.
 - ``gradient``: the gradient of the degree-3 harmonic xyz on jittered and random-point unit
@@ -54,7 +55,13 @@ import trimesh
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import remeshing  # noqa: E402  (the shapes and meshings of the remeshing benchmark)
 
-from torch_lbo.interop.diffusionnet import cluster_cut, get_operators, resolved_modes, scaled_hks  # noqa: E402
+from torch_lbo.interop.diffusionnet import (  # noqa: E402
+    cluster_cut,
+    get_operators,
+    resolved_modes,
+    scaled_hks,
+    taper_evecs,
+)
 from torch_lbo.spectral import hks  # noqa: E402
 
 VARIANTS = (
@@ -123,17 +130,17 @@ def variant_operators(dn, name, v, f, cache):
         lr = float(evals[max(r - 1, 1)])
         _, feats = _rolled_off(evals, evecs, mass, *((0.5 * lr, lr) if name == "ours-taperA" else (lr, 1.5 * lr)))
         return ops, feats, secs
-    if name in ("ours-taperV", "ours-taperV-hks"):
-        # the same roll-off on every mesh of a vertex count, not a per-mesh resolved count: cos^2
-        # in lambda over Weyl's lambda of modes V/24 .. V/8 (27 .. 80 at 642 vertices)
-        area = float(mass.double().sum())
-        w, feats = _rolled_off(evals, evecs, mass, *(4 * np.pi * (len(v) / d) / area for d in (24, 8)))
-        if name == "ours-taperV":  # the diffusion too: mode j enters its projection with weight w_j
-            ops = (frames, mass, L, evals, (evecs.double() * w.sqrt()).to(evecs.dtype), gx, gy)
-        return ops, feats, secs
-    raw = name in ("dn", "ours-rawhks", "dn-k32")
-    feats = dn.geometry.compute_hks_autoscale(evals, evecs, 16) if raw else scaled_hks(evals, evecs, mass, 16)
-    return ops, feats.float(), secs
+    if name == "ours-taperV":
+        # the top modes rolled off by the vertex count, in the diffusion and the HKS alike:
+        # get_operators(..., taper=True) (taper_evecs: mode j scaled by sqrt(w_j), w cos^2 in lambda
+        # over Weyl's lambda of modes V/24 .. V/8, 27 .. 80 at 642 vertices; not orthonormal)
+        evecs = taper_evecs(evals, evecs, mass)
+        return (frames, mass, L, evals, evecs, gx, gy), scaled_hks(evals, evecs, mass, 16).float(), secs
+    if name in ("dn", "ours-rawhks", "dn-k32"):
+        return ops, dn.geometry.compute_hks_autoscale(evals, evecs, 16).float(), secs
+    if name == "ours-taperV-hks":  # the roll-off in the HKS only (ablation): the diffusion untapered
+        return ops, scaled_hks(evals, taper_evecs(evals, evecs, mass), mass, 16).float(), secs
+    return ops, scaled_hks(evals, evecs, mass, 16).float(), secs
 
 
 def make_data(dn, args, variants):

@@ -4,13 +4,24 @@ DiffusionNet is not on PyPI, so the model below makes exactly the calls its laye
 tuple (``to_basis``/``from_basis`` with the mass, ``torch.mm`` of the sparse gradients, the
 implicit ``mass + t L`` solve); benchmarks/diffusionnet_client.py runs its own code."""
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
 import trimesh
 from numpy.testing import assert_allclose
 
-from torch_lbo.interop.diffusionnet import OPERATOR_NAMES, cluster_cut, get_operators, resolved_modes, scaled_hks
+from torch_lbo.interop.diffusionnet import (
+    OPERATOR_NAMES,
+    ROLLOFF,
+    cluster_cut,
+    get_operators,
+    resolved_modes,
+    rolloff_weights,
+    scaled_hks,
+    taper_evecs,
+)
 
 
 @pytest.fixture(scope="module")
@@ -140,10 +151,65 @@ def test_cluster_cut():
 
 def test_scaled_hks_is_one_on_the_sphere(ops64):
     _, massvec, _, evals, evecs, _, _ = ops64
-    h = scaled_hks(evals, evecs, massvec, count=8)
-    assert h.shape == (massvec.shape[0], 8)
-    # complete clusters on the sphere: sum of psi^2 over each is (2l+1) / area at every vertex
-    assert_allclose(h.numpy(), 1.0, atol=2e-2)
+    for tapered in (False, True):
+        vec = taper_evecs(evals, evecs, massvec) if tapered else evecs
+        h = scaled_hks(evals, vec, massvec, count=8)
+        assert h.shape == (massvec.shape[0], 8)
+        # complete clusters on the sphere: sum of psi^2 over each is (2l+1) / area at every vertex,
+        # so any weights equal within a cluster leave every channel at 1
+        assert_allclose(h.numpy(), 1.0, atol=2e-2, err_msg=f"tapered={tapered}")
+
+
+def test_rolloff_weights_follow_weyls_law():
+    area, n = 4 * np.pi, 642
+    lo, hi = (4 * np.pi * (n / d) / area for d in ROLLOFF)  # Weyl: lambda_j ~ 4 pi j / area
+    lam = torch.tensor([0.0, 0.5 * lo, lo, 0.5 * (lo + hi), hi, 2 * hi], dtype=torch.float64)
+    w = rolloff_weights(lam, n, area)
+    assert_allclose(w.numpy(), [1, 1, 1, 0.5, 0, 0], atol=1e-12, err_msg="cos^2 roll-off over [lo, hi]")
+    fine = rolloff_weights(torch.linspace(0, 2 * hi, 200, dtype=torch.float64), n, area)
+    assert (fine.diff() <= 0).all() and fine.min() >= 0 and fine.max() <= 1
+    # the window scales with the vertex count: twice the vertices, twice the eigenvalues kept
+    assert_allclose(rolloff_weights(2 * lam, 2 * n, area).numpy(), w.numpy(), atol=1e-12)
+    with pytest.raises(ValueError, match="`window` must be two divisors"):
+        rolloff_weights(lam, n, area, window=(8, 24))
+    with pytest.raises(ValueError, match="positive area"):
+        rolloff_weights(lam, n, 0.0)
+
+
+def test_taper_against_a_loop(sphere, tmp_path):
+    # a shape without complete clusters (a stretched sphere), the tapered HKS summed mode by mode
+    v = sphere.vertices * np.array([1.4, 1.0, 0.7])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ops = get_operators(v, sphere.faces, k_eig=40, dtype=torch.float64, cache_dir=tmp_path)
+        tapered_ops = get_operators(v, sphere.faces, k_eig=40, dtype=torch.float64, cache_dir=tmp_path, taper=True)
+        again = get_operators(v, sphere.faces, k_eig=40, dtype=torch.float64, cache_dir=tmp_path)
+    _, massvec, _, evals, evecs, _, _ = ops
+    area = float(massvec.sum())
+    w = rolloff_weights(evals, v.shape[0], area)
+    assert 0 < int((w > 0).sum()) < evals.shape[0], "the 40 modes of a 162-vertex mesh reach past the window"
+    tapered = tapered_ops[4]
+    assert_allclose(tapered.numpy(), (evecs * w.sqrt()).numpy(), rtol=1e-12, err_msg="taper=True is taper_evecs")
+    gram = tapered.T @ (massvec[:, None] * tapered)
+    assert_allclose(gram.numpy(), torch.diag(w).numpy(), atol=1e-8, err_msg="tapered evecs: M-Gram = diag(w)")
+    # the cache holds the orthonormal basis whatever the option
+    assert_allclose(again[4].numpy(), evecs.numpy(), rtol=0, atol=0)
+    assert all(
+        torch.equal(a.to_dense(), b.to_dense())
+        for a, b in zip(ops[2:3] + ops[5:], tapered_ops[2:3] + tapered_ops[5:], strict=True)
+    )
+    times = torch.logspace(-2, 0, 5, dtype=torch.float64)
+    want = torch.zeros(v.shape[0], 5, dtype=torch.float64)
+    trace = torch.zeros(5, dtype=torch.float64)
+    for i in range(evals.shape[0]):
+        for j, t in enumerate(times):
+            want[:, j] += w[i] * torch.exp(-evals[i] * t) * evecs[:, i] ** 2
+            trace[j] += w[i] * torch.exp(-evals[i] * t)
+    want /= trace / area
+    got = scaled_hks(evals, tapered, massvec, count=5)
+    assert_allclose(got.numpy(), want.numpy(), rtol=1e-10, err_msg="tapered HKS against the loop")
+    plain = scaled_hks(evals, evecs, massvec, count=5)
+    assert (got - plain).abs().max() > 1e-4  # the taper does change it on this shape (2.8e-4)
 
 
 def test_scaled_hks_over_the_resolved_modes(sphere):

@@ -36,7 +36,15 @@ from ..module import TangentGradient, diffusion_operator
 from ..spectral import _stiffness_and_mass, _to_scipy, eigs, hks
 from ..storage.persistence import atomic_save, cache_key
 
-__all__ = ["OPERATOR_NAMES", "cluster_cut", "get_operators", "resolved_modes", "scaled_hks"]
+__all__ = [
+    "OPERATOR_NAMES",
+    "cluster_cut",
+    "get_operators",
+    "resolved_modes",
+    "rolloff_weights",
+    "scaled_hks",
+    "taper_evecs",
+]
 
 
 #: the names, in order, of what :func:`get_operators` returns (DiffusionNet's order)
@@ -50,6 +58,10 @@ CLUSTER_GAP = 0.2
 #: a mode is resolved by the vertices when its eigenvector's Rayleigh quotient in the linear
 #: (intrinsic Delaunay) pencil is within this of its high-order eigenvalue
 RESOLVED_TOL = 0.1
+
+#: the taper's window (:func:`rolloff_weights`), as divisors of the vertex count: weights fall from 1
+#: at Weyl's eigenvalue of mode V / 24 to 0 at mode V / 8 (:func:`rolloff_weights`)
+ROLLOFF = (24.0, 8.0)
 
 
 def cluster_cut(evals: np.ndarray, k: int, gap: float = CLUSTER_GAP) -> int:
@@ -99,15 +111,58 @@ def resolved_modes(evals: Any, evecs: Any, stiffness: Any, mass: Any, tol: float
     return int(bad[0]) if bad.size else int(lam.size)
 
 
+def rolloff_weights(
+    evals: torch.Tensor, n_vertices: int, area: float, window: tuple[float, float] = ROLLOFF
+) -> torch.Tensor:
+    """The taper of ``get_operators(..., taper=True)`` (:func:`taper_evecs`): per-mode weights (k,) that fall, as cos^2 in lambda, from 1 at Weyl's eigenvalue of mode
+    V / window[0] to 0 at that of mode V / window[1]: lambda_j ~ 4 pi j / area (Weyl's law for a
+    surface of that area).
+
+    The weights depend on the vertex count and the area only, not on which modes a meshing happens
+    to resolve: every meshing of a surface at a given vertex count weights the same part of the
+    spectrum (a per-mesh count, :func:`resolved_modes`, changes from one meshing to the next and
+    moves the features with it). The default window, modes V/24 .. V/8 (27 .. 80 at 642
+    vertices), spans the resolved counts measured on the remeshing benchmark's meshings of 642
+    vertices (27-64, docs/diffusionnet.md).
+    """
+    lo_div, hi_div = (float(x) for x in window)
+    if not (np.isfinite(lo_div) and np.isfinite(hi_div) and lo_div > hi_div > 0):
+        raise ValueError(f"`window` must be two divisors of V, the first the larger (modes V/a .. V/b), got {window!r}")
+    if not (np.isfinite(area) and area > 0) or int(n_vertices) < 1:
+        raise ValueError(f"rolloff_weights needs a positive area and vertex count, got area={area!r}, V={n_vertices!r}")
+    lo, hi = (4.0 * np.pi * (int(n_vertices) / d) / float(area) for d in (lo_div, hi_div))
+    x = ((evals - lo) / (hi - lo)).clamp(0, 1)
+    # exactly 0 from hi on (cos(pi/2)^2 is 3.7e-33 in floating point)
+    return torch.where(x < 1, torch.cos(0.5 * torch.pi * x) ** 2, torch.zeros_like(x))
+
+
+def taper_evecs(evals: torch.Tensor, evecs: torch.Tensor, massvec: torch.Tensor) -> torch.Tensor:
+    """The eigenvectors with mode j scaled by sqrt(w_j), w = :func:`rolloff_weights` (evals, V,
+    area = massvec.sum()): (V, k), evecs^T diag(massvec) evecs = diag(w) (no longer orthonormal).
+
+    Through DiffusionNet's spectral diffusion (``to_basis`` then ``from_basis``, unchanged) mode j
+    then enters with weight w_j e^{-lambda_j t} instead of e^{-lambda_j t}: the top modes, which the
+    vertices sample differently on every meshing, fade out by a rule of the vertex count alone.
+    """
+    w = rolloff_weights(evals.to(torch.float64), evecs.shape[-2], float(massvec.to(torch.float64).sum()))
+    return evecs * w.sqrt().to(evecs.dtype)
+
+
 def scaled_hks(
     evals: torch.Tensor, evecs: torch.Tensor, massvec: torch.Tensor, count: int = 16, *, resolved: int | None = None
 ) -> torch.Tensor:
     """HKS at DiffusionNet's times (``compute_hks_autoscale``: logspace(-2, 0, count)), each time
-    divided by its mean over the surface (the heat trace sum_i e^{-lambda_i t} over the area):
-    every channel is about 1, where the raw HKS is dominated by its shortest time, and the scale
-    depends on the surface, not on its meshing. (V, count).
+    divided by its mean over the surface: every channel is about 1, where the raw HKS is dominated
+    by its shortest time, and the scale depends on the surface, not on its meshing. (V, count).
 
-    ``resolved``: sum over the first ``resolved`` modes only (the trace too), e.g.
+    HKS(x, t) = sum_i e^{-lambda_i t} psi_i(x)^2 / (sum_y m_y sum_i e^{-lambda_i t} psi_i(y)^2 / sum_y m_y),
+
+    m = ``massvec``. For mass-orthonormal evecs the mean is the heat trace over the area,
+    sum_i e^{-lambda_i t} / area; for the tapered ones of ``get_operators(..., taper=True)``
+    (:func:`taper_evecs`) the HKS is the tapered sum sum_i w_i e^{-lambda_i t} psi_i^2 and its mean
+    sum_i w_i e^{-lambda_i t} / area, the same scaling.
+
+    ``resolved``: sum over the first ``resolved`` modes only, e.g.
     ``resolved_modes(evals, evecs, L, massvec)``: the modes the vertices do not resolve differ from
     one meshing to the next, and at the shortest times they dominate the sum. Measured with
     DiffusionNet at 642 vertices (docs/diffusionnet.md) it lowers a regression's meshing
@@ -119,9 +174,9 @@ def scaled_hks(
             raise ValueError(f"`resolved` must be a positive integer (a number of modes), got {resolved!r}")
         evals, evecs = evals[..., : int(resolved)], evecs[..., : int(resolved)]
     times = torch.logspace(-2, 0, count, dtype=evals.dtype, device=evals.device)
-    raw = hks(evals, evecs, times)
-    trace = torch.exp(-evals[None, :] * times[:, None]).sum(1) / massvec.sum()
-    return raw / trace
+    raw = hks(evals, evecs, times)  # (V, T)
+    mean = (massvec[..., :, None] * raw).sum(-2, keepdim=True) / massvec.sum(-1)[..., None, None]
+    return raw / mean
 
 
 def _coo_record(matrix: sp.spmatrix) -> dict[str, torch.Tensor]:
@@ -197,6 +252,7 @@ def get_operators(
     *,
     cache_dir: Any = None,
     complete_clusters: bool = True,
+    taper: bool = False,
     dtype: torch.dtype | None = None,
 ) -> tuple[torch.Tensor, ...]:
     """DiffusionNet's ``(frames, massvec, L, evals, evecs, gradX, gradY)`` from torch_lbo's operators.
@@ -210,6 +266,12 @@ def get_operators(
         follows within k_eig / 4. A ``UserWarning`` says when k_eig asks for more modes than the
         vertices resolve (:func:`resolved_modes`).
     normals : (V, 3), optional: the frames' normals (default: the local fit's surface normals)
+    taper : bool, default False: return :func:`taper_evecs` (evals, evecs, massvec), mode j scaled by
+        sqrt(w_j) with weights rolling off by the vertex count (:func:`rolloff_weights`, modes V/24
+        .. V/8): DiffusionNet's spectral diffusion then weights mode j by w_j, the same way on every
+        meshing of a vertex count. evecs are then *not* orthonormal (evecs^T M evecs = diag(w)).
+        Measured with DiffusionNet's model at 642 vertices, k_eig = 128 (docs/diffusionnet.md): the
+        regression error falls on every meshing and random-point / regular goes 1.61 -> 1.31.
     cache_dir : folder for the tuple, keyed by the mesh, k_eig, normals and options (``~`` and
         environment variables expanded); None computes every time
     dtype : the returned floating dtype; default ``verts``' if it is a floating tensor, else float32
@@ -245,6 +307,8 @@ def get_operators(
             UserWarning,
             stacklevel=user_stacklevel(),
         )
+    if taper:  # after the cache: the file holds the orthonormal basis, whatever the option
+        record = record | {"evecs": taper_evecs(record["evals"], record["evecs"], record["massvec"])}
     dense = {k: record[k].to(device=device, dtype=dtype) for k in ("frames", "massvec", "evals", "evecs")}
     sparse = {k: _coo(record[k], dtype, device) for k in ("L", "gradX", "gradY")}
     both = dense | sparse
