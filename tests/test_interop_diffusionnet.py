@@ -179,10 +179,12 @@ def test_rolloff_weights_follow_weyls_law():
 def test_taper_against_a_loop(sphere, tmp_path):
     # a shape without complete clusters (a stretched sphere), the tapered HKS summed mode by mode
     v = sphere.vertices * np.array([1.4, 1.0, 0.7])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+    with pytest.warns(UserWarning, match=r"resolves .* taper=True"):
         ops = get_operators(v, sphere.faces, k_eig=40, dtype=torch.float64, cache_dir=tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the tapered tuple does not warn about the modes it rolls off
         tapered_ops = get_operators(v, sphere.faces, k_eig=40, dtype=torch.float64, cache_dir=tmp_path, taper=True)
+    with pytest.warns(UserWarning, match="resolves"):
         again = get_operators(v, sphere.faces, k_eig=40, dtype=torch.float64, cache_dir=tmp_path)
     _, massvec, _, evals, evecs, _, _ = ops
     area = float(massvec.sum())

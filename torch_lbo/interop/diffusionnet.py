@@ -269,7 +269,8 @@ def get_operators(
     taper : bool, default False: return :func:`taper_evecs` (evals, evecs, massvec), mode j scaled by
         sqrt(w_j) with weights rolling off by the vertex count (:func:`rolloff_weights`, modes V/24
         .. V/8): DiffusionNet's spectral diffusion then weights mode j by w_j, the same way on every
-        meshing of a vertex count. evecs are then *not* orthonormal (evecs^T M evecs = diag(w)).
+        meshing of a vertex count. evecs are then *not* orthonormal (evecs^T M evecs = diag(w)),
+        and the warning about unresolved modes is not given (the taper is its remedy).
         Measured with DiffusionNet's model at 642 vertices, k_eig = 128 (docs/diffusionnet.md): the
         regression error falls on every meshing and random-point / regular goes 1.61 -> 1.31.
     cache_dir : folder for the tuple, keyed by the mesh, k_eig, normals and options (``~`` and
@@ -298,12 +299,13 @@ def get_operators(
     compute = partial(_compute, v, f, k_eig, normals, complete_clusters)
     record = compute() if path is None else _load_or_build(path, _read_record, compute, atomic_save)
     resolved = int(record["resolved"])
-    if k_eig and resolved < k_eig:
+    if k_eig and resolved < k_eig and not taper:  # the taper is the answer to this warning
         warnings.warn(
             f"k_eig={k_eig} asks for more modes than this {v.shape[0]}-vertex mesh resolves (about "
             f"{resolved}: beyond that the vertices sample the eigenvectors by more than "
             f"{RESOLVED_TOL:.0%} in the Rayleigh quotient); the top modes differ from one meshing to the next. "
-            f"Use k_eig <= {resolved}, or a finer mesh",
+            f"Use k_eig <= {resolved}, taper=True (rolls the top modes off the same way on every meshing), "
+            "or a finer mesh",
             UserWarning,
             stacklevel=user_stacklevel(),
         )
