@@ -29,7 +29,7 @@ import scipy.sparse as sp
 import torch
 
 from ..cache import _load_or_build
-from ..fem.pencil import completion_limit, gap_cut
+from ..fem.pencil import completion_limit, gap_cut, weyl_estimate
 from ..mesh.checks import as_numpy, as_path, check_mesh, mesh_arrays
 from ..methods import user_stacklevel
 from ..module import TangentGradient, diffusion_operator
@@ -130,7 +130,7 @@ def rolloff_weights(
         raise ValueError(f"`window` must be two divisors of V, the first the larger (modes V/a .. V/b), got {window!r}")
     if not (np.isfinite(area) and area > 0) or int(n_vertices) < 1:
         raise ValueError(f"rolloff_weights needs a positive area and vertex count, got area={area!r}, V={n_vertices!r}")
-    lo, hi = (4.0 * np.pi * (int(n_vertices) / d) / float(area) for d in (lo_div, hi_div))
+    lo, hi = (weyl_estimate(int(n_vertices) / d, area) for d in (lo_div, hi_div))
     x = ((evals - lo) / (hi - lo)).clamp(0, 1)
     # exactly 0 from hi on (cos(pi/2)^2 is 3.7e-33 in floating point)
     return torch.where(x < 1, torch.cos(0.5 * torch.pi * x) ** 2, torch.zeros_like(x))
