@@ -1,6 +1,6 @@
 """The diffusion role: the compact operator, the certified eigensolver, the high-order basis (issue #22).
 
-    PYTHONPATH=. python benchmarks/diffusion_spectrum.py [--sections spectrum robust certify basis hks cost]
+    PYTHONPATH=. python benchmarks/diffusion_spectrum.py [--sections spectrum robust certify basis hks cost nodes]
         [--quick] [--eq14] [--big] [--out results.json]
 
 Sections (every ratio is against a baseline measured in the same run):
@@ -26,6 +26,9 @@ Sections (every ratio is against a baseline measured in the same run):
   interpolated at the same surface points by a degree-4 local fit), P2 basis against cotan's,
   k = 64 completed to the next gap; with the interpolant's own floor and each meshing's error
   against a 10k-vertex P2 solve of the shape.
+- ``nodes``: the P2 edge nodes of the default (cubic height fits) against ``edge_nodes(degree=4)``
+  (quartic, not the default): node distance to the exact surface (rms, max) and the P2 surface's
+  area error, on spheres, the remeshing benchmark's torus meshings and a 36 x 18 torus lattice.
 - ``cost``: the compact W's build on a 163,842-vertex icosphere against robust-laplacian; P2
   ``eigs`` with k = 128 at 10,242 vertices against cotan + scipy ``eigsh``; with ``--big``, P2
   ``eigs`` k = 128 at 163,842 vertices (time, peak memory).
@@ -506,6 +509,66 @@ def section_hks(args):
     }
 
 
+def section_nodes(args):
+    """P2 edge nodes from cubic (default) and quartic height fits: node error and P2 area."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import remeshing
+
+    from torch_lbo.fem.nodes import edge_nodes
+    from torch_lbo.fem.p2 import p2_matrices, p2_mesh
+
+    def sphere_dist(x):
+        return np.linalg.norm(x, axis=1) - 1.0
+
+    def torus_dist(R, r):
+        return lambda x: np.hypot(np.hypot(x[:, 0], x[:, 1]) - R, x[:, 2]) - r
+
+    def lattice(nu, nv, R, r):
+        u, w = np.meshgrid(2 * np.pi * np.arange(nu) / nu, 2 * np.pi * np.arange(nv) / nv, indexing="ij")
+        x = np.stack([(R + r * np.cos(w)) * np.cos(u), (R + r * np.cos(w)) * np.sin(u), r * np.sin(w)], -1)
+        idx = lambda i, j: (i % nu) * nv + (j % nv)  # noqa: E731
+        f = [[idx(i, j), idx(i + 1, j), idx(i + 1, j + 1)] for i in range(nu) for j in range(nv)]
+        f += [[idx(i, j), idx(i + 1, j + 1), idx(i, j + 1)] for i in range(nu) for j in range(nv)]
+        return x.reshape(-1, 3), np.asarray(f, dtype=np.int64)
+
+    tor = {"kind": "torus", "R": 1.0, "r": 0.35}
+    sphere_area, torus_area = 4 * np.pi, 4 * np.pi**2 * 1.0 * 0.35
+    cases = [
+        ("sphere, icosphere 642", icosphere(3), sphere_dist, sphere_area),
+        ("sphere, random 642", random_sphere(642), sphere_dist, sphere_area),
+        ("sphere, random 2,562", random_sphere(2562), sphere_dist, sphere_area),
+    ]
+    for meshing in ("regular", "random", "anisotropic"):
+        for size in (3,) if args.quick else (3, 4):
+            v, f = remeshing.mesh_shape(tor, meshing, size, np.random.default_rng(0))
+            cases.append(
+                (f"torus R 1 r 0.35, remeshing {meshing} {len(v):,}", (v, f), torus_dist(1.0, 0.35), torus_area)
+            )
+    cases.append(
+        ("torus lattice 36 x 18, R 1 r 0.4", lattice(36, 18, 1.0, 0.4), torus_dist(1.0, 0.4), 4 * np.pi**2 * 0.4)
+    )
+    rows = []
+    print(f"{'mesh':44s} {'deg':>3s} {'node rms':>9s} {'node max':>9s} {'area err':>10s}", flush=True)
+    for name, (v, f), dist, area in cases:
+        for degree in (3, 4):
+            nodes = edge_nodes(v, f, degree=degree)
+            d = np.abs(dist(nodes.points))
+            _, mass = p2_matrices(p2_mesh(v, f, nodes))
+            err = float(mass.sum()) / area - 1.0
+            rows.append(
+                {
+                    "mesh": name,
+                    "degree": degree,
+                    "node_rms": float(np.sqrt((d**2).mean())),
+                    "node_max": float(d.max()),
+                    "area_error": err,
+                }
+            )
+            r = rows[-1]
+            print(f"{name:44s} {degree:3d} {r['node_rms']:9.1e} {r['node_max']:9.1e} {err:+10.1e}", flush=True)
+    return rows
+
+
 def section_cost(args):
     from scipy.sparse.linalg import eigsh
 
@@ -561,6 +624,7 @@ SECTIONS = {
     "basis": section_basis,
     "hks": section_hks,
     "cost": section_cost,
+    "nodes": section_nodes,
 }
 
 
