@@ -28,7 +28,7 @@ Sections (every ratio is against a baseline measured in the same run):
   against a 10k-vertex P2 solve of the shape.
 - ``nodes``: the P2 edge nodes of the default (cubic height fits) against ``edge_nodes(degree=4)``
   (quartic, not the default): node distance to the exact surface (rms, max) and the P2 surface's
-  area error, on spheres, the remeshing benchmark's torus meshings and a 36 x 18 torus lattice.
+  area error, on spheres, the remeshing benchmark's torus meshings and six torus lattices.
 - ``cost``: the compact W's build on a 163,842-vertex icosphere against robust-laplacian; P2
   ``eigs`` with k = 128 at 10,242 vertices against cotan + scipy ``eigsh``; with ``--big``, P2
   ``eigs`` k = 128 at 163,842 vertices (time, peak memory).
@@ -514,6 +514,7 @@ def section_nodes(args):
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import remeshing
 
+    from torch_lbo.experiments import lattice_torus
     from torch_lbo.fem.nodes import edge_nodes
     from torch_lbo.fem.p2 import p2_matrices, p2_mesh
 
@@ -522,14 +523,6 @@ def section_nodes(args):
 
     def torus_dist(R, r):
         return lambda x: np.hypot(np.hypot(x[:, 0], x[:, 1]) - R, x[:, 2]) - r
-
-    def lattice(nu, nv, R, r):
-        u, w = np.meshgrid(2 * np.pi * np.arange(nu) / nu, 2 * np.pi * np.arange(nv) / nv, indexing="ij")
-        x = np.stack([(R + r * np.cos(w)) * np.cos(u), (R + r * np.cos(w)) * np.sin(u), r * np.sin(w)], -1)
-        idx = lambda i, j: (i % nu) * nv + (j % nv)  # noqa: E731
-        f = [[idx(i, j), idx(i + 1, j), idx(i + 1, j + 1)] for i in range(nu) for j in range(nv)]
-        f += [[idx(i, j), idx(i + 1, j + 1), idx(i, j + 1)] for i in range(nu) for j in range(nv)]
-        return x.reshape(-1, 3), np.asarray(f, dtype=np.int64)
 
     tor = {"kind": "torus", "R": 1.0, "r": 0.35}
     sphere_area, torus_area = 4 * np.pi, 4 * np.pi**2 * 1.0 * 0.35
@@ -544,9 +537,15 @@ def section_nodes(args):
             cases.append(
                 (f"torus R 1 r 0.35, remeshing {meshing} {len(v):,}", (v, f), torus_dist(1.0, 0.35), torus_area)
             )
-    cases.append(
-        ("torus lattice 36 x 18, R 1 r 0.4", lattice(36, 18, 1.0, 0.4), torus_dist(1.0, 0.4), 4 * np.pi**2 * 0.4)
-    )
+    for nu, nv, r in ((36, 18, 0.4), (48, 24, 0.4), (20, 20, 0.5), (30, 30, 0.3), (36, 9, 0.4), (100, 10, 0.2)):
+        cases.append(
+            (
+                f"torus lattice {nu} x {nv}, R 1 r {r}",
+                lattice_torus(nu, nv, 1.0, r),
+                torus_dist(1.0, r),
+                4 * np.pi**2 * r,
+            )
+        )
     rows = []
     print(f"{'mesh':44s} {'deg':>3s} {'node rms':>9s} {'node max':>9s} {'area err':>10s}", flush=True)
     for name, (v, f), dist, area in cases:

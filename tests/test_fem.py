@@ -247,10 +247,11 @@ def test_height_fits_do_not_depend_on_the_block_size(monkeypatch):
 
 def test_height_fits_keep_the_cubic_where_the_quartic_fits_noise():
     """A noisy sphere: the quartic's residual is not clearly below the cubic's, so most vertices
-    keep the cubic; on the clean sphere every vertex takes the quartic."""
+    keep the cubic; on the clean sphere the quartic everywhere but at a few sliver stencils whose
+    quartic is too poorly conditioned (measured 5 of 900)."""
     v, f = random_sphere(900)
     clean = height_fits(v, f, 4, fallback=3)
-    assert (np.abs(clean.coef[:, 9:]).max(axis=1) > 0).all(), "clean: the quartic everywhere"
+    assert (np.abs(clean.coef[:, 9:]).max(axis=1) > 0).mean() > 0.98, "clean: the quartic nearly everywhere"
     edge = np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1).mean()
     noisy = v + 0.05 * edge * np.random.default_rng(1).normal(size=v.shape)
     fits = height_fits(noisy, f, 4, fallback=3)
@@ -258,16 +259,32 @@ def test_height_fits_keep_the_cubic_where_the_quartic_fits_noise():
     assert fits.ok.all() and cubic_only.mean() > 0.6, cubic_only.mean()  # measured 0.84 (1% noise: 0.85)
 
 
-def test_edge_nodes_on_an_anisotropic_lattice_keep_the_area():
-    """A 36 x 18 torus lattice (R 1, r 0.4): the default (cubic) nodes give the P2 area to 8.1e-4;
-    quartic fits, wild at the chord midpoints of stencils on few grid lines, gave +1.3e-2."""
+@pytest.mark.parametrize(("nu", "nv", "minor"), [(36, 18, 0.4), (48, 24, 0.4), (20, 20, 0.5), (30, 30, 0.3)])
+def test_edge_nodes_on_anisotropic_lattices_keep_the_area(nu, nv, minor, monkeypatch):
+    """Torus lattices: the default (cubic) nodes give the P2 area to 1.5e-3 (36 x 18: -7.8e-4).
+    Unguarded quartic fits, nearly singular on stencils along four grid lines, were wild at the
+    chord midpoints (36 x 18: +1.3e-2, 20 x 20: +2.1e-1); the quartic's condition bound sends
+    those vertices to the cubic, and the quartic nodes are then no worse than the cubic's."""
     from torch_lbo.experiments import lattice_torus
+    from torch_lbo.fem import nodes as nodes_module
 
-    v, f = lattice_torus(36, 18, 1.0, 0.4)
-    area = p2_matrices(p2_mesh(v, f))[1].sum()
-    assert abs(area / (4 * np.pi**2 * 0.4) - 1) < 1.5e-3, area
-    quartic = p2_matrices(p2_mesh(v, f, edge_nodes(v, f, degree=4)))[1].sum()
-    assert abs(quartic / (4 * np.pi**2 * 0.4) - 1) > 5e-3, "the documented failure of degree 4 (docs/spectral.md)"
+    v, f = lattice_torus(nu, nv, 1.0, minor)
+    exact = 4 * np.pi**2 * minor
+
+    def off_surface(nodes):
+        return np.abs(np.hypot(np.hypot(nodes.points[:, 0], nodes.points[:, 1]) - 1.0, nodes.points[:, 2]) - minor)
+
+    cubic = edge_nodes(v, f)
+    area = p2_matrices(p2_mesh(v, f, cubic))[1].sum()
+    assert abs(area / exact - 1) < 1.5e-3, area
+    quartic = edge_nodes(v, f, degree=4)
+    q_area = p2_matrices(p2_mesh(v, f, quartic))[1].sum()
+    assert abs(q_area / exact - 1) <= max(abs(area / exact - 1), 1e-4), (q_area / exact - 1, area / exact - 1)
+    assert off_surface(quartic).max() <= 1.01 * off_surface(cubic).max()
+    # the guard is what does it: without it the quartic is wild on this lattice
+    monkeypatch.setattr(nodes_module, "_MAX_CONDITION_QUARTIC", nodes_module._MAX_CONDITION)
+    wild = edge_nodes(v, f, degree=4)
+    assert off_surface(wild).max() > 5 * off_surface(cubic).max(), "the unguarded quartic's failure (docs/spectral.md)"
 
 
 # --- the certified eigensolver --------------------------------------------------------------

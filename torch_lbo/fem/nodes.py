@@ -12,12 +12,14 @@ the vertex normals, and an edge whose lift would exceed half its length keeps th
 
 ``edge_nodes(..., degree=4)`` fits quartics instead (cubic where the quartic does not halve the
 cubic's height residual, or cannot be carried). It is not the default: on isotropic meshes it
-places the nodes 6-50x closer to the surface, but on anisotropic lattices, whose 20-point
-stencils lie on few grid lines, some quartic fits are wild at the chord midpoints although
-their residual is small (the remeshing benchmark's anisotropic torus: node error up to 0.12,
-P2 area +2.6% against the cubic's -4.5e-4; a 36 x 18 torus lattice: +1.3% against -8.1e-4;
-docs/spectral.md). A guard comparing the two degrees' nodes fixed those cases but made a
-random-point torus worse than either degree: not shipped.
+places the nodes 6-50x closer to the surface. On anisotropic lattices, whose 20-point stencils
+lie on few grid lines, the quartic's normal matrix is nearly singular and its fits were wild at
+the chord midpoints although their residual is small (the remeshing benchmark's anisotropic
+torus: node error up to 0.11, P2 area +2.3% against the cubic's -3.6e-4; a 36 x 18 torus
+lattice: +1.3% against -7.8e-4). Those vertices now fit the cubic (``_MAX_CONDITION_QUARTIC``):
+the two meshes' areas -3.6e-4 and -2.7e-4 (docs/spectral.md, ``--sections nodes``). A guard
+comparing the two degrees' nodes had fixed those cases too but made a random-point torus worse
+than either degree: not shipped.
 Nodes of boundary edges go on the boundary curve instead (:func:`_boundary_nodes`).
 """
 
@@ -37,6 +39,15 @@ __all__ = ["EdgeNodes", "Fits", "edge_nodes", "height_fits"]
 _STENCIL = 20
 # A fit whose normal matrix is worse conditioned than this (in stencil-radius units) is not used.
 _MAX_CONDITION = 1e8
+# The quartic's own, tighter bound. A stencil whose points lie on four grid lines (an anisotropic
+# lattice) makes the quartic's normal matrix singular but for the curvature's perturbation: a
+# degree-4 polynomial vanishes on the four lines, and the fit adds any multiple of it, small at
+# the points but not at the chord midpoints between the lines (wild nodes with a small residual).
+# Measured (640-vertex meshes; the stencil-radius Gram matrix of the 14 quartic monomials):
+# isotropic meshes (icosphere, random-point sphere, the remeshing benchmark's regular and random
+# tori) <= 7.1e5 at every vertex, 36 x 18 torus lattice 1.5e7 at the 90th percentile, the
+# remeshing benchmark's anisotropic torus 2.3e8 in the median. Such a vertex fits the cubic.
+_MAX_CONDITION_QUARTIC = 1e6
 # A boundary loop turning by more than this at a vertex has a corner there (a crease of the rim).
 _MAX_TURN = np.radians(40.0)
 # Neighbours whose normal turns more than ~84 degrees from the vertex's are not on its sheet.
@@ -114,7 +125,16 @@ def height_fits(
         design = u[..., None] ** expo[:, 0] * v[..., None] ** expo[:, 1]  # (B, k, N)
         rho = np.where(valid[rows], dist[rows] / sc, 2.0)
         weight = np.clip(1.0 - rho**2 / 1.21, 0.0, None) ** 2  # smooth, zero just past the stencil
-        fits = [_solve_heights(design, weight, z, monomial_exponents(deg, constant=False).shape[0]) for deg in degrees]
+        fits = [
+            _solve_heights(
+                design,
+                weight,
+                z,
+                monomial_exponents(deg, constant=False).shape[0],
+                _MAX_CONDITION_QUARTIC if deg >= 4 else _MAX_CONDITION,
+            )
+            for deg in degrees
+        ]
         sol, good, res = fits[0]
         if len(fits) > 1:
             # the lower degree where it is the only usable fit, or where the higher one does not
@@ -129,16 +149,17 @@ def height_fits(
     return Fits(normals, e1, e2, coef, scale, ok, expo)
 
 
-def _solve_heights(design, weight, z, nm):
+def _solve_heights(design, weight, z, nm, max_condition=_MAX_CONDITION):
     """The height fit on the leading ``nm`` columns of ``design`` (B, k, N): (B, nm) coefficients
-    (0 where not usable), (B,) usable, (B,) weighted rms residual of the heights (inf where not)."""
+    (0 where not usable: too few points, or a normal matrix conditioned worse than
+    ``max_condition``), (B,) usable, (B,) weighted rms residual of the heights (inf where not)."""
     d = design[:, :, :nm]
     gram = np.einsum("vkn,vk,vkm->vnm", d, weight, d)
     rhs = np.einsum("vkn,vk,vk->vn", d, weight, z)
     eig = np.linalg.eigvalsh(gram)
     # the vertex itself (rel = 0) adds nothing: the fit passes through it by construction
     good = ((weight > 0).sum(axis=1) >= nm + 3) & np.isfinite(eig).all(axis=1)
-    good &= eig[:, 0] > eig[:, -1] / _MAX_CONDITION
+    good &= eig[:, 0] > eig[:, -1] / max_condition
     sol = np.zeros((d.shape[0], nm))
     if good.any():
         sol[good] = np.linalg.solve(gram[good], rhs[good][..., None])[..., 0]
