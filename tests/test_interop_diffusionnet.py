@@ -236,6 +236,8 @@ def test_scaled_hks_over_the_resolved_modes(sphere):
 
 
 def test_bad_arguments(sphere):
+    with pytest.raises(ValueError, match="`taper` must be True or False, got 'yes'"):
+        get_operators(sphere.vertices, sphere.faces, k_eig=4, taper="yes")
     with pytest.raises(ValueError, match=r"`k_eig` must be an integer in \[0, V\) = \[0, 162\)"):
         get_operators(sphere.vertices, sphere.faces, k_eig=500)
     with pytest.raises(ValueError, match="normals"):

@@ -114,9 +114,9 @@ def resolved_modes(evals: Any, evecs: Any, stiffness: Any, mass: Any, tol: float
 def rolloff_weights(
     evals: torch.Tensor, n_vertices: int, area: float, window: tuple[float, float] = ROLLOFF
 ) -> torch.Tensor:
-    """The taper of ``get_operators(..., taper=True)`` (:func:`taper_evecs`): per-mode weights (k,) that fall, as cos^2 in lambda, from 1 at Weyl's eigenvalue of mode
-    V / window[0] to 0 at that of mode V / window[1]: lambda_j ~ 4 pi j / area (Weyl's law for a
-    surface of that area).
+    """The taper of ``get_operators(..., taper=True)`` (:func:`taper_evecs`): per-mode weights
+    (k,) that fall, as cos^2 in lambda, from 1 at Weyl's eigenvalue of mode V / window[0] to 0 at
+    that of mode V / window[1]: lambda_j ~ 4 pi j / area (Weyl's law for a surface of that area).
 
     The weights depend on the vertex count and the area only, not on which modes a meshing happens
     to resolve: every meshing of a surface at a given vertex count weights the same part of the
@@ -287,6 +287,8 @@ def get_operators(
     if dtype is None:
         dtype = verts.dtype if isinstance(verts, torch.Tensor) and verts.is_floating_point() else torch.float32
     v, f = check_mesh(*mesh_arrays(verts, faces))
+    if not isinstance(taper, bool):
+        raise ValueError(f"`taper` must be True or False, got {taper!r}")
     if isinstance(k_eig, bool) or int(k_eig) != k_eig or not 0 <= k_eig < v.shape[0]:
         raise ValueError(f"`k_eig` must be an integer in [0, V) = [0, {v.shape[0]}), got {k_eig!r}")
     k_eig = int(k_eig)
