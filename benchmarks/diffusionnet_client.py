@@ -32,7 +32,7 @@ nothing of it is copied here; it needs scikit-learn). Sections:
                   off by a rule of the vertex count alone (``taper_evecs``: cos^2 in lambda between
                   Weyl's lambda of modes V/24 and V/8), the same on every meshing of a size; evecs
                   are then not mass-orthonormal; ours-taperV-hks: the HKS only (ablation)
-  Reported: held-out accuracy (and regression RMS) per meshing, mean and std over seeds; the
+  Reported: held-out accuracy (and regression RMS) per meshing, mean, std and each seed's; the
   precompute time per mesh; the epoch time.
 - ``gradient``: the gradient of the degree-3 harmonic xyz on jittered and random-point unit
   spheres (642 .. 10,242 vertices), DiffusionNet's one-ring gradient against torch_lbo's.
@@ -248,7 +248,11 @@ def section_train(dn, args):
         for name in variants:
             runs = [train_one(dn, items, name, task, seed, args.epochs) for seed in range(args.seeds)]
             summary = {
-                k: {"mean": float(np.mean([r[k] for r in runs])), "std": float(np.std([r[k] for r in runs]))}
+                k: {
+                    "mean": float(np.mean([r[k] for r in runs])),
+                    "std": float(np.std([r[k] for r in runs])),
+                    "per_seed": [float(r[k]) for r in runs],  # seeds 0, 1, ...: the spread behind the std
+                }
                 for k in runs[0]
             }
             out["tasks"][task][name] = summary
