@@ -28,7 +28,8 @@ Sections (every ratio is against a baseline measured in the same run):
   against a 10k-vertex P2 solve of the shape.
 - ``nodes``: the P2 edge nodes of the default (cubic height fits) against ``edge_nodes(degree=4)``
   (quartic, not the default): node distance to the exact surface (rms, max) and the P2 surface's
-  area error, on spheres, the remeshing benchmark's torus meshings and six torus lattices.
+  area error, on spheres, the remeshing benchmark's torus meshings, an elongated ellipsoid and six
+  torus lattices.
 - ``cost``: the compact W's build on a 163,842-vertex icosphere against robust-laplacian; P2
   ``eigs`` with k = 128 at 10,242 vertices against cotan + scipy ``eigsh``; with ``--big``, P2
   ``eigs`` k = 128 at 163,842 vertices (time, peak memory).
@@ -537,6 +538,21 @@ def section_nodes(args):
             cases.append(
                 (f"torus R 1 r 0.35, remeshing {meshing} {len(v):,}", (v, f), torus_dist(1.0, 0.35), torus_area)
             )
+    # the elongated ellipsoid of the HKS section's hardest cell (sharp tips, sparse there in the
+    # radial regular meshing): radial distance |x| - r(x / |x|) (>= the distance), area against a
+    # 10,242-vertex P2 surface of the default nodes
+    ell = {"kind": "radial", "axes": np.array([1.68, 0.71, 0.75]), "bumps": None}
+
+    def ell_dist(x):
+        n = np.linalg.norm(x, axis=1)
+        return n - remeshing.radius(ell, x / n[:, None])
+
+    vf, ff = remeshing.mesh_shape(ell, "regular", 5, np.random.default_rng(0))
+    ell_area = float(p2_matrices(p2_mesh(vf, ff))[1].sum())
+    for meshing in ("regular", "random"):
+        for size in (3,) if args.quick else (3, 4):
+            v, f = remeshing.mesh_shape(ell, meshing, size, np.random.default_rng(0))
+            cases.append((f"ellipsoid 1.68/0.71/0.75, {meshing} {len(v):,}", (v, f), ell_dist, ell_area))
     for nu, nv, r in ((36, 18, 0.4), (48, 24, 0.4), (20, 20, 0.5), (30, 30, 0.3), (36, 9, 0.4), (100, 10, 0.2)):
         cases.append(
             (
