@@ -62,7 +62,6 @@ from torch_lbo.interop.diffusionnet import (  # noqa: E402
     scaled_hks,
     taper_evecs,
 )
-from torch_lbo.spectral import hks  # noqa: E402
 
 VARIANTS = (
     "dn",
@@ -92,10 +91,8 @@ def _rolled_off(evals, evecs, mass, lo, hi):
     heat-trace-scaled HKS (V, 16) at DiffusionNet's times with mode j weighted by w_j (float32)."""
     lam = evals.double()
     w = torch.cos(0.5 * torch.pi * ((lam - lo) / (hi - lo)).clamp(0, 1)) ** 2
-    times = torch.logspace(-2, 0, 16, dtype=torch.float64)
-    raw = hks(lam, evecs.double() * w.sqrt(), times)
-    trace = (w[None] * torch.exp(-lam[None, :] * times[:, None])).sum(1) / mass.double().sum()
-    return w, (raw / trace).float()
+    # scaled_hks of the weighted evecs is the weighted HKS over its own (weighted) mean
+    return w, scaled_hks(lam, evecs.double() * w.sqrt(), mass.double(), 16).float()
 
 
 def variant_operators(dn, name, v, f, cache):

@@ -189,8 +189,8 @@ def edge_nodes(vertices: np.ndarray, faces: np.ndarray, degree: int = 3) -> Edge
     ----------
     vertices : (V, 3) float64, faces : (F, 3) int64, checked
     degree : the height fits' degree (2 gives O(h^3) nodes, 3 O(h^4), 4 O(h^5) on isotropic
-        meshes but wild nodes on anisotropic lattices: module docstring); at degree 4 vertices
-        fit the cubic where the quartic does not resolve better (:func:`height_fits`)
+        meshes); at degree 4 vertices fit the cubic where the quartic does not resolve better or
+        is too poorly conditioned (stencils along grid lines: module docstring, :func:`height_fits`)
 
     Returns
     -------
