@@ -518,6 +518,24 @@ def test_eigs_call_forms_and_errors():
     assert basis.evecs.dtype == torch.float32 and basis.element == "p2"
 
 
+def test_eigs_refuses_more_modes_than_the_vertices_carry():
+    # a tube with two rings of vertices: its vertices cannot tell the high-order modes apart. At
+    # k = 20 the Gram matrix still factored, and the basis came back with a Gram error of 1.0
+    # (not orthonormal, silently); every such k must now raise, naming k and the vertex count
+    m = trimesh.creation.cylinder(radius=0.05, height=2, sections=16)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
+    basis = eigs(v, f, k=4)
+    gram = basis.evecs.T @ (basis.mass[:, None] * basis.evecs)
+    assert_allclose(gram.numpy(), np.eye(4), atol=1e-8, err_msg="a k the vertices carry stays orthonormal")
+    for k in (8, 20, 30):
+        with pytest.raises(np.linalg.LinAlgError, match=rf"`k`={k} eigenvectors .* 34 vertices.*smaller k"):
+            eigs(v, f, k=k)
+    with pytest.raises(ValueError, match="`k_eig`=20 is more eigenvectors than this 34-vertex mesh"):
+        from torch_lbo.interop.diffusionnet import get_operators
+
+        get_operators(torch.as_tensor(v), torch.as_tensor(f), k_eig=20)
+
+
 def test_eigenbasis_cache_and_dataset_precompute(tmp_path):
     from concurrent.futures import ThreadPoolExecutor
 

@@ -109,8 +109,11 @@ def _orthonormalize_ascending(vectors: np.ndarray, weights: np.ndarray) -> np.nd
     try:
         return orthonormalize(vectors, weights)
     except np.linalg.LinAlgError as exc:
+        n, k = vectors.shape
         raise np.linalg.LinAlgError(
-            "the eigenvectors are linearly dependent at the vertices: k is too large for this mesh"
+            f"`k`={k} eigenvectors are linearly dependent at this mesh's {n} vertices: the P2 modes above "
+            "what the vertices resolve cannot be told apart there. Use a smaller k (a mesh resolves about "
+            "V / 8 modes) or a finer mesh"
         ) from exc
 
 

@@ -166,14 +166,31 @@ def count_below(a: sp.spmatrix, b: sp.spmatrix, tau: float, perm: np.ndarray | N
     return int((d < 0).sum())
 
 
+#: the largest entry of |Psi^T B Psi - I| that :func:`orthonormalize` accepts (measured: 1e-15-1e-14
+#: on every mesh of the tests; a nearly dependent set gives O(1))
+_ORTHONORMAL_TOL = 1e-8
+
+
 def orthonormalize(vecs: np.ndarray, b: sp.spmatrix | np.ndarray) -> np.ndarray:
     """Columns made B-orthonormal to rounding (ARPACK's are only to its tolerance): Gram-Schmidt in
     column order, by a Cholesky factor of the Gram matrix, so each column changes only by the ones
     before it. ``b`` is a sparse matrix or the (n,) diagonal of one."""
-    bv = b[:, None] * vecs if isinstance(b, np.ndarray) and b.ndim == 1 else b @ vecs
-    gram = vecs.T @ bv
+    def apply_b(x):
+        return b[:, None] * x if isinstance(b, np.ndarray) and b.ndim == 1 else b @ x
+
+    gram = vecs.T @ apply_b(vecs)
     chol = np.linalg.cholesky((gram + gram.T) / 2)
-    return np.linalg.solve(chol, vecs.T).T
+    out = np.linalg.solve(chol, vecs.T).T
+    # a Gram matrix that is singular to rounding can still factor (a nearly dependent set, e.g.
+    # more high-order modes than a coarse mesh's vertices carry): its "orthonormal" columns then
+    # are not, so the result is checked rather than returned silently wrong
+    error = np.abs(out.T @ apply_b(out) - np.eye(out.shape[1])).max() if out.size else 0.0
+    if not error <= _ORTHONORMAL_TOL:
+        raise np.linalg.LinAlgError(
+            f"the {vecs.shape[1]} vectors are linearly dependent to rounding (Gram error {error:.1e} after "
+            "orthonormalization)"
+        )
+    return out
 
 
 def _dense(a, b, k) -> PencilSolution:
