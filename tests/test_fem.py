@@ -530,9 +530,9 @@ def test_eigs_refuses_more_modes_than_the_vertices_carry():
     for k in (8, 20, 30):
         with pytest.raises(np.linalg.LinAlgError, match=rf"`k`={k} eigenvectors .* 34 vertices.*smaller k"):
             eigs(v, f, k=k)
-    with pytest.raises(ValueError, match="`k_eig`=20 is more eigenvectors than this 34-vertex mesh"):
-        from torch_lbo.interop.diffusionnet import get_operators
+    from torch_lbo.interop.diffusionnet import get_operators
 
+    with pytest.raises(ValueError, match="`k_eig`=20 is more eigenvectors than this 34-vertex mesh"):
         get_operators(torch.as_tensor(v), torch.as_tensor(f), k_eig=20)
 
 
