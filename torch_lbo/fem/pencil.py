@@ -175,6 +175,7 @@ def orthonormalize(vecs: np.ndarray, b: sp.spmatrix | np.ndarray) -> np.ndarray:
     """Columns made B-orthonormal to rounding (ARPACK's are only to its tolerance): Gram-Schmidt in
     column order, by a Cholesky factor of the Gram matrix, so each column changes only by the ones
     before it. ``b`` is a sparse matrix or the (n,) diagonal of one."""
+
     def apply_b(x):
         return b[:, None] * x if isinstance(b, np.ndarray) and b.ndim == 1 else b @ x
 
