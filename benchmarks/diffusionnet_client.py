@@ -1,7 +1,7 @@
 """DiffusionNet's own model and recipe on torch_lbo's operators (issue #25): a real client.
 
     python benchmarks/diffusionnet_client.py --diffusionnet PATH [--sections train,gradient,precompute]
-        [--size 3] [--per-class 18] [--epochs 40] [--seeds 3] [--variants dn,ours,...] [--out results.json]
+        [--size 3] [--per-class 18] [--epochs 40] [--seeds 3] [--first-seed 0] [--variants dn,ours,...] [--out results.json]
 
 PATH is a checkout of https://github.com/nmwsharp/diffusion-net (its ``src/`` is put on sys.path;
 nothing of it is copied here; it needs scikit-learn). Sections:
@@ -243,15 +243,17 @@ def section_train(dn, args):
     for task in args.tasks.split(","):
         out["tasks"][task] = {}
         for name in variants:
-            runs = [train_one(dn, items, name, task, seed, args.epochs) for seed in range(args.seeds)]
+            seeds = range(args.first_seed, args.first_seed + args.seeds)
+            runs = [train_one(dn, items, name, task, seed, args.epochs) for seed in seeds]
             summary = {
                 k: {
                     "mean": float(np.mean([r[k] for r in runs])),
                     "std": float(np.std([r[k] for r in runs])),
-                    "per_seed": [float(r[k]) for r in runs],  # seeds 0, 1, ...: the spread behind the std
+                    "per_seed": [float(r[k]) for r in runs],  # seeds first_seed, ...: the spread behind the std
                 }
                 for k in runs[0]
             }
+            summary["seeds"] = list(seeds)
             out["tasks"][task][name] = summary
             row = "  ".join(
                 f"{m} {summary[m]['mean']:.3f}+-{summary[m]['std']:.3f}" for m in ("train", *remeshing.MESHINGS)
@@ -338,7 +340,8 @@ def main(argv=None):
     ap.add_argument("--size", type=int, default=3, help="icosphere level of the meshes (3: 642, 4: 2,562 vertices)")
     ap.add_argument("--per-class", type=int, default=18, help="shapes per family (2/3 train, 1/3 test)")
     ap.add_argument("--epochs", type=int, default=40)
-    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--seeds", type=int, default=3, help="training seeds per variant")
+    ap.add_argument("--first-seed", type=int, default=0, help="the first training seed (the data do not change)")
     ap.add_argument("--tasks", default="cls,reg")
     ap.add_argument("--variants", default="dn,ours,ours-rawhks,ours-cut,ours-dngrad,dn-scaled")
     ap.add_argument("--repeats", type=int, default=3)
