@@ -24,8 +24,9 @@ Sections (every ratio is against a baseline measured in the same run):
 - ``hks``: HKS at a short, a medium and a long time on the remeshing benchmark's shapes, regular
   against random-point meshing of the same shape (the random mesh's HKS against the regular mesh's
   interpolated at the same surface points by a degree-4 local fit), P2 basis against cotan's,
-  k = 64 completed to the next gap; with the interpolant's own floor and each meshing's error
-  against a 10k-vertex P2 solve of the shape.
+  k = 64 completed to the next gap; with the interpolant's own floor, each meshing's error
+  against a 10k-vertex P2 solve of the shape, and the same comparison against the regular
+  meshing's own P2 field at the random vertices (:func:`p2_field_at`, no interpolation).
 - ``nodes``: the P2 edge nodes of the default (cubic height fits) against ``edge_nodes(degree=4)``
   (quartic, not the default): node distance to the exact surface (rms, max) and the P2 surface's
   area error, on spheres, the remeshing benchmark's torus meshings, an elongated ellipsoid and six
@@ -51,6 +52,7 @@ import trimesh
 
 import torch_lbo
 from torch_lbo.baselines import CotanLaplacian
+from torch_lbo.fem.basis import p2_eigenbasis
 from torch_lbo.spectral import eigs
 
 EXACT49 = np.concatenate([[l * (l + 1.0)] * (2 * l + 1) for l in range(7)])
@@ -444,6 +446,42 @@ def local_interpolant(points, values, normals, queries, degree=4, neighbours=Non
     return sol[:, 0]  # the fit's value at the query (u = v = 0)
 
 
+def p2_field_at(mesh, vectors, queries, newton=8):
+    """(Q, k) the P2 fields with node values ``vectors`` (V + E, k) on ``mesh`` (a
+    :class:`torch_lbo.fem.p2.P2Mesh`) at the points of its curved surface nearest ``queries``
+    (Q, 3): the element is the flat triangle, among those at the query's 3 nearest vertices, whose
+    barycentric coordinates of the query are the most inside; then Gauss-Newton on the element's
+    quadratic map x(xi). No interpolation of vertex values: the discrete solution itself, where
+    :func:`local_interpolant` carries vertex values (the HKS section's check of its floor)."""
+    from scipy.spatial import cKDTree
+
+    from torch_lbo.fem.p2 import shape_functions
+
+    n = mesh.n_vertices
+    faces = mesh.elements[:, :3]
+    verts = mesh.nodes[:n]
+    _, near = cKDTree(verts).query(queries, k=3)
+    order = np.argsort(faces.ravel(), kind="stable")
+    start = np.searchsorted(faces.ravel()[order], np.arange(n + 1))
+    best = np.empty(len(queries), dtype=np.int64)
+    for q, around in enumerate(near):
+        cand = np.unique(np.concatenate([order[start[a] : start[a + 1]] // 3 for a in around]))
+        bary = trimesh.triangles.points_to_barycentric(verts[faces[cand]], np.repeat(queries[q : q + 1], len(cand), 0))
+        best[q] = cand[np.argmax(bary.min(axis=1))]
+    nodes = mesh.nodes[mesh.elements[best]]  # (Q, 6, 3)
+    xi = trimesh.triangles.points_to_barycentric(verts[faces[best]], queries)[:, 1:]
+    for _ in range(newton):
+        val, grad = shape_functions(np.column_stack([1 - xi.sum(1), xi]))  # (Q, 6), (Q, 6, 2)
+        x = np.einsum("qa,qai->qi", val, nodes)
+        jac = np.einsum("qad,qai->qid", grad, nodes)
+        step = np.linalg.solve(
+            np.einsum("qid,qie->qde", jac, jac), np.einsum("qid,qi->qd", jac, queries - x)[..., None]
+        )[..., 0]
+        xi = xi + step
+    val = shape_functions(np.column_stack([1 - xi.sum(1), xi]))[0]
+    return np.einsum("qa,qak->qk", val, vectors[mesh.elements[best]])
+
+
 def section_hks(args):
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import remeshing
@@ -477,6 +515,14 @@ def section_hks(args):
             href = torch_lbo.spectral.hks(*eigs(vf, ff, k=k, cluster_gap=gap), torch.as_tensor(times)).numpy()
             ref_r, ref_x = local_interpolant(vf, href, nf, vr), local_interpolant(vf, href, nf, vx)
             row["floor"] = rel(local_interpolant(vr, ref_r, nr, vx), ref_x)
+            # the regular meshing's own P2 field at the random vertices (no vertex interpolation)
+            basis = p2_eigenbasis(vr, fr, k, cluster_gap=gap)
+            phi = p2_field_at(basis.mesh, basis.full, vx)
+            hx_p2 = torch_lbo.spectral.hks(*eigs(vx, fx, k=k, cluster_gap=gap), torch.as_tensor(times)).numpy()
+            field = torch_lbo.spectral.hks(
+                torch.from_numpy(basis.values), torch.from_numpy(phi), torch.as_tensor(times)
+            )
+            row["p2_field"] = rel(hx_p2, field.numpy())
             for name, solve in (
                 ("p2", lambda v, f: eigs(v, f, k=k, cluster_gap=gap)),
                 ("cotan", lambda v, f: eigs(CotanLaplacian(v, f), k, cluster_gap=gap)),
@@ -486,12 +532,15 @@ def section_hks(args):
                 row[name] = rel(hx, local_interpolant(vr, hr, nr, vx))
                 row[name + "_vs_reference"] = [rel(hr, ref_r), rel(hx, ref_x)]
             row["ratio"] = (np.array(row["p2"]) / np.array(row["cotan"])).tolist()
+            row["ratio_p2_field"] = (np.array(row["p2_field"]) / np.array(row["cotan"])).tolist()
             rows.append(row)
             print(
                 f"HKS kind {kind}: regular vs random, relative rms at t = {times.tolist()}: P2 {fmt(row['p2'])}"
                 f"  cotan {fmt(row['cotan'])}  ratio "
                 + ", ".join(f"{x:.3f}" for x in row["ratio"])
-                + f"  (interpolant floor {fmt(row['floor'])}; P2 against the reference, regular "
+                + "  (the regular meshing's P2 field at the random vertices instead of the interpolant: "
+                + ", ".join(f"{x:.3f}" for x in row["ratio_p2_field"])
+                + f"; interpolant floor {fmt(row['floor'])}; P2 against the reference, regular "
                 f"{fmt(row['p2_vs_reference'][0])}, random {fmt(row['p2_vs_reference'][1])})",
                 flush=True,
             )
@@ -507,6 +556,7 @@ def section_hks(args):
         "median_ratio_per_time": per_time.tolist(),
         "worst_ratio": float(ratios.max()),
         "cells_within_tenth": int((ratios <= 0.1).sum()),
+        "cells_within_tenth_p2_field": int((np.array([r["ratio_p2_field"] for r in rows]) <= 0.1).sum()),
     }
 
 

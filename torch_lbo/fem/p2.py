@@ -22,7 +22,7 @@ import scipy.sparse as sp
 
 from .nodes import EdgeNodes, edge_nodes
 
-__all__ = ["P2Mesh", "p2_matrices", "p2_mesh", "vertex_quadrature"]
+__all__ = ["P2Mesh", "p2_matrices", "p2_mesh", "shape_functions", "vertex_quadrature"]
 
 # Radon's 7-point rule of degree 5 on the reference triangle (area 1/2): barycentric points, weights.
 _A1, _B1, _W1 = 0.059715871789770, 0.470142064105115, 0.132394152788506
@@ -70,8 +70,16 @@ def p2_mesh(vertices: np.ndarray, faces: np.ndarray, nodes: EdgeNodes | None = N
 
 
 def _shape_functions() -> tuple[np.ndarray, np.ndarray]:
-    """N (Q, 6) and dN/dxi (Q, 6, 2) at the rule's points; xi = (L1, L2) with L0 = 1 - L1 - L2."""
-    l0, l1, l2 = _BARY.T
+    """N (Q, 6) and dN/dxi (Q, 6, 2) at the rule's points."""
+    return shape_functions(_BARY)
+
+
+def shape_functions(bary: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The six quadratic shape functions N (Q, 6) and their derivatives dN/dxi (Q, 6, 2) at the
+    barycentric points ``bary`` (Q, 3) of the reference triangle, in the node order of
+    :class:`P2Mesh` ([x0, x1, x2, e01, e12, e20]); xi = (L1, L2) with L0 = 1 - L1 - L2. A field
+    with node values u (V + E,) is sum_a N_a u[elements[:, a]] inside each element."""
+    l0, l1, l2 = np.asarray(bary, dtype=np.float64).T
     val = np.stack([l0 * (2 * l0 - 1), l1 * (2 * l1 - 1), l2 * (2 * l2 - 1), 4 * l0 * l1, 4 * l1 * l2, 4 * l2 * l0], 1)
     d0, d1, d2 = np.array([-1.0, -1.0]), np.array([1.0, 0.0]), np.array([0.0, 1.0])
     grad = np.stack(
