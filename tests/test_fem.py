@@ -11,7 +11,7 @@ from scipy.linalg import eigh
 import torch_lbo
 from torch_lbo.baselines import CotanLaplacian
 from torch_lbo.fem.nodes import edge_nodes, height_fits
-from torch_lbo.fem.p2 import _element_matrices, p2_matrices, p2_mesh, vertex_quadrature
+from torch_lbo.fem.p2 import _element_matrices, p2_matrices, p2_mesh, shape_functions, vertex_quadrature
 from torch_lbo.fem.pencil import count_below, nested_dissection, smallest_eigenpairs
 from torch_lbo.spectral import eigs
 
@@ -178,6 +178,28 @@ def test_element_matrices_match_a_naive_loop():
     kn, mn = _naive_element(x)
     assert_allclose(k[0], kn, rtol=1e-12, atol=1e-12, err_msg="stiffness")
     assert_allclose(m[0], mn, rtol=1e-12, atol=1e-12, err_msg="mass")
+
+
+def test_shape_functions_interpolate_quadratics_with_their_derivatives():
+    # at any barycentric point: a partition of unity, exact on every quadratic of the reference
+    # coordinates (node values -> the function), and dN/dxi the derivative (central differences)
+    rng = np.random.default_rng(0)
+    bary = rng.dirichlet(np.ones(3), size=50)
+    nodes = np.array([[0, 0], [1, 0], [0, 1], [0.5, 0], [0.5, 0.5], [0, 0.5]])  # [x0, x1, x2, e01, e12, e20]
+    val, grad = shape_functions(bary)
+    assert_allclose(val.sum(1), 1.0, atol=1e-14, err_msg="partition of unity")
+    assert_allclose(grad.sum(1), 0.0, atol=1e-13, err_msg="derivatives of a partition of unity")
+    xi = bary[:, 1:]
+    for a, b in ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)):
+        f_nodes = nodes[:, 0] ** a * nodes[:, 1] ** b
+        assert_allclose(val @ f_nodes, xi[:, 0] ** a * xi[:, 1] ** b, atol=1e-14, err_msg=f"u^{a} v^{b}")
+    h = 1e-6
+    for d in range(2):
+        step = np.zeros(2)
+        step[d] = h
+        plus = shape_functions(np.column_stack([1 - (xi + step).sum(1), xi + step]))[0]
+        minus = shape_functions(np.column_stack([1 - (xi - step).sum(1), xi - step]))[0]
+        assert_allclose(grad[:, :, d], (plus - minus) / (2 * h), atol=1e-8, err_msg=f"dN/dxi_{d}")
 
 
 def test_p2_is_exact_on_quadratics_of_a_flat_mesh():
