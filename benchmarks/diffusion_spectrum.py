@@ -488,7 +488,7 @@ def section_hks(args):
 
     from torch_lbo.mesh.geometry import vertex_normals
 
-    rng = np.random.default_rng(1)
+    rng = np.random.default_rng(args.shape_seed)
     k = 64
     gap = 0.2  # both bases end at a gap (eigs' cluster_gap): a cut through a cluster is no property of the surface
     times = np.array([0.02, 0.1, 0.5])  # short, medium, long, on shapes scaled to area 4 pi
@@ -699,6 +699,9 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="smaller meshes (a few minutes in all)")
     ap.add_argument("--eq14", action="store_true", help="add eq. (14) symmetric to the spectrum table (slow)")
     ap.add_argument("--big", action="store_true", help="P2 eigs k=128 on 163,842 vertices in the cost section")
+    ap.add_argument(
+        "--shape-seed", type=int, default=1, help="the hks section's draw of shapes (other shapes of the same families)"
+    )
     ap.add_argument("--out", help="write the results as JSON here")
     args = ap.parse_args(argv)
     torch.set_num_threads(max(1, torch.get_num_threads()))
