@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+import trimesh
 
 from torch_lbo import LocalizedLBO, mean_curvature
 
@@ -202,3 +203,28 @@ def test_describe_mesh_counts_what_it_sees():
     faces = np.delete(m.faces, [0, int(np.argmin(m.vertices[m.faces[:, 0], 2]))], axis=0)
     holes = describe_mesh(m.vertices, faces)
     assert (holes.boundary_loops, holes.boundary_edges) == (2, 6)
+
+
+def test_edge_uses_matches_a_loop_over_faces():
+    # every undirected edge, ascending, with its number of triangles: against a dict filled face by
+    # face, on random (also degenerate and non-manifold) faces and on a closed and an open mesh
+    from torch_lbo.mesh.geometry import boundary_vertices, edge_uses
+
+    rng = np.random.default_rng(0)
+    cases = [rng.integers(0, n, size=(m, 3)) for n, m in ((4, 3), (12, 40), (40, 300), (200, 150))]
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    cases += [np.asarray(sphere.faces), np.asarray(sphere.faces)[:200]]
+    for faces in cases:
+        count = {}
+        for tri in faces.tolist():
+            for i, j in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])):
+                key = (min(i, j), max(i, j))
+                count[key] = count.get(key, 0) + 1
+        keys = sorted(count)
+        edges, uses = edge_uses(faces)
+        assert edges.dtype == np.int64 and uses.dtype == np.int64
+        np.testing.assert_array_equal(edges, np.array(keys, dtype=np.int64).reshape(-1, 2))
+        np.testing.assert_array_equal(uses, [count[k] for k in keys])
+        rim = sorted({v for k in keys if count[k] == 1 for v in k})
+        np.testing.assert_array_equal(boundary_vertices(faces), rim)
+    assert len(boundary_vertices(np.asarray(sphere.faces))) == 0

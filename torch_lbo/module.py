@@ -120,11 +120,12 @@ class LocalizedLBO(SparseOperator):
     order : int
         Polynomial order of ``"fit"`` (2..6; 4 by default).
     referee : bool, optional
-        ``"fit"`` only (default on): on coarse rows (stencil radius x |H| > 0.035) an order-6 fit
-        referees between the fit's and the intrinsic Delaunay row's value on the surface's own
-        height, and the row takes the closer one as one more exactness condition (it stays exact
-        on the polynomials of degree <= 5); ``op.row_fallback`` flags those rows
-        (:mod:`torch_lbo.fit.referee`). False builds the plain fit.
+        ``"fit"`` only (default on): on coarse rows (stencil radius x |H| > 0.07,
+        ``fit.referee.REFEREE_RESOLUTION``) an order-6 fit referees between the fit's and the
+        intrinsic Delaunay row's value on the surface's own height, and the row takes the closer
+        one as one more exactness condition (it stays exact on the polynomials of degree <= 5);
+        ``op.row_fallback`` flags those rows (:mod:`torch_lbo.fit.referee`). False builds the
+        plain fit.
     max_memory : float, optional
         Bytes the build may use at its peak (default: 80% of the memory available). The entries
         are estimated from a sample of rows before any geodesic work; a build that would not fit

@@ -45,6 +45,13 @@ def intrinsic_laplacian(
     Sign convention: W approximates the weak form of Delta, so (M^-1 W f)(x) ~ Delta f(x) and
     -W is the stiffness matrix.
     """
+    w, mass, _ = _intrinsic(vertices, faces, rescale)
+    return w, mass
+
+
+def _intrinsic(vertices: np.ndarray, faces: np.ndarray, rescale: bool) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray]:
+    """:func:`intrinsic_laplacian`'s W and M, and the squared chord of every stored entry of W, in
+    its CSR order (0 on the diagonal): the builder's row radii reuse them."""
     try:
         import robust_laplacian
     except ImportError as exc:  # pragma: no cover - a core dependency
@@ -58,13 +65,12 @@ def intrinsic_laplacian(
     w = ((w + w.T) * 0.5).tocsr()  # exactly symmetric (the library's is to rounding)
     w.sort_indices()
     barycentric = np.asarray(barycentric.diagonal(), dtype=np.float64)
-    coo = w.tocoo()
-    off = coo.row != coo.col
-    length2 = ((v[coo.row[off]] - v[coo.col[off]]) ** 2).sum(axis=1)
-    dual = np.bincount(coo.row[off], weights=coo.data[off] * length2, minlength=v.shape[0]) / 4.0
+    row_of = np.repeat(np.arange(v.shape[0]), np.diff(w.indptr))
+    length2 = ((v[row_of] - v[w.indices]) ** 2).sum(axis=1)  # 0 on the diagonal: no term of the dual
+    dual = np.bincount(row_of, weights=w.data * length2, minlength=v.shape[0]) / 4.0
     if rescale and dual.sum() > 0:
         dual *= barycentric.sum() / dual.sum()
-    return w, np.maximum(dual, 0.05 * barycentric)
+    return w, np.maximum(dual, 0.05 * barycentric), length2
 
 
 def build_intrinsic(
@@ -75,7 +81,7 @@ def build_intrinsic(
         raise ValueError(
             "method='intrinsic-delaunay' needs every row (W is symmetric over all vertices): do not pass `rows`"
         )
-    w, own_mass = intrinsic_laplacian(vertices, faces)
+    w, own_mass, length2 = _intrinsic(vertices, faces, rescale=True)
     if not np.all(own_mass > 0):
         bad = np.flatnonzero(~(own_mass > 0))
         raise ValueError(
@@ -89,8 +95,7 @@ def build_intrinsic(
     row_of = np.repeat(np.arange(rows.size), np.diff(indptr))
     values = stiffness / own_mass[row_of]
     # each row's reach: the longest chord to a neighbour (every row holds its diagonal: no empty row)
-    chord = np.linalg.norm(vertices[indices] - vertices[row_of], axis=1)
-    radius = np.maximum.reduceat(chord, indptr[:-1])
+    radius = np.sqrt(np.maximum.reduceat(length2, indptr[:-1]))
     on_boundary = np.zeros(vertices.shape[0], dtype=bool)
     on_boundary[boundary_vertices(faces)] = True
     reaches = np.logical_or.reduceat(on_boundary[indices], indptr[:-1])
