@@ -515,22 +515,25 @@ def section_hks(args):
             href = torch_lbo.spectral.hks(*eigs(vf, ff, k=k, cluster_gap=gap), torch.as_tensor(times)).numpy()
             ref_r, ref_x = local_interpolant(vf, href, nf, vr), local_interpolant(vf, href, nf, vx)
             row["floor"] = rel(local_interpolant(vr, ref_r, nr, vx), ref_x)
-            # the regular meshing's own P2 field at the random vertices (no vertex interpolation)
+            # the regular meshing's P2 basis as eigs builds it, with its edge-node values kept
             basis = p2_eigenbasis(vr, fr, k, cluster_gap=gap)
-            phi = p2_field_at(basis.mesh, basis.full, vx)
-            hx_p2 = torch_lbo.spectral.hks(*eigs(vx, fx, k=k, cluster_gap=gap), torch.as_tensor(times)).numpy()
-            field = torch_lbo.spectral.hks(
-                torch.from_numpy(basis.values), torch.from_numpy(phi), torch.as_tensor(times)
-            )
-            row["p2_field"] = rel(hx_p2, field.numpy())
-            for name, solve in (
-                ("p2", lambda v, f: eigs(v, f, k=k, cluster_gap=gap)),
-                ("cotan", lambda v, f: eigs(CotanLaplacian(v, f), k, cluster_gap=gap)),
-            ):
-                hr = torch_lbo.spectral.hks(*solve(vr, fr), torch.as_tensor(times)).numpy()
-                hx = torch_lbo.spectral.hks(*solve(vx, fx), torch.as_tensor(times)).numpy()
+            bases = {
+                "p2": (
+                    (torch.from_numpy(basis.values), torch.from_numpy(basis.vectors)),
+                    eigs(vx, fx, k=k, cluster_gap=gap),
+                ),
+                "cotan": tuple(eigs(CotanLaplacian(v, f), k, cluster_gap=gap) for v, f in ((vr, fr), (vx, fx))),
+            }
+            for name, (on_regular, on_random) in bases.items():
+                hr = torch_lbo.spectral.hks(*on_regular, torch.as_tensor(times)).numpy()
+                hx = torch_lbo.spectral.hks(*on_random, torch.as_tensor(times)).numpy()
                 row[name] = rel(hx, local_interpolant(vr, hr, nr, vx))
                 row[name + "_vs_reference"] = [rel(hr, ref_r), rel(hx, ref_x)]
+                if name == "p2":
+                    # against the regular meshing's own P2 field at the random vertices (no interpolation)
+                    phi = torch.from_numpy(p2_field_at(basis.mesh, basis.full, vx))
+                    field = torch_lbo.spectral.hks(torch.from_numpy(basis.values), phi, torch.as_tensor(times))
+                    row["p2_field"] = rel(hx, field.numpy())
             row["ratio"] = (np.array(row["p2"]) / np.array(row["cotan"])).tolist()
             row["ratio_p2_field"] = (np.array(row["p2_field"]) / np.array(row["cotan"])).tolist()
             rows.append(row)

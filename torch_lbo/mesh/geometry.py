@@ -56,10 +56,9 @@ def monomial_exponents(degree: int, constant: bool = True) -> np.ndarray:
 
 
 def unique_edges(faces: np.ndarray) -> np.ndarray:
-    """Undirected edges, shape (E, 2) with ``edges[:, 0] < edges[:, 1]``."""
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    e.sort(axis=1)
-    return np.unique(e, axis=0)
+    """Undirected edges, shape (E, 2) int64 with ``edges[:, 0] < edges[:, 1]``, in ascending
+    order: :func:`edge_uses`' edges."""
+    return edge_uses(faces)[0]
 
 
 def mean_edge_lengths(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -122,8 +121,8 @@ def edge_uses(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     b = faces[:, [1, 2, 0]].ravel()
     lo, hi = np.minimum(a, b), np.maximum(a, b)
     # counted in a sparse matrix: its CSR conversion buckets the edges by their first vertex in
-    # linear time and sorts only within each row (3.5x faster than np.unique of one int64 key per
-    # edge at 164k vertices; the same edges in the same ascending order)
+    # linear time and sorts only within each row (the whole function 2.3-2.7x faster than with
+    # np.unique of one int64 key per edge at 164k vertices; the same edges in the same order)
     n = int(faces.max()) + 1
     uses = sp.csr_matrix((np.ones(len(lo), dtype=np.int64), (lo, hi)), shape=(n, n))
     uses.sum_duplicates()  # canonical: duplicates summed, column indices sorted within each row
