@@ -249,7 +249,11 @@ def test_height_fits_fall_back_to_the_cubic_on_small_stencils():
     quartic_or_cubic = height_fits(v, f, 4, 14, fallback=3)
     cubic = height_fits(v, f, 3, 14)
     assert quartic_or_cubic.ok.all() and cubic.ok.all()
-    assert_allclose(quartic_or_cubic.coef[:, :9], cubic.coef, atol=0, err_msg="the cubic fit, unchanged")
+    # the same fit to rounding: the cubic's normal matrix is the leading block of the quartic's
+    # (one batched product for both degrees), whose sums BLAS may order differently
+    assert_allclose(
+        quartic_or_cubic.coef[:, :9], cubic.coef, rtol=1e-10, atol=1e-13, err_msg="the cubic fit, unchanged"
+    )
     assert (quartic_or_cubic.coef[:, 9:] == 0).all()
     assert not height_fits(v, f, 4, 14, fallback=None).ok.any(), "without a fallback no fit is usable"
     full = height_fits(v, f, 4, fallback=3)  # the default 20-point stencil carries the quartic

@@ -122,11 +122,18 @@ def height_fits(
         u = np.einsum("vki,vi->vk", rel, e1[rows]) / sc
         v = np.einsum("vki,vi->vk", rel, e2[rows]) / sc
         z = np.einsum("vki,vi->vk", rel, normals[rows]) / sc
-        design = u[..., None] ** expo[:, 0] * v[..., None] ** expo[:, 1]  # (B, k, N)
+        design = _monomials(u, v, expo)  # (B, k, N)
         rho = np.where(valid[rows], dist[rows] / sc, 2.0)
         weight = np.clip(1.0 - rho**2 / 1.21, 0.0, None) ** 2  # smooth, zero just past the stencil
+        # one normal matrix for both degrees: the monomials are degree-ordered, so the lower
+        # degree's is its leading block (batched matmul: 3-operand einsum was 4x slower)
+        weighted = design * weight[..., None]
+        gram = np.matmul(weighted.transpose(0, 2, 1), design)
+        rhs = np.matmul(weighted.transpose(0, 2, 1), z[..., None])[..., 0]
         fits = [
             _solve_heights(
+                gram,
+                rhs,
                 design,
                 weight,
                 z,
@@ -149,13 +156,25 @@ def height_fits(
     return Fits(normals, e1, e2, coef, scale, ok, expo)
 
 
-def _solve_heights(design, weight, z, nm, max_condition=_MAX_CONDITION):
-    """The height fit on the leading ``nm`` columns of ``design`` (B, k, N): (B, nm) coefficients
-    (0 where not usable: too few points, or a normal matrix conditioned worse than
+def _monomials(u: np.ndarray, v: np.ndarray, expo: np.ndarray) -> np.ndarray:
+    """(..., N) the monomials u^a v^b of ``expo`` (N, 2) at (...) points, by repeated products
+    (integer powers of arrays through ``**`` cost 3x more)."""
+    top = int(expo.max(initial=0))
+    pu, pv = [np.ones_like(u)], [np.ones_like(v)]
+    for _ in range(top):
+        pu.append(pu[-1] * u)
+        pv.append(pv[-1] * v)
+    return np.stack([pu[a] * pv[b] for a, b in expo], axis=-1)
+
+
+def _solve_heights(gram_all, rhs_all, design, weight, z, nm, max_condition=_MAX_CONDITION):
+    """The height fit on the leading ``nm`` columns of ``design`` (B, k, N), whose weighted normal
+    matrix and right-hand side are ``gram_all`` (B, N, N) and ``rhs_all`` (B, N): (B, nm)
+    coefficients (0 where not usable: too few points, or a normal matrix conditioned worse than
     ``max_condition``), (B,) usable, (B,) weighted rms residual of the heights (inf where not)."""
     d = design[:, :, :nm]
-    gram = np.einsum("vkn,vk,vkm->vnm", d, weight, d)
-    rhs = np.einsum("vkn,vk,vk->vn", d, weight, z)
+    gram = np.ascontiguousarray(gram_all[:, :nm, :nm])
+    rhs = rhs_all[:, :nm]
     eig = np.linalg.eigvalsh(gram)
     # the vertex itself (rel = 0) adds nothing: the fit passes through it by construction
     good = ((weight > 0).sum(axis=1) >= nm + 3) & np.isfinite(eig).all(axis=1)
@@ -165,7 +184,7 @@ def _solve_heights(design, weight, z, nm, max_condition=_MAX_CONDITION):
         sol[good] = np.linalg.solve(gram[good], rhs[good][..., None])[..., 0]
     good &= np.isfinite(sol).all(axis=1)
     sol[~good] = 0.0
-    res = z - np.einsum("vkn,vn->vk", d, sol)
+    res = z - np.matmul(d, sol[..., None])[..., 0]
     res = np.sqrt((weight * res * res).sum(axis=1) / np.maximum(weight.sum(axis=1), 1e-300))
     return sol, good, np.where(good, res, np.inf)
 
