@@ -27,9 +27,10 @@ Sections (every ratio is against a baseline measured in the same run):
   k = 64 completed to the next gap; with the interpolant's own floor, each meshing's error
   against a 10k-vertex P2 solve of the shape, and the same comparison against the regular
   meshing's own P2 field at the random vertices (:func:`p2_field_at`, no interpolation).
-- ``nodes``: the P2 edge nodes of the default (cubic height fits) against ``edge_nodes(degree=4)``
-  (quartic, not the default): node distance to the exact surface (rms, max) and the P2 surface's
-  area error, on spheres, the remeshing benchmark's torus meshings, an elongated ellipsoid and six
+- ``nodes``: the P2 edge nodes of cubic height fits (``edge_nodes(degree=3)``, the default until
+  2026-12-24) against the default quartic ones (``degree=4``, the cubic where the quartic does not
+  resolve better or is too poorly conditioned): node distance to the exact surface (rms, max) and
+  the P2 surface's area error, on spheres, the remeshing benchmark's torus meshings, an elongated ellipsoid and six
   torus lattices.
 - ``cost``: the compact W's build on a 163,842-vertex icosphere against robust-laplacian; P2
   ``eigs`` with k = 128 at 10,242 vertices against cotan + scipy ``eigsh``; with ``--big``, P2
@@ -564,7 +565,7 @@ def section_hks(args):
 
 
 def section_nodes(args):
-    """P2 edge nodes from cubic (default) and quartic height fits: node error and P2 area."""
+    """P2 edge nodes from cubic and (the default) quartic height fits: node error and P2 area."""
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import remeshing
 

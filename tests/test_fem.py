@@ -584,6 +584,24 @@ def test_eigenbasis_cache_and_dataset_precompute(tmp_path):
     assert paths[0] == path and load_eigenbasis(paths[1]).evecs.shape == (len(v2), 6)
 
 
+def test_cached_p2_results_are_keyed_by_the_edge_nodes(tmp_path, monkeypatch):
+    """A basis or DiffusionNet tuple cached with other edge nodes (an older default) is not read
+    back: the nodes' revision is part of both keys; the linear element's key does not carry it."""
+    import torch_lbo.cache as cache
+    from torch_lbo.interop import diffusionnet
+
+    v, f = icosphere(2)
+    p2, p1 = cache.eigenbasis_path(v, f, 6, tmp_path), cache.eigenbasis_path(v, f, 6, tmp_path, "p1")
+    diffusionnet.get_operators(v, f, k_eig=6, cache_dir=tmp_path)
+    tuples = set(tmp_path.glob("diffusionnet-*.pt"))
+    monkeypatch.setattr(cache, "NODES_REVISION", cache.NODES_REVISION + 1)
+    monkeypatch.setattr(diffusionnet, "NODES_REVISION", diffusionnet.NODES_REVISION + 1)
+    assert cache.eigenbasis_path(v, f, 6, tmp_path) != p2
+    assert cache.eigenbasis_path(v, f, 6, tmp_path, "p1") == p1
+    diffusionnet.get_operators(v, f, k_eig=6, cache_dir=tmp_path)
+    assert len(set(tmp_path.glob("diffusionnet-*.pt")) - tuples) == 1, "built again under a new key"
+
+
 def test_boundary_edge_nodes_lie_on_the_rim():
     """On a cap z > 0.3 the rim is a small circle: its edge nodes follow it (O(h^4)), not the lift."""
     rng = np.random.default_rng(0)

@@ -17,6 +17,7 @@ from typing import Any
 
 import torch
 
+from .fem.nodes import NODES_REVISION
 from .mesh.checks import as_path
 from .methods import BuildOptions
 from .module import LocalizedLBO, TangentGradient
@@ -95,7 +96,10 @@ def eigenbasis_path(
     vertices: Any, faces: Any, k: int, cache_dir: str | Path | None = None, element: str = "p2"
 ) -> Path:
     """Where :func:`cached_eigenbasis` keeps the basis of this mesh, k and element."""
-    return _folder(cache_dir) / f"basis-{cache_key(vertices, faces, {'eigenbasis': element, 'k': int(k)})}.pt"
+    fields = {"eigenbasis": element, "k": int(k)}
+    if element == "p2":  # a basis cached with other edge nodes is solved again
+        fields["nodes"] = NODES_REVISION
+    return _folder(cache_dir) / f"basis-{cache_key(vertices, faces, fields)}.pt"
 
 
 def load_eigenbasis(path: str | Path) -> Eigenbasis:

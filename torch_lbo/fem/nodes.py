@@ -3,23 +3,23 @@
 A P2 element needs a sixth node on each edge, on the surface near the edge's midpoint. The
 chord midpoint is O(h^2) off the surface, which makes the elements linear in disguise; the
 isoparametric rate (eigenvalue error O(h^3) from the geometry, Demlow 2009) needs the node
-O(h^3)-close. Each vertex x fits a height function z = p(u, v) of degree 3 (no constant: it
+O(h^3)-close. Each vertex x fits a height function z = p(u, v) of degree 4 (no constant: it
 passes through x) to its surface stencil in a tangent frame around its normal, by weighted
 least squares; the node of edge (x, y) is the mean of the two fits' points above the chord
-midpoint, each O(h^4) from the surface. A vertex whose stencil cannot carry the fit (too few
-neighbours, a poorly conditioned fit, a crease) gives instead the cubic Hermite estimate from
-the vertex normals, and an edge whose lift would exceed half its length keeps the chord midpoint.
+midpoint, each O(h^5) from the surface on isotropic meshes. A vertex fits the cubic instead
+where the quartic does not halve the cubic's height residual (a scan's noise: half the shipped
+bunny's vertices), where its stencil cannot carry the quartic, or where the quartic's normal
+matrix is conditioned worse than ``_MAX_CONDITION_QUARTIC`` (stencils on a few grid lines of an
+anisotropic lattice, where unguarded quartics were wild at the chord midpoints: the remeshing
+benchmark's anisotropic torus' P2 area +2.3% against the cubic's -3.6e-4). A vertex whose stencil
+cannot carry the cubic either (too few neighbours, a poorly conditioned fit, a crease) gives the
+cubic Hermite estimate from the vertex normals, and an edge whose lift would exceed half its
+length keeps the chord midpoint.
 
-``edge_nodes(..., degree=4)`` fits quartics instead (cubic where the quartic does not halve the
-cubic's height residual, or cannot be carried). It is not the default: on isotropic meshes it
-places the nodes 6-50x closer to the surface. On anisotropic lattices, whose 20-point stencils
-lie on few grid lines, the quartic's normal matrix is nearly singular and its fits were wild at
-the chord midpoints although their residual is small (the remeshing benchmark's anisotropic
-torus: node error up to 0.11, P2 area +2.3% against the cubic's -3.6e-4; a 36 x 18 torus
-lattice: +1.3% against -7.8e-4). Those vertices now fit the cubic (``_MAX_CONDITION_QUARTIC``):
-the two meshes' areas -3.6e-4 and -2.7e-4 (docs/spectral.md, ``--sections nodes``). A guard
-comparing the two degrees' nodes had fixed those cases too but made a random-point torus worse
-than either degree: not shipped.
+Why degree 4 (the default since 2026-12-25; ``degree=3`` gives the cubic everywhere): on
+isotropic meshes the nodes are 6-50x closer to the surface and every P2 spectrum, convergence and
+Neumann check improves by 1.05-1.8x (docs/spectral.md); DiffusionNet's model trained on them
+(docs/diffusionnet.md, nine training seeds) regresses as the cubic's and classifies as well.
 Nodes of boundary edges go on the boundary curve instead (:func:`_boundary_nodes`).
 """
 
@@ -32,7 +32,12 @@ import numpy as np
 from ..mesh.geometry import monomial_exponents, tangent_basis, unique_edges, vertex_normals
 from ..neighbourhoods.surface import SurfaceGraph, stencil_arrays
 
-__all__ = ["EdgeNodes", "Fits", "edge_nodes", "height_fits"]
+__all__ = ["NODES_REVISION", "EdgeNodes", "Fits", "edge_nodes", "height_fits"]
+
+#: the default nodes' revision, part of the cache keys of every P2 result (eigenbases, the
+#: DiffusionNet tuple), so that a basis cached with other nodes is solved again: 1 the cubic
+#: height fits (to 2026-12-24), 2 the quartic with the cubic fallback
+NODES_REVISION = 2
 
 # Stencil size of the height fits: the vertex and 19 neighbours (about two rings), for 9 unknowns
 # (14 at degree 4: 20, 22, 24 and 26 were measured, 20 placed the nodes best on coarse tori).
@@ -201,7 +206,7 @@ def _lift(vertices, fits: Fits, edges, side: int, point: np.ndarray) -> np.ndarr
     return vertices[x] + u * s * e1[x] + v * s * e2[x] + height[:, None] * normals[x]
 
 
-def edge_nodes(vertices: np.ndarray, faces: np.ndarray, degree: int = 3) -> EdgeNodes:
+def edge_nodes(vertices: np.ndarray, faces: np.ndarray, degree: int = 4) -> EdgeNodes:
     """A node on the surface for every edge of the mesh (module docstring).
 
     Parameters

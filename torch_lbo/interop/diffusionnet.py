@@ -29,6 +29,7 @@ import scipy.sparse as sp
 import torch
 
 from ..cache import _load_or_build
+from ..fem.nodes import NODES_REVISION
 from ..fem.pencil import completion_limit, gap_cut, weyl_estimate
 from ..mesh.checks import as_numpy, as_path, check_mesh, mesh_arrays
 from ..methods import user_stacklevel
@@ -297,6 +298,7 @@ def get_operators(
     path = None
     if cache_dir is not None:
         fields = {"diffusionnet": 1, "k_eig": k_eig, "normals": normals, "complete": bool(complete_clusters)}
+        fields["nodes"] = NODES_REVISION  # a tuple cached with other P2 edge nodes is built again
         path = as_path(cache_dir, "cache_dir") / f"diffusionnet-{cache_key(v, f, fields)}.pt"
     compute = partial(_compute, v, f, k_eig, normals, complete_clusters)
     record = compute() if path is None else _load_or_build(path, _read_record, compute, atomic_save)
