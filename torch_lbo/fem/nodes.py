@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..mesh.geometry import monomial_exponents, tangent_basis, unique_edges, vertex_normals
+from ..mesh.geometry import monomial_exponents, monomials, tangent_basis, unique_edges, vertex_normals
 from ..neighbourhoods.surface import SurfaceGraph, stencil_arrays
 
 __all__ = ["NODES_REVISION", "EdgeNodes", "Fits", "edge_nodes", "height_fits"]
@@ -127,7 +127,7 @@ def height_fits(
         u = np.einsum("vki,vi->vk", rel, e1[rows]) / sc
         v = np.einsum("vki,vi->vk", rel, e2[rows]) / sc
         z = np.einsum("vki,vi->vk", rel, normals[rows]) / sc
-        design = _monomials(u, v, expo)  # (B, k, N)
+        design = monomials(u, v, expo)  # (B, k, N)
         rho = np.where(valid[rows], dist[rows] / sc, 2.0)
         weight = np.clip(1.0 - rho**2 / 1.21, 0.0, None) ** 2  # smooth, zero just past the stencil
         # one normal matrix for both degrees: the monomials are degree-ordered, so the lower
@@ -161,17 +161,6 @@ def height_fits(
     return Fits(normals, e1, e2, coef, scale, ok, expo)
 
 
-def _monomials(u: np.ndarray, v: np.ndarray, expo: np.ndarray) -> np.ndarray:
-    """(..., N) the monomials u^a v^b of ``expo`` (N, 2) at (...) points, by repeated products
-    (integer powers of arrays through ``**`` cost 3x more)."""
-    top = int(expo.max(initial=0))
-    pu, pv = [np.ones_like(u)], [np.ones_like(v)]
-    for _ in range(top):
-        pu.append(pu[-1] * u)
-        pv.append(pv[-1] * v)
-    return np.stack([pu[a] * pv[b] for a, b in expo], axis=-1)
-
-
 def _solve_heights(gram_all, rhs_all, design, weight, z, nm, max_condition=_MAX_CONDITION):
     """The height fit on the leading ``nm`` columns of ``design`` (B, k, N), whose weighted normal
     matrix and right-hand side are ``gram_all`` (B, N, N) and ``rhs_all`` (B, N): (B, nm)
@@ -202,7 +191,7 @@ def _lift(vertices, fits: Fits, edges, side: int, point: np.ndarray) -> np.ndarr
     s = scale[x][:, None]
     u = np.einsum("ei,ei->e", d, e1[x])[:, None] / s
     v = np.einsum("ei,ei->e", d, e2[x])[:, None] / s
-    height = (coef[x] * (u ** expo[:, 0] * v ** expo[:, 1])).sum(axis=1) * s[:, 0]
+    height = (coef[x] * monomials(u, v, expo)[:, 0]).sum(axis=1) * s[:, 0]
     return vertices[x] + u * s * e1[x] + v * s * e2[x] + height[:, None] * normals[x]
 
 

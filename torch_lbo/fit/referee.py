@@ -31,7 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..fem.intrinsic import intrinsic_laplacian
-from ..mesh.geometry import monomial_exponents, tangent_basis
+from ..mesh.geometry import monomial_exponents, monomials, tangent_basis
 from ._kernels import least_squares_residuals
 from .reasons import REFEREED
 
@@ -64,12 +64,7 @@ def _correction(root, pu, pv, z, eps, target, degree, counts):
     """(P, K) delta = target theta r / sum(theta r^2) (r: the heights' residual against the monomials
     of ``degree``) and (P,) whether it does what it must, checked in floating point: delta . z =
     target and delta . u = delta . v = 0 to 1e-6 of the target (else rounding carried it)."""
-    expo = monomial_exponents(degree)
-    powers_u, powers_v = [np.ones_like(pu)], [np.ones_like(pv)]
-    for _ in range(degree):
-        powers_u.append(powers_u[-1] * pu)
-        powers_v.append(powers_v[-1] * pv)
-    design = np.stack([root * powers_u[a] * powers_v[b] for a, b in expo], axis=2)
+    design = root[..., None] * monomials(pu, pv, monomial_exponents(degree))
     # the residual is ~(rho kappa)^4 of y on fine rows: least_squares_residuals subtracts the fitted
     # polynomial with the design itself before projecting (projecting y directly would carry the
     # projection's rounding x cond(design) x |y|, measured larger than the residual at 32,000 points)

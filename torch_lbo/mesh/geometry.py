@@ -16,6 +16,7 @@ __all__ = [
     "mean_edge_lengths",
     "lumped_mass",
     "monomial_exponents",
+    "monomials",
     "one_ring_areas",
     "tangent_basis",
     "unique_edges",
@@ -53,6 +54,18 @@ def monomial_exponents(degree: int, constant: bool = True) -> np.ndarray:
     """
     first = 0 if constant else 1
     return np.array([(d - b, b) for d in range(first, degree + 1) for b in range(d + 1)], dtype=np.int64)
+
+
+def monomials(u: np.ndarray, v: np.ndarray, expo: np.ndarray) -> np.ndarray:
+    """The monomials u^a v^b of ``expo`` (N, 2) (e.g. :func:`monomial_exponents`) at points u, v of
+    any shape (...): shape (..., N), by repeated products (integer powers of arrays through ``**``
+    cost ~3x more)."""
+    top = int(expo.max(initial=0))
+    pu, pv = [np.ones_like(u)], [np.ones_like(v)]
+    for _ in range(top):
+        pu.append(pu[-1] * u)
+        pv.append(pv[-1] * v)
+    return np.stack([pu[a] * pv[b] for a, b in expo], axis=-1)
 
 
 def unique_edges(faces: np.ndarray) -> np.ndarray:
