@@ -223,18 +223,19 @@ def test_p2_is_exact_on_quadratics_of_a_flat_mesh():
     assert_allclose(w @ v[:, 0], 0.5, rtol=1e-12, err_msg="hat weights integrate linear functions")
 
 
-def test_edge_nodes_converge_to_the_sphere_at_fourth_order():
+def test_edge_nodes_converge_to_the_sphere_at_fourth_order_and_the_default_at_fifth():
     errs = []
     for sub in (2, 3, 4):
         v, f = icosphere(sub)
-        nodes = edge_nodes(v, f)
+        nodes = edge_nodes(v, f, degree=3)
         assert nodes.fitted.all()
         errs.append(np.abs(np.linalg.norm(nodes.points, axis=1) - 1).max())
     rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
     assert (rates > 3.5).all(), (errs, rates)
-    # degree 4 (not the default, nodes.py): max error 1.8e-4, 2.2e-6, 3.4e-8, rates 6.3 and 6.0
-    quartic = [np.abs(np.linalg.norm(edge_nodes(*icosphere(sub), degree=4).points, axis=1) - 1).max() for sub in (2, 3)]
+    # the default, degree 4 (nodes.py): max error 1.8e-4, 2.2e-6, 3.4e-8, rates 6.3 and 6.0
+    quartic = [np.abs(np.linalg.norm(edge_nodes(*icosphere(sub)).points, axis=1) - 1).max() for sub in (2, 3)]
     assert np.log2(quartic[0] / quartic[1]) > 5 and quartic[1] < 5e-6, quartic
+    assert quartic[1] < 0.1 * errs[1], "the default nodes are the quartic's, not the cubic's"
     v, f = random_sphere(2000)
     chord = np.abs(
         np.linalg.norm(0.5 * (v[edge_nodes(v, f).edges[:, 0]] + v[edge_nodes(v, f).edges[:, 1]]), axis=1) - 1
