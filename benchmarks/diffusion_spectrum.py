@@ -426,21 +426,17 @@ def local_interpolant(points, values, normals, queries, degree=4, neighbours=Non
     measuring; degree 4 brings it to 0.8e-4 (printed as ``floor`` by section_hks)."""
     from scipy.spatial import cKDTree
 
-    from torch_lbo.mesh.geometry import monomial_exponents
+    from torch_lbo.mesh.geometry import monomial_exponents, monomials, tangent_basis
 
     expo = monomial_exponents(degree)
     k = neighbours or int(np.ceil(2.2 * len(expo)))
     dist, idx = cKDTree(points).query(queries, k=k)
-    n = normals[idx[:, 0]]
-    helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
-    e1 = np.cross(n, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(n, e1)
+    e1, e2 = tangent_basis(normals[idx[:, 0]])
     rel = points[idx] - queries[:, None]
     eps = 1.1 * dist.max(1, keepdims=True)
     u, v = np.einsum("qki,qi->qk", rel, e1) / eps, np.einsum("qki,qi->qk", rel, e2) / eps
     root = (1 - dist / eps) ** 2  # square root of the weights
-    design = np.stack([u**a * v**b for a, b in expo], -1) * root[..., None]  # (Q, k, M)
+    design = monomials(u, v, expo) * root[..., None]  # (Q, k, M)
     rhs = values[idx] * root[..., None]  # (Q, k, C)
     q, r = np.linalg.qr(design)  # least squares by QR: the degree-4 normal equations lose digits
     sol = np.linalg.solve(r, np.einsum("qkm,qkc->qmc", q, rhs))  # (Q, M, C)

@@ -28,7 +28,7 @@ import torch_lbo
 import torch_lbo.fit.group as fit_group_module
 from torch_lbo.fit._kernels import curvature_norm
 from torch_lbo.fit.rows import fit_operator
-from torch_lbo.mesh.geometry import monomial_exponents, tangent_basis
+from torch_lbo.mesh.geometry import monomial_exponents, monomials, tangent_basis
 from torch_lbo.neighbourhoods.surface import SurfaceGraph, stencil_arrays
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -63,18 +63,18 @@ def residual_exponent(v, f, k1=28, k2=48):
     graph = SurfaceGraph(v, f)
     rows = np.arange(len(v))
     expo = monomial_exponents(4)
+    e1, e2 = tangent_basis(graph.normals)
     out = []
     for k in (k1, k2):
         cols, dist = stencil_arrays(graph, rows, k, 0.0)
         valid = cols < len(v)
         c = np.where(valid, cols, 0)
         eps = 1.1 * np.where(valid, dist, 0).max(1)
-        e1, e2 = tangent_basis(graph.normals)
         rel = (v[c] - v[:, None]) / eps[:, None, None]
         u, w = np.einsum("rki,ri->rk", rel, e1), np.einsum("rki,ri->rk", rel, e2)
         z = np.einsum("rki,ri->rk", rel, graph.normals)
         root = np.where(valid, 1 - np.minimum(dist / eps[:, None], 1), 0) ** 2  # sqrt of (1 - d/eps)^4
-        design = (u[..., None] ** expo[:, 0] * w[..., None] ** expo[:, 1]) * root[..., None]
+        design = monomials(u, w, expo) * root[..., None]
         q, _ = np.linalg.qr(design)
         rhs = z * root
         resid = rhs - np.einsum("rkm,rm->rk", q, np.einsum("rkm,rk->rm", q, rhs))
