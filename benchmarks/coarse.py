@@ -11,7 +11,9 @@ geodesics), and the default without its referee (``referee=False``: the plain fi
 not a peer). Beside mean curvature, the general-function probe: the Laplacian of a smooth ambient
 function that is no coordinate (``remeshing.smooth_test_function``) against its exact surface
 Laplacian, rms and max relative to its max (where cotan's superconvergence on x does not reach).
-``--seed`` shifts the jittered / random meshings' seeds. For the default, the share of rows at each order (``op.row_order``) and the rows per
+``--seed`` shifts the jittered / random meshings' seeds; ``--meshings ... anisotropic`` adds the
+remeshing benchmark's fourth meshing (latitude-longitude spheres, whose rings next to the poles
+are 10-20x denser along than across, and sqrt(3)-stretched torus lattices). For the default, the share of rows at each order (``op.row_order``) and the rows per
 fallback reason (``op.row_fallback``, :func:`torch_lbo.fit.fallback_summary`; "cs": rows refitted
 at the curvature scale, also counted under their reason). The pass rule is issue #23's: default
 rms <= 1.5x the best peer's rms and max <= 2x the best peer's max. Last, the same orders and
@@ -88,6 +90,13 @@ def main(argv=None):
     ap.add_argument("--out")
     ap.add_argument("--thin-tori", action="store_true", help="also tori of tube radius 0.4 and 0.3 (not #23's cells)")
     ap.add_argument("--seed", type=int, default=0, help="added to each level's meshing seed (other meshes)")
+    ap.add_argument(
+        "--meshings",
+        nargs="+",
+        default=["regular", "jittered", "random"],
+        choices=["regular", "jittered", "random", "anisotropic"],
+        help="anisotropic: the remeshing benchmark's latitude-longitude spheres and sqrt(3)-stretched torus lattices",
+    )
     ap.add_argument("--no-bunny", dest="bunny", action="store_false", help="skip the bunny's orders and reasons")
     ap.add_argument(
         "--orders", type=int, nargs="*", default=[], help="also the local fit at these orders (default's other options)"
@@ -97,7 +106,7 @@ def main(argv=None):
     rows = []
     shapes = {**SHAPES, **(THIN_TORI if args.thin_tori else {})}
     for sname, shape in shapes.items():
-        for meshing in ("regular", "jittered", "random"):
+        for meshing in args.meshings:
             for level in args.levels:
                 v, f = remeshing.mesh_shape(shape, meshing, level, np.random.default_rng(level + args.seed))
                 exact = remeshing.exact_mean_curvature(shape, v)

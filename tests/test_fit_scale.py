@@ -11,7 +11,8 @@ from torch_lbo import LocalizedLBO, load_mesh
 from torch_lbo.experiments import lattice_torus, torus_normals_and_curvature
 from torch_lbo.fit.reasons import UNRESOLVED
 from torch_lbo.fit.rows import fit_operator
-from torch_lbo.fit.scale import _crossing, _farthest_points, smooth_remainder
+from torch_lbo.fit.scale import _crossing, smooth_remainder
+from torch_lbo.neighbourhoods._kernels import farthest_points
 
 BUNNY = Path(__file__).parent / "data" / "bunny_small.ply"
 
@@ -38,7 +39,7 @@ def test_farthest_points_matches_a_naive_loop():
     inside[5] = False  # an empty row
     inside[4, :] = False
     inside[4, :5] = True  # fewer points than asked
-    out = _farthest_points(pts, inside, 12, np.empty((6, 12), dtype=np.int64))
+    out = farthest_points(pts, inside, 12, np.empty((6, 12), dtype=np.int64))
     for r in range(6):
         assert out[r].tolist() == _farthest_reference(pts[r], inside[r], 12), r
 

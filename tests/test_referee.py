@@ -191,7 +191,7 @@ def test_least_squares_residuals_match_a_per_row_lstsq():
     # the correction's compiled Householder residual against numpy's lstsq row by row: full rank,
     # padded slots (weight 0: zero rows of the design), a nearly polynomial y (the fine rows' case:
     # the residual is 1e-9 of y and must keep its digits), and an exactly rank-deficient design (NaN)
-    from torch_lbo.fit._kernels import least_squares_residuals
+    from torch_lbo.fit._qr import least_squares_residuals
 
     rng = np.random.default_rng(5)
     p, k, m = 40, 28, 21

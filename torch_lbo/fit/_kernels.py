@@ -1,7 +1,8 @@
 """Compiled per-row kernels of the local-fit operator (:mod:`torch_lbo.fit.rows`), serial numba.
 
-One weighted least-squares fit per row: normal matrix, Jacobi scaling, Cholesky factorisation
-once, then the two solves of the row (the height coefficients, then the Laplacian functional's
+One weighted least-squares fit per row: normal matrix (from the weighted moments of u, v: the
+entries of a monomial normal matrix depend only on the sum of the exponents), Jacobi scaling,
+Cholesky factorisation once, then the two solves of the row (the height coefficients, then the Laplacian functional's
 weights), where the batched ``np.linalg.solve`` spent most of its time in per-matrix call
 overhead and factorised the same matrix twice. Serial ``@njit`` only (no ``parallel=True``): the
 kernels run inside the forked workers of :mod:`torch_lbo.fit.parallel`, where numba's threading
@@ -14,12 +15,34 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["curvature_norm", "fit_weights", "least_squares_residuals", "orders_agree"]
+__all__ = ["MIN_PIVOT", "curvature_norm", "fit_weights", "orders_agree"]
+
+#: a fit whose Jacobi-scaled normal matrix (unit diagonal) has a Cholesky pivot at or below this
+#: is singular: one monomial lies within ~3e-6 rad of the span of the lower ones on the stencil
+#: (its points on one conic: the rings of a latitude-longitude sphere next to the poles, where
+#: every fit had pivots of 1e-15 - 1e-12 and returned |L x| 5-15x the truth). Measured smallest
+#: pivots of working fits: order 2 3e-3, order 4 3e-4, order 6 2e-10 (an anisotropic torus lattice
+#: of 10k vertices); the fallback is a stencil spread over the directions
+#: (:func:`torch_lbo.neighbourhoods.surface.balanced_stencil_arrays`)
+MIN_PIVOT = 1e-11
 
 
 @njit(cache=True)
 def _fit_rows(pmat, wt, z, nm, nm_low, out, info, info_low):  # pragma: no cover - compiled
     rows, _, k = pmat.shape
+    # the leading nm monomials are those of degree <= deg in the order of monomial_exponents
+    # (u^(d-b) v^b, d = 0..deg, b = 0..d): nm = (deg + 1)(deg + 2) / 2 (checked by fit_weights)
+    deg = 0
+    while (deg + 1) * (deg + 2) // 2 < nm:
+        deg += 1
+    top = 2 * deg
+    ea = np.empty(nm, dtype=np.int64)
+    eb = np.empty(nm, dtype=np.int64)
+    c = 0
+    for d in range(deg + 1):
+        for b in range(d + 1):
+            ea[c], eb[c] = d - b, b
+            c += 1
     m = np.empty((nm, nm))
     dg = np.empty(nm)
     inv = np.empty(nm)
@@ -28,26 +51,44 @@ def _fit_rows(pmat, wt, z, nm, nm_low, out, info, info_low):  # pragma: no cover
     a = np.empty(nm)
     pw = np.empty((nm, k))
     acc = np.empty(k)
+    wu = np.empty((top + 1, k))
+    vp = np.empty((top + 1, k))
+    mom = np.empty((top + 1, top + 1))
     for r in range(rows):
-        # normal matrix M = P^T Phi P of the leading nm monomials, Jacobi-scaled, small ridge; every
-        # sum runs over p in order, with the independent entries innermost (no latency-bound chains)
         for i in range(nm):
             for p in range(k):
                 pw[i, p] = pmat[r, i, p] * wt[r, p]
-        for i in range(nm):
-            for j in range(i + 1):
+        # normal matrix M = P^T Phi P of the leading nm monomials from the weighted moments
+        # mu_ab = sum_p phi_p u_p^a v_p^b (a + b <= 2 deg): M_ij = mu(a_i + a_j, b_i + b_j), so 91
+        # sums build order 6's 406 entries (45 for order 4's 120); pmat[r, 1] and pmat[r, 2] are u, v
+        for p in range(k):
+            wu[0, p] = wt[r, p]
+            vp[0, p] = 1.0
+        for d in range(top):
+            for p in range(k):
+                wu[d + 1, p] = wu[d, p] * pmat[r, 1, p]
+                vp[d + 1, p] = vp[d, p] * pmat[r, 2, p]
+        for ia in range(top + 1):
+            for ib in range(top + 1 - ia):
+                # every sum runs over p in order in 4 interleaved chains (no latency-bound chain):
+                # padded slots (weight 0) of a width that is a multiple of 4 leave a row's sums
+                # bitwise unchanged, whatever the rows batched with it
                 acc0 = acc1 = acc2 = acc3 = 0.0
                 p = 0
                 while p + 4 <= k:
-                    acc0 += pw[i, p] * pmat[r, j, p]
-                    acc1 += pw[i, p + 1] * pmat[r, j, p + 1]
-                    acc2 += pw[i, p + 2] * pmat[r, j, p + 2]
-                    acc3 += pw[i, p + 3] * pmat[r, j, p + 3]
+                    acc0 += wu[ia, p] * vp[ib, p]
+                    acc1 += wu[ia, p + 1] * vp[ib, p + 1]
+                    acc2 += wu[ia, p + 2] * vp[ib, p + 2]
+                    acc3 += wu[ia, p + 3] * vp[ib, p + 3]
                     p += 4
                 while p < k:
-                    acc0 += pw[i, p] * pmat[r, j, p]
+                    acc0 += wu[ia, p] * vp[ib, p]
                     p += 1
-                m[i, j] = (acc0 + acc1) + (acc2 + acc3)
+                mom[ia, ib] = (acc0 + acc1) + (acc2 + acc3)
+        for i in range(nm):
+            for j in range(i + 1):
+                m[i, j] = mom[ea[i] + ea[j], eb[i] + eb[j]]
+        # Jacobi scaling and a small ridge
         for i in range(nm):
             dg[i] = np.sqrt(max(m[i, i], 1e-300))
             inv[i] = 1.0 / dg[i]
@@ -55,7 +96,7 @@ def _fit_rows(pmat, wt, z, nm, nm_low, out, info, info_low):  # pragma: no cover
             for j in range(i + 1):
                 m[i, j] = m[i, j] * inv[i] * inv[j]  # reciprocals: a division costs ~10 products
             m[i, i] += 1e-15
-        # Cholesky M = L L^T in the lower triangle, stopped at the first non-positive pivot; the
+        # Cholesky M = L L^T in the lower triangle, stopped at the first pivot <= MIN_PIVOT; the
         # leading nm_low x nm_low block of L is the factor of the order-low fit (monomials are
         # degree-ordered), so the low fit costs two small solves, not a second factorisation
         done = nm
@@ -63,7 +104,7 @@ def _fit_rows(pmat, wt, z, nm, nm_low, out, info, info_low):  # pragma: no cover
             s = m[j, j]
             for q in range(j):
                 s -= m[j, q] * m[j, q]
-            if not s > 0.0:
+            if not s > MIN_PIVOT:
                 done = j
                 break
             ljj = np.sqrt(s)
@@ -169,15 +210,27 @@ def _chol_solve(low, b, n):  # pragma: no cover - compiled
         b[i] = s / low[i, i]
 
 
+#: the monomial counts of degrees 2..6 in two variables: the leading blocks fit_weights accepts
+_TRIANGULAR = (6, 10, 15, 21, 28)
+
+
 def fit_weights(pmat: np.ndarray, wt: np.ndarray, z: np.ndarray, nm: int, nm_low: int = 0):
     """Weights (R, k), in units of eps, of the Laplacian of the order fitted on the leading ``nm``
-    monomials of ``pmat`` (R, N, k) (degree-ordered, N >= 6) with weights ``wt`` and heights ``z``
-    (R, k); NaN rows where the normal matrix is not numerically positive definite. Also (R, 4):
+    monomials of ``pmat`` (R, N, k), the transposed design of :func:`frames_design` with
+    :func:`~torch_lbo.mesh.geometry.monomial_exponents` (degree-ordered, N >= 6: rows 1 and 2 are u
+    and v, from which the normal matrix's moments are formed) with weights ``wt`` and heights ``z``
+    (R, k); NaN rows where the normal matrix is singular (a Cholesky pivot <= :data:`MIN_PIVOT`). Also (R, 4):
     the fitted height's Hessian (h_uu, h_uv, h_vv) at 0 and the weighted RMS residual of the
     height fit, sqrt(sum_p wt_p (z_p - h(u_p, v_p))^2 / sum_p wt_p), all in units of eps.
 
     With ``nm_low`` in 6..nm, the (R, 4) Hessian and residual of the fit on the leading ``nm_low``
     monomials with the same weights follow (from the same factorisation): three arrays in all."""
+    for count, name in ((nm, "nm"), (nm_low, "nm_low")):
+        if count and (count not in _TRIANGULAR or count > pmat.shape[1]):
+            raise ValueError(
+                f"{name} must be the number of monomials of a degree (6, 10, 15, 21, 28) and at most the "
+                f"design's {pmat.shape[1]} rows, got {count!r}"
+            )
     out = np.empty(wt.shape)
     info = np.empty((wt.shape[0], 4))
     low = int(nm_low)
@@ -295,107 +348,3 @@ def frames_design(pts: np.ndarray, wt: np.ndarray, normal0: np.ndarray, expo: np
         frames,
     )
     return (uu, vv, zz, pmat, frames) if with_frames else (uu, vv, zz, pmat)
-
-
-@njit(cache=True)
-def _householder(at, k, m, vs, beta):  # pragma: no cover - compiled
-    """In place: the Householder QR of A (k, m), k >= m, stored transposed (``at`` (m, >= k): column
-    c of A is at[c, :k], contiguous): R in at[c, :c+1]; the reflectors I - beta_j v_j v_j^T in
-    vs[j, :k] (v_j[j] = 1, zeros before), beta (m,)."""
-    for j in range(m):
-        norm = 0.0
-        for i in range(j, k):
-            norm += at[j, i] * at[j, i]
-        norm = np.sqrt(norm)
-        for i in range(k):
-            vs[j, i] = 0.0
-        if norm == 0.0:
-            beta[j] = 0.0
-            continue
-        alpha = -norm if at[j, j] >= 0 else norm
-        v0 = at[j, j] - alpha
-        vs[j, j] = 1.0
-        for i in range(j + 1, k):
-            vs[j, i] = at[j, i] / v0
-        beta[j] = -v0 / alpha
-        for c in range(j, m):
-            _reflect(vs, beta, at[c], k, j)
-
-
-@njit(cache=True)
-def _reflect(vs, beta, x, k, j):  # pragma: no cover - compiled
-    s = 0.0
-    for i in range(j, k):
-        s += vs[j, i] * x[i]
-    s *= beta[j]
-    for i in range(j, k):
-        x[i] -= s * vs[j, i]
-
-
-@njit(cache=True)
-def _residuals(design, y, counts, out):  # pragma: no cover - compiled
-    rows, width, m = design.shape
-    at = np.empty((m, width))
-    vs = np.empty((m, width))
-    beta = np.empty(m)
-    x = np.empty(width)
-    coef = np.empty(m)
-    for r in range(rows):
-        # only the row's own slots (a padded slot is a zero row of the design: it changes nothing)
-        k = counts[r]
-        for i in range(k, width):
-            out[r, i] = 0.0
-        if k < m:
-            for i in range(k):
-                out[r, i] = np.nan
-            continue
-        for i in range(k):
-            for c in range(m):
-                at[c, i] = design[r, i, c]
-        _householder(at, k, m, vs, beta)
-        # the coefficients (Q^T y, then R's back substitution), NaN where R is singular
-        for i in range(k):
-            x[i] = y[r, i]
-        for j in range(m):
-            _reflect(vs, beta, x, k, j)
-        singular = False
-        for j in range(m - 1, -1, -1):
-            s = x[j]
-            for c in range(j + 1, m):
-                s -= at[c, j] * coef[c]
-            if at[j, j] == 0.0:
-                singular = True
-                break
-            coef[j] = s / at[j, j]
-        if singular:
-            for i in range(k):
-                out[r, i] = np.nan
-            continue
-        # y minus the fitted polynomial, evaluated with the design itself (small on fine rows) ...
-        for i in range(k):
-            s = y[r, i]
-            for c in range(m):
-                s -= design[r, i, c] * coef[c]
-            x[i] = s
-        # ... and only that remainder projected onto the design's orthogonal complement
-        for j in range(m):
-            _reflect(vs, beta, x, k, j)
-        for j in range(m):
-            x[j] = 0.0
-        for j in range(m - 1, -1, -1):
-            _reflect(vs, beta, x, k, j)
-        for i in range(k):
-            out[r, i] = x[i]
-
-
-def least_squares_residuals(design: np.ndarray, y: np.ndarray, counts: np.ndarray | None = None) -> np.ndarray:
-    """(P, K) the residual of each row's least-squares fit of ``y`` (P, K) by the columns of
-    ``design`` (P, K, M): y - D argmin |D c - y|, by Householder QR, with the fitted polynomial
-    subtracted using D itself before the projection (the residual can be ~1e-8 of y on fine rows;
-    projecting y directly would leave rounding x cond(D) x |y|). ``counts`` (P,): each row's
-    leading slots that hold points (default all K; the others are returned as 0). NaN rows where
-    R is exactly singular or a row has fewer points than M."""
-    out = np.empty(y.shape)
-    counts = np.full(y.shape[0], y.shape[1], dtype=np.int64) if counts is None else np.asarray(counts, np.int64)
-    _residuals(np.ascontiguousarray(design, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64), counts, out)
-    return out

@@ -9,7 +9,7 @@ import numpy as np
 from ..memory import check_build_memory
 from ..methods import BuildOptions, RowWeights, user_stacklevel
 from ..neighbourhoods import _kernels as stencil_kernels
-from . import _kernels, scale
+from . import _kernels, _qr, scale
 from .parallel import fit_rows
 from .referee import referee_rows
 from .rows import SurfaceGraph, default_boundary_order, default_neighbours
@@ -65,11 +65,11 @@ def build_fit(
 
 
 def kernel_compilations() -> int:
-    """How many of the local fit's numba kernels (the fits, the stencil search, the curvature
-    scale's) this process compiled rather than loaded from numba's on-disk cache; the CLI's demo
+    """How many of the local fit's numba kernels (the fits, the referee's QR residuals, the stencil
+    search and farthest-point sampling) this process compiled rather than loaded from numba's on-disk cache; the CLI's demo
     says "compiled" only when this is above 0."""
     total = 0
-    for module in (_kernels, scale, stencil_kernels):
+    for module in (_kernels, _qr, scale, stencil_kernels):
         for obj in vars(module).values():
             stats = getattr(obj, "stats", None)  # a numba dispatcher's compile statistics
             total += sum(getattr(stats, "cache_misses", {}).values())

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..mesh.geometry import monomial_exponents
-from ..neighbourhoods.surface import stencil_arrays
+from ..neighbourhoods.surface import balanced_stencil_arrays, stencil_arrays
 from . import reasons as why
 from ._kernels import curvature_norm, fit_weights, frames_design, orders_agree
 from .scale import curvature_scale_rows, fails_resolution
@@ -42,11 +42,12 @@ def default_neighbours(order: int) -> int:
     return _DEFAULT_K[order]
 
 
-def fit_group(v, graph, r, order, k, opts, one_sided=False):
+def fit_group(v, graph, r, order, k, opts, one_sided=False, balanced=0):
     """Dense (R, k) columns (n in empty slots) and values, level, reason (int8 codes of
     :mod:`torch_lbo.fit.reasons`), radius, reaches and the ``unstable`` mask (order-m weights not
     finite, not stable or above the retry bound) and the order-m stability constants of the rows r
-    at one (order, k)."""
+    at one (order, k); ``balanced`` > 0: on k vertices spread over the ``balanced * k`` nearest
+    (:func:`~torch_lbo.neighbourhoods.surface.balanced_stencil_arrays`) instead of the k nearest."""
     (support, weight_power, min_normal_dot, adaptive, max_stability, consistency, max_curvature, resolved, block,
      curvature_scale) = opts  # fmt: skip
     scale = _ONE_SIDED_STABILITY if one_sided else 1.0
@@ -57,7 +58,10 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False):
     k2 = default_neighbours(2)
     nrm = graph.normals
     # dense (R, k): sorted columns, empty slots (n, inf) last
-    all_cols, all_dist = stencil_arrays(graph, r, k, min_normal_dot)
+    if balanced:
+        all_cols, all_dist = balanced_stencil_arrays(graph, r, k, min_normal_dot, balanced)
+    else:
+        all_cols, all_dist = stencil_arrays(graph, r, k, min_normal_dot)
     keep = all_cols < n
     cnt = keep.sum(1)
     level = np.full(r.size, order, dtype=np.int8)

@@ -44,7 +44,8 @@ CURVATURE_SCALE = 64
 #: flag bit: the referee gave the row the intrinsic row's value on the surface (:mod:`torch_lbo.fit.referee`)
 REFEREED = 32
 
-_REASON_MASK = REFEREED - 1
+#: the reason's bits of a code (``code & REASON_MASK``), without the flags
+REASON_MASK = REFEREED - 1
 
 
 def reason_names(codes: Any) -> list[str]:
@@ -52,7 +53,7 @@ def reason_names(codes: Any) -> list[str]:
     names = {r.code: r.name for r in REASONS}
     out = []
     for c in np.asarray(codes, dtype=np.int64).ravel().tolist():
-        name = names.get(c & _REASON_MASK, f"code {c & _REASON_MASK}")
+        name = names.get(c & REASON_MASK, f"code {c & REASON_MASK}")
         out.append(name + ("+curvature_scale" if c & CURVATURE_SCALE else "") + ("+refereed" if c & REFEREED else ""))
     return out
 
@@ -92,7 +93,7 @@ def fallback_summary(op: Any) -> dict[str, Any]:
     order, codes = _numpy(order).astype(np.int64), _numpy(codes).astype(np.int64)
     n = len(order)
     values, counts = np.unique(order, return_counts=True)
-    reason = codes & _REASON_MASK
+    reason = codes & REASON_MASK
     return {
         "rows": n,
         "order": {int(o): float(c) / max(n, 1) for o, c in zip(values, counts, strict=True)},

@@ -32,7 +32,7 @@ import scipy.sparse as sp
 
 from ..fem.intrinsic import intrinsic_laplacian
 from ..mesh.geometry import monomial_exponents, monomials, tangent_basis
-from ._kernels import least_squares_residuals
+from ._qr import least_squares_residuals
 from .reasons import REFEREED
 
 __all__ = ["REFEREE_RESOLUTION", "referee_rows"]

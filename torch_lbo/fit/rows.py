@@ -24,7 +24,7 @@ from ..mesh.checks import check_arrays, check_rows
 from ..mesh.geometry import monomial_exponents
 from ..neighbourhoods.surface import SurfaceGraph, surface_neighbours
 from .group import _DEFAULT_K, default_neighbours, fit_group
-from .reasons import LONELY
+from .reasons import CURVATURE_SCALE, LONELY, ORDER2_UNSTABLE, REASON_MASK, UNSTABLE
 
 __all__ = [
     "MAX_STABILITY",
@@ -43,6 +43,10 @@ MAX_STABILITY = 1e4
 #: default resolution ratio (order m must fit the height this much better than order 2):
 #: :func:`fit_operator`'s ``resolved``, also the gradient's
 RESOLVED = 0.3
+
+
+#: the pools (in units of k) of the balanced refits of rows still unstable after the retry
+_BALANCED_POOLS = (2, 4, 8)
 
 
 def default_boundary_order(order: int) -> int:
@@ -99,7 +103,10 @@ def fit_operator(
     retry_neighbours : int or None
         Rows whose order-m weights are not finite or not stable (nearly collinear or clustered
         stencils) are refitted once on this many neighbours before falling back; default
-        ``ceil(1.25 k)`` (boundary rows: 1.25 times theirs), never more than ``2 k``; 0 disables it.
+        ``ceil(1.25 k)`` (boundary rows: 1.25 times theirs), never more than ``2 k``. Rows that still
+        end below order m as unstable are refitted once more on k vertices spread over the directions
+        around the row (:func:`torch_lbo.neighbourhoods.surface.balanced_stencil_arrays`: where the
+        nearest vertices lie on one curve), kept where that ends at a higher order. 0 disables both.
     support : float
         Weight support radius in units of the farthest stencil distance (> 1).
     weight_power : float
@@ -191,7 +198,7 @@ def fit_operator(
         if pos.size == 0:
             continue
         one_sided = m != order
-        part = fit_group(v, graph, r[pos], m, kg, opts, one_sided)
+        part = fit_group(v, graph, r[pos], m, kg, opts, one_sided) | {"pos": pos}
         retry = np.flatnonzero(part["unstable"])
         kr = min(max(k_retry, int(np.ceil(1.25 * kg))), 2 * k) if k_retry else 0  # at most 2x the interior's
         if retry.size and kr:
@@ -201,12 +208,24 @@ def fit_operator(
             took = (again["level"] == m) & (
                 (part["level"][retry] < m) | (again["stability"] < part["stability"][retry])
             )
-            parts.append({key: val[took] for key, val in again.items()} | {"pos": pos[retry[took]]})
-            keep = np.ones(pos.size, dtype=bool)
-            keep[retry[took]] = False
-            part = {key: val[keep] for key, val in part.items()} | {"pos": pos[keep]}
-        else:
-            part["pos"] = pos
+            part, new = _replace(part, retry, again, took)
+            parts.append(new)
+        # still unstable at order m (k nearest on one curve, where every order's fit is singular:
+        # the rings next to a latitude-longitude sphere's poles): refitted on k vertices spread
+        # over 2, 4, then 8 times as many nearest (wider, for stronger anisotropy), each kept where
+        # it ends at a higher order, or at the same order on this local stencil instead of the
+        # curvature scale's wide one (which is for surfaces the mesh does not resolve)
+        for pool in _BALANCED_POOLS if k_retry else ():
+            code = part["reason"] & REASON_MASK
+            scaled = (part["reason"] & CURVATURE_SCALE) > 0
+            lost = np.flatnonzero(((part["level"] < m) | scaled) & ((code == UNSTABLE) | (code == ORDER2_UNSTABLE)))
+            if lost.size == 0:
+                break
+            again = fit_group(v, graph, r[part["pos"][lost]], m, kg, opts, one_sided, balanced=pool)
+            before, after = part["level"][lost], again["level"]
+            local = (again["reason"] & CURVATURE_SCALE) == 0
+            part, new = _replace(part, lost, again, (after > before) | ((after == before) & scaled[lost] & local))
+            parts.append(new)
         parts.append(part)
     out = _merge(parts, r.size, v.shape[0])
     return (out[:6] if stencil_info else out[:4]) + ((out[6],) if reasons else ())
@@ -223,6 +242,15 @@ def _check_neighbours(k, order, name):
     if isinstance(k, bool) or int(k) != k or k < need:
         raise ValueError(f"{name} must be an integer >= {need} for order {order}, got {k!r}")
     return int(k)
+
+
+def _replace(part, idx, again, took):
+    """``part`` without its rows ``idx[took]``, and those rows from the refit ``again`` (of the rows
+    ``idx``) as a part of their own (with their positions ``pos``)."""
+    new = {key: val[took] for key, val in again.items()} | {"pos": part["pos"][idx[took]]}
+    keep = np.ones(part["pos"].size, dtype=bool)
+    keep[idx[took]] = False
+    return {key: val[keep] for key, val in part.items()}, new
 
 
 def _merge(parts, nrows, n):

@@ -28,9 +28,9 @@ default operator.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from ..mesh.geometry import monomial_exponents
+from ..neighbourhoods._kernels import farthest_points
 from ..neighbourhoods.surface import stencil_arrays
 from ._kernels import curvature_norm, fit_weights, frames_design, orders_agree
 
@@ -82,47 +82,6 @@ def fails_resolution(resid_hi: np.ndarray, info_mid: np.ndarray, resolved: float
     fails = (resid_hi > resolved * info_mid[:, 3]) & (info_mid[:, 3] > 1e-9)
     fails &= curvature_norm(info_mid) <= MAX_UNRESOLVED_CURVATURE
     return fails & ~smooth_remainder(info_mid)
-
-
-@njit(cache=True)
-def _farthest_points(pts, inside, m, out):  # pragma: no cover - compiled
-    """Per row, ``m`` of the points with ``inside`` chosen by farthest-point sampling, starting at
-    the nearest one (the row's own vertex, at 0); their slots in ``out`` (-1 where fewer)."""
-    rows, k, _ = pts.shape
-    gap = np.empty(k)
-    for r in range(rows):
-        first, best = -1, np.inf
-        for p in range(k):
-            if inside[r, p]:
-                d = pts[r, p, 0] ** 2 + pts[r, p, 1] ** 2 + pts[r, p, 2] ** 2
-                if d < best:
-                    first, best = p, d
-        for j in range(m):
-            out[r, j] = -1
-        if first < 0:
-            continue
-        for p in range(k):
-            gap[p] = np.inf if inside[r, p] else -1.0
-        cur = first
-        for j in range(m):
-            out[r, j] = cur
-            gap[cur] = -1.0
-            far, fd = -1, -1.0
-            for p in range(k):
-                if gap[p] < 0:
-                    continue
-                dx = pts[r, p, 0] - pts[r, cur, 0]
-                dy = pts[r, p, 1] - pts[r, cur, 1]
-                dz = pts[r, p, 2] - pts[r, cur, 2]
-                d = dx * dx + dy * dy + dz * dz
-                if d < gap[p]:
-                    gap[p] = d
-                if gap[p] > fd:  # ties: the lowest slot
-                    far, fd = p, gap[p]
-            if far < 0:
-                break
-            cur = far
-    return out
 
 
 def _fit(pts, dist, radius, normals, support, power, expo, nm_low=0):
@@ -223,7 +182,7 @@ def _scale_block(
     hi_ok &= curvature_norm(mid) <= MAX_UNRESOLVED_CURVATURE
     level = np.where(hi_ok, order, 2).astype(np.int8)
     # m points within the radius, spread out; the fit on them
-    slots = _farthest_points(pts, keep & (dist <= radius[:, None]), k, np.empty((rows.size, k), dtype=np.int64))
+    slots = farthest_points(pts, keep & (dist <= radius[:, None]), k, np.empty((rows.size, k), dtype=np.int64))
     taken = slots >= 0
     slots0 = np.where(taken, slots, 0)
     sel_cols = np.where(taken, np.take_along_axis(cols_b, slots0, axis=1), n)

@@ -1,7 +1,9 @@
 """Compiled stencil search of the surface neighbourhoods (serial numba, run inside forked workers).
 
 Rings grown over the edge graph from each row's vertex (a breadth-first search), then the k
-nearest of the reached vertices, by 3-D distance, whose normals do not oppose the row's.
+nearest of the reached vertices, by 3-D distance, whose normals do not oppose the row's; and the
+farthest-point sampling that spreads a stencil over a set of candidates (the curvature scale's
+stencils, :mod:`torch_lbo.fit.scale`, and the balanced stencils of singular rows).
 """
 
 from __future__ import annotations
@@ -9,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["stencil_columns"]
+__all__ = ["farthest_points", "stencil_columns"]
 
 
 @njit(cache=True)
@@ -103,3 +105,44 @@ def stencil_columns(graph, rows: np.ndarray, target: int, max_rings: int, k: int
         dout,
     )
     return out, dout
+
+
+@njit(cache=True)
+def farthest_points(pts, inside, m, out):  # pragma: no cover - compiled
+    """Per row, ``m`` of the points with ``inside`` chosen by farthest-point sampling, starting at
+    the nearest one (the row's own vertex, at 0); their slots in ``out`` (-1 where fewer)."""
+    rows, k, _ = pts.shape
+    gap = np.empty(k)
+    for r in range(rows):
+        first, best = -1, np.inf
+        for p in range(k):
+            if inside[r, p]:
+                d = pts[r, p, 0] ** 2 + pts[r, p, 1] ** 2 + pts[r, p, 2] ** 2
+                if d < best:
+                    first, best = p, d
+        for j in range(m):
+            out[r, j] = -1
+        if first < 0:
+            continue
+        for p in range(k):
+            gap[p] = np.inf if inside[r, p] else -1.0
+        cur = first
+        for j in range(m):
+            out[r, j] = cur
+            gap[cur] = -1.0
+            far, fd = -1, -1.0
+            for p in range(k):
+                if gap[p] < 0:
+                    continue
+                dx = pts[r, p, 0] - pts[r, cur, 0]
+                dy = pts[r, p, 1] - pts[r, cur, 1]
+                dz = pts[r, p, 2] - pts[r, cur, 2]
+                d = dx * dx + dy * dy + dz * dz
+                if d < gap[p]:
+                    gap[p] = d
+                if gap[p] > fd:  # ties: the lowest slot
+                    far, fd = p, gap[p]
+            if far < 0:
+                break
+            cur = far
+    return out
