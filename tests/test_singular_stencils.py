@@ -92,3 +92,18 @@ def test_latitude_longitude_spheres_are_accurate_at_the_poles(count):
     assert err.max() < 1e-3, f"{count}: max |H - 1| {err.max():.2e} (worst row {err.argmax()})"
     assert err.max() < cot.max() and np.sqrt((err**2).mean()) < 0.2 * np.sqrt((cot**2).mean())
     assert (np.asarray(op.row_order) == 4).all()
+
+
+@pytest.mark.parametrize("count", [[32, 32], [64, 64]])
+def test_the_tangent_gradient_is_accurate_at_the_poles_too(count):
+    v, f = _uv_sphere(count)
+    grad = torch_lbo.tangent_gradient(v, f)
+    comp = grad(torch.as_tensor(v[:, 2])).numpy()  # (V, 2) along basisX, basisY
+    frames = grad.frames.numpy()
+    got = comp[:, :1] * frames[:, 0] + comp[:, 1:2] * frames[:, 1]
+    exact = np.array([0.0, 0.0, 1.0]) - v[:, 2:3] * v  # grad of z on the unit sphere
+    err = np.linalg.norm(got - exact, axis=1)
+    # measured: max 2.2e-5 / 6.9e-7 (median 8.6e-7 / 1.1e-8); before the pivot bound 0.10 / 0.05,
+    # at the rings next to the poles, where |grad z| ~ 0.1
+    assert err.max() < 2e-4, f"{count}: max gradient error {err.max():.2e} (row {err.argmax()})"
+    assert (np.asarray(grad.row_order) == 4).all()

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["MIN_PIVOT", "curvature_norm", "fit_weights", "orders_agree"]
+__all__ = ["MIN_PIVOT", "curvature_norm", "fit_weights", "orders_agree", "singular_normal_matrices"]
 
 #: a fit whose Jacobi-scaled normal matrix (unit diagonal) has a Cholesky pivot at or below this
 #: is singular: one monomial lies within ~3e-6 rad of the span of the lower ones on the stencil
@@ -246,6 +246,38 @@ def fit_weights(pmat: np.ndarray, wt: np.ndarray, z: np.ndarray, nm: int, nm_low
         info_low,
     )
     return (out, info, info_low) if low else (out, info)
+
+
+@njit(cache=True)
+def _min_pivots(ms, out):  # pragma: no cover - compiled
+    rows, nm, _ = ms.shape
+    low = np.empty((nm, nm))
+    for r in range(rows):
+        best = np.inf
+        for j in range(nm):
+            s = ms[r, j, j]
+            for q in range(j):
+                s -= low[j, q] * low[j, q]
+            if not s > MIN_PIVOT:  # NaN too
+                best = -1.0
+                break
+            best = min(best, s)
+            low[j, j] = np.sqrt(s)
+            for i in range(j + 1, nm):
+                t = ms[r, i, j]
+                for q in range(j):
+                    t -= low[i, q] * low[j, q]
+                low[i, j] = t / low[j, j]
+        out[r] = best
+
+
+def singular_normal_matrices(ms: np.ndarray) -> np.ndarray:
+    """(R,) bool: the Jacobi-scaled normal matrices ``ms`` (R, N, N) (unit diagonal) that the fit
+    kernel calls singular, a Cholesky pivot <= :data:`MIN_PIVOT` (or not finite): the same rule
+    for the fits that solve their normal equations elsewhere (the tangent gradient's)."""
+    out = np.empty(ms.shape[0])
+    _min_pivots(np.ascontiguousarray(ms, dtype=np.float64), out)
+    return ~(out > MIN_PIVOT)
 
 
 def curvature_norm(info: np.ndarray) -> np.ndarray:

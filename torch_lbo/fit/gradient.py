@@ -26,10 +26,10 @@ import numpy as np
 
 from ..mesh.checks import check_arrays, check_rows
 from ..mesh.geometry import monomial_exponents
-from ..neighbourhoods.surface import SurfaceGraph, stencil_arrays
-from ._kernels import frames_design
+from ..neighbourhoods.surface import SurfaceGraph, balanced_stencil_arrays, stencil_arrays
+from ._kernels import frames_design, singular_normal_matrices
 from .group import default_neighbours
-from .rows import MAX_STABILITY, RESOLVED, _check_neighbours, _check_order
+from .rows import _BALANCED_POOLS, MAX_STABILITY, RESOLVED, _check_neighbours, _check_order
 from .scale import fails_resolution
 
 __all__ = ["fit_gradient"]
@@ -38,7 +38,8 @@ __all__ = ["fit_gradient"]
 def _solve_fit(pmat, wt, z, nm):
     """Weighted fit on the leading ``nm`` monomials of ``pmat`` (R, k, N), each row: the height coefficients (R, N) and the
     weights (R, k, 2) of f_u and f_v (per unit of the scaled coordinates); NaN rows where the normal
-    matrix is singular. Jacobi-scaled normal equations with a tiny ridge, as the Laplacian's kernel."""
+    matrix is singular (a Cholesky pivot <= MIN_PIVOT, the Laplacian kernel's rule). Jacobi-scaled
+    normal equations with a tiny ridge, as the Laplacian's kernel."""
     p = pmat[:, :, :nm]
     pw = p * wt[..., None]
     m = np.einsum("rki,rkj->rij", pw, p)
@@ -51,6 +52,7 @@ def _solve_fit(pmat, wt, z, nm):
     rhs /= dg[:, :, None]
     bad = ~np.isfinite(ms).all((1, 2))
     ms[bad] = np.eye(nm)
+    bad |= singular_normal_matrices(ms)  # the Laplacian kernel's rule (fit._kernels.MIN_PIVOT)
     with np.errstate(all="ignore"):
         try:
             sol = np.linalg.solve(ms, rhs)
@@ -87,51 +89,17 @@ def _ambient_weights(coef_h, w_uv, frames):
     return weights, normal
 
 
-def fit_gradient(
-    vertices: np.ndarray,
-    faces: np.ndarray,
-    rows: np.ndarray | None = None,
-    *,
-    order: int = 4,
-    neighbours: int | None = None,
-    support: float = 1.1,
-    min_normal_dot: float = 0.0,
-    block: int = 4096,
-    graph: SurfaceGraph | None = None,
-):
-    """Tangent-gradient rows of the local fit (module docstring).
-
-    Parameters
-    ----------
-    vertices : (V, 3) float array, faces : (F, 3) int array
-    rows : (R,) int array or None (all V)
-    order : int in 2..6, the fit's order m (the Laplacian's default 4)
-    neighbours : stencil size k (default :func:`torch_lbo.fit.group.default_neighbours`, 28 at order 4)
-    support, min_normal_dot, block, graph : as :func:`torch_lbo.fit.rows.fit_operator`
-
-    Returns
-    -------
-    indptr : (R + 1,) int64, indices : (nnz,) int32, sorted within each row (the diagonal included)
-    values : (nnz, 3) float64, the ambient gradient weights: (grad f)(x_r) = sum values[e] f[indices[e]]
-    normals : (R, 3) float64, the fitted surface's unit normal at each row's vertex (oriented like
-        the mesh's vertex normals)
-    level : (R,) int8, the order used (m, 2, 1; -1: no neighbours, zero row)
-    """
-    v, f = check_arrays(vertices, faces)
-    r = check_rows(rows, v.shape[0])
-    r = np.arange(v.shape[0], dtype=np.int64) if r is None else r
-    order = _check_order(order, "order")
-    k = _check_neighbours(default_neighbours(order) if neighbours is None else neighbours, order, "neighbours")
+def _gradient_rows(v, graph, r, cols_all, dist_all, order, support, block):
+    """Dense (R, k, 3) weights, (R, 3) normals, (R,) levels of the rows ``r`` on the stencils
+    ``cols_all`` / ``dist_all`` ((R, k), :func:`~torch_lbo.neighbourhoods.surface.stencil_arrays`)
+    and (R,) whether their order-m weights were not finite or not stable (singular stencils)."""
+    k = cols_all.shape[1]
     expo = monomial_exponents(order)
     nmon = expo.shape[0]
-    if not support > 1:
-        raise ValueError(f"support must be > 1, got {support!r}")
-    graph = SurfaceGraph(v, f) if graph is None else graph
-    n = v.shape[0]
-    cols_all, dist_all = stencil_arrays(graph, r, k, min_normal_dot)
     values = np.zeros(cols_all.shape + (3,))
     normals = np.array(graph.normals[r], dtype=np.float64)
     level = np.full(r.size, -1, dtype=np.int8)
+    unstable = np.zeros(r.size, dtype=bool)
     k2 = default_neighbours(2)
     for b0 in range(0, r.size, block):
         b1 = min(b0 + block, r.size)
@@ -172,6 +140,8 @@ def fit_gradient(
             fin = np.isfinite(weights).all((1, 2)) & np.isfinite(normal).all(1)
             stab = np.abs(np.nan_to_num(weights, nan=np.inf)).sum((1, 2))
             ok = fin & (stab <= MAX_STABILITY) & ~chosen & ~lonely
+            if m == order:
+                unstable[b0:b1] = ~(fin & (stab <= MAX_STABILITY)) & ~lonely
             if m == order and order > 2:
                 # the order-m height fit no better than order 2's on the same stencil: unresolved
                 ok &= ~unresolved
@@ -186,6 +156,70 @@ def fit_gradient(
         values[b0:b1] = out
         normals[b0:b1] = nrm
         level[b0:b1] = lev
+    return values, normals, level, unstable
+
+
+def fit_gradient(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    rows: np.ndarray | None = None,
+    *,
+    order: int = 4,
+    neighbours: int | None = None,
+    support: float = 1.1,
+    min_normal_dot: float = 0.0,
+    block: int = 4096,
+    graph: SurfaceGraph | None = None,
+):
+    """Tangent-gradient rows of the local fit (module docstring).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float array, faces : (F, 3) int array
+    rows : (R,) int array or None (all V)
+    order : int in 2..6, the fit's order m (the Laplacian's default 4)
+    neighbours : stencil size k (default :func:`torch_lbo.fit.group.default_neighbours`, 28 at order 4)
+    support, min_normal_dot, block, graph : as :func:`torch_lbo.fit.rows.fit_operator`
+
+    Returns
+    -------
+    indptr : (R + 1,) int64, indices : (nnz,) int32, sorted within each row (the diagonal included)
+    values : (nnz, 3) float64, the ambient gradient weights: (grad f)(x_r) = sum values[e] f[indices[e]]
+    normals : (R, 3) float64, the fitted surface's unit normal at each row's vertex (oriented like
+        the mesh's vertex normals)
+    level : (R,) int8, the order used (m, 2, 1; -1: no neighbours, zero row)
+    """
+    v, f = check_arrays(vertices, faces)
+    r = check_rows(rows, v.shape[0])
+    r = np.arange(v.shape[0], dtype=np.int64) if r is None else r
+    order = _check_order(order, "order")
+    k = _check_neighbours(default_neighbours(order) if neighbours is None else neighbours, order, "neighbours")
+    if not support > 1:
+        raise ValueError(f"support must be > 1, got {support!r}")
+    graph = SurfaceGraph(v, f) if graph is None else graph
+    n = v.shape[0]
+    cols_all, dist_all = stencil_arrays(graph, r, k, min_normal_dot)
+    values, normals, level, unstable = _gradient_rows(v, graph, r, cols_all, dist_all, order, support, block)
+    # rows whose order-m fit was unstable on their k nearest (k nearest on one curve, where every fit is singular:
+    # the rings next to a latitude-longitude sphere's poles): once more on k vertices spread over
+    # 2, 4, then 8 times as many nearest (the Laplacian's balanced refit, fit.rows), kept where the
+    # order rises
+    for pool in _BALANCED_POOLS:
+        lost = np.flatnonzero(unstable & (level >= 0) & (level < order))
+        if lost.size == 0:
+            break
+        cols_b, dist_b = balanced_stencil_arrays(graph, r[lost], k, min_normal_dot, pool)
+        val_b, nrm_b, lev_b, uns_b = _gradient_rows(v, graph, r[lost], cols_b, dist_b, order, support, block)
+        up = lev_b > level[lost]
+        at = lost[up]
+        cols_all[at], dist_all[at], values[at], normals[at], level[at] = (
+            cols_b[up],
+            dist_b[up],
+            val_b[up],
+            nrm_b[up],
+            lev_b[up],
+        )
+        unstable[lost] = uns_b & ~up  # kept: done; not kept: tried again on a larger pool
     keep = cols_all < n
     indptr = np.zeros(r.size + 1, dtype=np.int64)
     np.cumsum(keep.sum(1), out=indptr[1:])
