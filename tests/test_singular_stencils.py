@@ -107,3 +107,15 @@ def test_the_tangent_gradient_is_accurate_at_the_poles_too(count):
     # at the rings next to the poles, where |grad z| ~ 0.1
     assert err.max() < 2e-4, f"{count}: max gradient error {err.max():.2e} (row {err.argmax()})"
     assert (np.asarray(grad.row_order) == 4).all()
+
+
+@pytest.mark.parametrize("order", [2, 3, 5, 6])
+def test_every_order_is_finite_and_accurate_on_a_uv_sphere(order):
+    # order 2 kept conics lifted by one rim point (pivot ~2e-11, max |H - 1| 14) before the bounds
+    # by degree, and its failed order-m weights (NaN) leaked into 2 rows; measured max 1.1e-3 (order
+    # 2), 1.2e-3, 2.7e-4, 1.0e-5 (orders 3, 5, 6)
+    v, f = _uv_sphere([64, 64])
+    op = torch_lbo.LocalizedLBO(v, f, order=order, progress=False)
+    assert torch.isfinite(op.values).all()
+    err = np.abs(np.linalg.norm(op(torch.as_tensor(v)).numpy(), axis=1) / 2 - 1.0)
+    assert err.max() < 5e-3, f"order {order}: max |H - 1| {err.max():.2e}"

@@ -18,13 +18,16 @@ from numba import njit
 __all__ = ["MIN_PIVOT", "curvature_norm", "fit_weights", "orders_agree", "singular_normal_matrices"]
 
 #: a fit whose Jacobi-scaled normal matrix (unit diagonal) has a Cholesky pivot at or below this
-#: is singular: one monomial lies within ~3e-6 rad of the span of the lower ones on the stencil
-#: (its points on one conic: the rings of a latitude-longitude sphere next to the poles, where
-#: every fit had pivots of 1e-15 - 1e-12 and returned |L x| 5-15x the truth). Measured smallest
-#: pivots of working fits: order 2 3e-3, order 4 3e-4, order 6 2e-10 (an anisotropic torus lattice
-#: of 10k vertices); the fallback is a stencil spread over the directions
-#: (:func:`torch_lbo.neighbourhoods.surface.balanced_stencil_arrays`)
-MIN_PIVOT = 1e-11
+#: for a monomial of degree d (index d; degree-ordered monomials, so the pivots of a monomial are
+#: the same in every order's fit on the same stencil) is singular: the monomial lies within
+#: sqrt(pivot) of the span of the lower ones on the stencil (its points on one conic: the rings of
+#: a latitude-longitude sphere next to the poles, where every fit returned |L x| 5-19x the truth).
+#: Survey of 33 meshes (the remeshing benchmark's meshings, Tables 1 and 2, a cap, the bunny, a UV
+#: sphere; boundary rows at order 6 included): singular fits 1e-15 - 3e-11 at degrees 2-3 (a conic
+#: and one rim point of weight ~1e-4) and <= 1e-14 at degrees 4-6; working fits >= 7e-4 at degree
+#: 2, 4e-4 at 3, 2e-6 at 4, 2e-8 at 5, 2e-10 at 6. The fallback is a stencil spread over the
+#: directions (:func:`torch_lbo.neighbourhoods.surface.balanced_stencil_arrays`)
+MIN_PIVOT = (1.0, 1e-8, 1e-8, 1e-8, 1e-10, 1e-11, 1e-11)
 
 
 @njit(cache=True)
@@ -96,7 +99,7 @@ def _fit_rows(pmat, wt, z, nm, nm_low, out, info, info_low):  # pragma: no cover
             for j in range(i + 1):
                 m[i, j] = m[i, j] * inv[i] * inv[j]  # reciprocals: a division costs ~10 products
             m[i, i] += 1e-15
-        # Cholesky M = L L^T in the lower triangle, stopped at the first pivot <= MIN_PIVOT; the
+        # Cholesky M = L L^T in the lower triangle, stopped at the first pivot <= MIN_PIVOT[degree]; the
         # leading nm_low x nm_low block of L is the factor of the order-low fit (monomials are
         # degree-ordered), so the low fit costs two small solves, not a second factorisation
         done = nm
@@ -104,7 +107,7 @@ def _fit_rows(pmat, wt, z, nm, nm_low, out, info, info_low):  # pragma: no cover
             s = m[j, j]
             for q in range(j):
                 s -= m[j, q] * m[j, q]
-            if not s > MIN_PIVOT:
+            if not s > MIN_PIVOT[ea[j] + eb[j]]:
                 done = j
                 break
             ljj = np.sqrt(s)
@@ -219,7 +222,8 @@ def fit_weights(pmat: np.ndarray, wt: np.ndarray, z: np.ndarray, nm: int, nm_low
     monomials of ``pmat`` (R, N, k), the transposed design of :func:`frames_design` with
     :func:`~torch_lbo.mesh.geometry.monomial_exponents` (degree-ordered, N >= 6: rows 1 and 2 are u
     and v, from which the normal matrix's moments are formed) with weights ``wt`` and heights ``z``
-    (R, k); NaN rows where the normal matrix is singular (a Cholesky pivot <= :data:`MIN_PIVOT`). Also (R, 4):
+    (R, k); NaN rows where the normal matrix is singular (a Cholesky pivot <= :data:`MIN_PIVOT`
+    of its monomial's degree). Also (R, 4):
     the fitted height's Hessian (h_uu, h_uv, h_vv) at 0 and the weighted RMS residual of the
     height fit, sqrt(sum_p wt_p (z_p - h(u_p, v_p))^2 / sum_p wt_p), all in units of eps.
 
@@ -249,35 +253,43 @@ def fit_weights(pmat: np.ndarray, wt: np.ndarray, z: np.ndarray, nm: int, nm_low
 
 
 @njit(cache=True)
-def _min_pivots(ms, out):  # pragma: no cover - compiled
+def _singular(ms, out):  # pragma: no cover - compiled
     rows, nm, _ = ms.shape
+    degree = np.empty(nm, dtype=np.int64)
+    c = 0
+    d = 0
+    while c < nm:
+        for _ in range(d + 1):
+            if c < nm:
+                degree[c] = d
+                c += 1
+        d += 1
     low = np.empty((nm, nm))
     for r in range(rows):
-        best = np.inf
+        out[r] = False
         for j in range(nm):
             s = ms[r, j, j]
             for q in range(j):
                 s -= low[j, q] * low[j, q]
-            if not s > MIN_PIVOT:  # NaN too
-                best = -1.0
+            if not s > MIN_PIVOT[degree[j]]:  # NaN too
+                out[r] = True
                 break
-            best = min(best, s)
             low[j, j] = np.sqrt(s)
             for i in range(j + 1, nm):
                 t = ms[r, i, j]
                 for q in range(j):
                     t -= low[i, q] * low[j, q]
                 low[i, j] = t / low[j, j]
-        out[r] = best
 
 
 def singular_normal_matrices(ms: np.ndarray) -> np.ndarray:
-    """(R,) bool: the Jacobi-scaled normal matrices ``ms`` (R, N, N) (unit diagonal) that the fit
-    kernel calls singular, a Cholesky pivot <= :data:`MIN_PIVOT` (or not finite): the same rule
-    for the fits that solve their normal equations elsewhere (the tangent gradient's)."""
-    out = np.empty(ms.shape[0])
-    _min_pivots(np.ascontiguousarray(ms, dtype=np.float64), out)
-    return ~(out > MIN_PIVOT)
+    """(R,) bool: the Jacobi-scaled normal matrices ``ms`` (R, N, N) (unit diagonal, degree-ordered
+    monomials) that the fit kernel calls singular, a Cholesky pivot <= :data:`MIN_PIVOT` of its
+    monomial's degree (or not finite): the same rule for the fits that solve their normal equations
+    elsewhere (the tangent gradient's)."""
+    out = np.empty(ms.shape[0], dtype=np.bool_)
+    _singular(np.ascontiguousarray(ms, dtype=np.float64), out)
+    return out
 
 
 def curvature_norm(info: np.ndarray) -> np.ndarray:

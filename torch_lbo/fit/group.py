@@ -161,7 +161,10 @@ def fit_group(v, graph, r, order, k, opts, one_sided=False, balanced=0):
                 )
         choice[lonely | (den <= 0)] = -1
         code[lonely | (den <= 0)] = why.LONELY
-        w = np.where((choice == order)[:, None], w_hi, np.where((choice == 2)[:, None], w_lo, w_pos))
+        # order m's weights where it passed (code none); with order 2 asked, a row whose order-m fit
+        # failed is at level 2 too, on the k2 nearest (w_lo), not on the failed weights
+        hi = (choice == order) & (code == why.NONE)
+        w = np.where(hi[:, None], w_hi, np.where((choice == 2)[:, None], w_lo, w_pos))
         if check_resolution:
             w[idx] = w_un
         w = np.where(offd & (choice >= 0)[:, None], w, 0.0) / (eps * eps)[:, None]
