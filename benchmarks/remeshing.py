@@ -544,6 +544,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument(
         "--max-steps", type=int, default=32, help="explicit substeps per diffusion at most (LaplacianDiffusion)"
     )
+    ap.add_argument("--features-only", action="store_true", help="stop after the input features' errors (no training)")
     ap.add_argument("--out", help="write the results as JSON here")
     ap.add_argument("--plot", help="write the figure (PNG) here")
     args = ap.parse_args(argv)
@@ -574,7 +575,7 @@ def main(argv: list[str] | None = None) -> dict:
     for name in results["feature_rms"]:
         row = "  ".join(f"{m} {e:.3f}" for m, e in results["feature_rms"][name].items())
         print(f"H feature RMS error, {name:8s} {row}")
-    for task in ("cls", "reg"):
+    for task in () if args.features_only else ("cls", "reg"):
         results["tasks"][task] = {}
         for name in op_names:
             runs = [train_one(data, name, task, seed, args) for seed in range(args.seeds)]
@@ -585,7 +586,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"total {results['total_s']:.0f} s")
     if args.out:
         Path(args.out).write_text(json.dumps(results, indent=1))
-    if args.plot:
+    if args.plot and results["tasks"]:
         plot(results, args.plot)
     return results
 
