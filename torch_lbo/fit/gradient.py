@@ -29,7 +29,7 @@ from ..mesh.geometry import monomial_exponents
 from ..neighbourhoods.surface import SurfaceGraph, balanced_stencil_arrays, stencil_arrays
 from ._kernels import frames_design, singular_normal_matrices
 from .group import default_neighbours
-from .rows import _BALANCED_POOLS, MAX_STABILITY, RESOLVED, _check_neighbours, _check_order
+from .rows import BALANCED_POOLS, MAX_STABILITY, RESOLVED, _check_neighbours, _check_order
 from .scale import fails_resolution
 
 __all__ = ["fit_gradient"]
@@ -204,7 +204,7 @@ def fit_gradient(
     # the rings next to a latitude-longitude sphere's poles): once more on k vertices spread over
     # 2, 4, then 8 times as many nearest (the Laplacian's balanced refit, fit.rows), kept where the
     # order rises
-    for pool in _BALANCED_POOLS:
+    for pool in BALANCED_POOLS:
         lost = np.flatnonzero(unstable & (level >= 0) & (level < order))
         if lost.size == 0:
             break

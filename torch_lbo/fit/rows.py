@@ -27,6 +27,7 @@ from .group import _DEFAULT_K, default_neighbours, fit_group
 from .reasons import CURVATURE_SCALE, LONELY, ORDER2_UNSTABLE, REASON_MASK, UNSTABLE
 
 __all__ = [
+    "BALANCED_POOLS",
     "MAX_STABILITY",
     "RESOLVED",
     "SurfaceGraph",
@@ -46,7 +47,7 @@ RESOLVED = 0.3
 
 
 #: the pools (in units of k) of the balanced refits of rows still unstable after the retry
-_BALANCED_POOLS = (2, 4, 8)
+BALANCED_POOLS = (2, 4, 8)
 
 
 def default_boundary_order(order: int) -> int:
@@ -105,8 +106,10 @@ def fit_operator(
         stencils) are refitted once on this many neighbours before falling back; default
         ``ceil(1.25 k)`` (boundary rows: 1.25 times theirs), never more than ``2 k``. Rows that still
         end below order m as unstable are refitted once more on k vertices spread over the directions
-        around the row (:func:`torch_lbo.neighbourhoods.surface.balanced_stencil_arrays`: where the
-        nearest vertices lie on one curve), kept where that ends at a higher order. 0 disables both.
+        around the row, among their 2k, 4k, then 8k nearest (:data:`BALANCED_POOLS`,
+        :func:`torch_lbo.neighbourhoods.surface.balanced_stencil_arrays`: where the nearest vertices
+        lie on one curve), kept where that ends at a higher order, or at the same order without the
+        curvature scale's wide stencil. 0 disables both.
     support : float
         Weight support radius in units of the farthest stencil distance (> 1).
     weight_power : float
@@ -215,7 +218,7 @@ def fit_operator(
         # over 2, 4, then 8 times as many nearest (wider, for stronger anisotropy), each kept where
         # it ends at a higher order, or at the same order on this local stencil instead of the
         # curvature scale's wide one (which is for surfaces the mesh does not resolve)
-        for pool in _BALANCED_POOLS if k_retry else ():
+        for pool in BALANCED_POOLS if k_retry else ():
             code = part["reason"] & REASON_MASK
             scaled = (part["reason"] & CURVATURE_SCALE) > 0
             lost = np.flatnonzero(((part["level"] < m) | scaled) & ((code == UNSTABLE) | (code == ORDER2_UNSTABLE)))
