@@ -152,8 +152,9 @@ def test_retried_rows_keep_the_reason_of_the_fit_used():
 
 def test_the_weights_are_those_of_the_code_before_the_reasons():
     """tests/data/fit_reference.npz: built by the code before row_fallback (same commit's fit); the
-    thin torus's rows rebuilt when fits with a Cholesky pivot <= MIN_PIVOT became singular (its
-    tube of 4 vertices puts the stencils on ~4 lines: 47 rows had been kept at order 4 there)."""
+    thin torus's rows rebuilt when fits with a Cholesky pivot <= MIN_PIVOT became singular and are
+    refitted on spread stencils (its tube of 4 vertices puts the stencils on ~4 lines: 47 rows had
+    been kept at order 4 there)."""
     ref = np.load(DATA / "fit_reference.npz")
     t = trimesh.creation.torus(1.0, 0.05, major_sections=64, minor_sections=4)
     for name, (v, f) in {"jittered": jittered_icosphere(2), "cap": _cap(), "thin_torus": _arrays(t)}.items():

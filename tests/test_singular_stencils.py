@@ -88,7 +88,7 @@ def test_latitude_longitude_spheres_are_accurate_at_the_poles(count):
     op = torch_lbo.LocalizedLBO(v, f, progress=False)
     err = np.abs(np.linalg.norm(op(torch.as_tensor(v)).numpy(), axis=1) / 2 - 1.0)
     cot = np.abs(np.linalg.norm(CotanLaplacian(v, f)(torch.as_tensor(v)).numpy(), axis=1) / 2 - 1.0)
-    # measured: max 2.6e-4 / 1.6e-5 (cotan 1.0e-3 / 2.7e-4); before the pivot bound 5.3 / 19
+    # measured: max 6.0e-5 / 4.0e-6 (cotan 1.0e-3 / 2.7e-4); before the pivot bounds 5.3 / 16
     assert err.max() < 1e-3, f"{count}: max |H - 1| {err.max():.2e} (worst row {err.argmax()})"
     assert err.max() < cot.max() and np.sqrt((err**2).mean()) < 0.2 * np.sqrt((cot**2).mean())
     assert (np.asarray(op.row_order) == 4).all()
@@ -103,7 +103,7 @@ def test_the_tangent_gradient_is_accurate_at_the_poles_too(count):
     got = comp[:, :1] * frames[:, 0] + comp[:, 1:2] * frames[:, 1]
     exact = np.array([0.0, 0.0, 1.0]) - v[:, 2:3] * v  # grad of z on the unit sphere
     err = np.linalg.norm(got - exact, axis=1)
-    # measured: max 2.2e-5 / 6.9e-7 (median 8.6e-7 / 1.1e-8); before the pivot bound 0.10 / 0.05,
+    # measured: max 2.4e-5 / 7.9e-8 (median 8.6e-7 / 1.1e-8); before the pivot bounds 0.10 / 0.05,
     # at the rings next to the poles, where |grad z| ~ 0.1
     assert err.max() < 2e-4, f"{count}: max gradient error {err.max():.2e} (row {err.argmax()})"
     assert (np.asarray(grad.row_order) == 4).all()
@@ -113,7 +113,7 @@ def test_the_tangent_gradient_is_accurate_at_the_poles_too(count):
 def test_every_order_is_finite_and_accurate_on_a_uv_sphere(order):
     # order 2 kept conics lifted by one rim point (pivot ~2e-11, max |H - 1| 14) before the bounds
     # by degree, and its failed order-m weights (NaN) leaked into 2 rows; measured max 1.1e-3 (order
-    # 2), 1.2e-3, 2.7e-4, 1.0e-5 (orders 3, 5, 6)
+    # 2), 1.2e-3, 2.6e-6, 3.2e-7 (orders 3, 5, 6)
     v, f = _uv_sphere([64, 64])
     op = torch_lbo.LocalizedLBO(v, f, order=order, progress=False)
     assert torch.isfinite(op.values).all()

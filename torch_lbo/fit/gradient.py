@@ -202,7 +202,7 @@ def fit_gradient(
     values, normals, level, unstable = _gradient_rows(v, graph, r, cols_all, dist_all, order, support, block)
     # rows whose order-m fit was unstable on their k nearest (k nearest on one curve, where every fit is singular:
     # the rings next to a latitude-longitude sphere's poles): once more on k vertices spread over
-    # 2, 4, then 8 times as many nearest (the Laplacian's balanced refit, fit.rows), kept where the
+    # 8, then 16 times as many nearest (the Laplacian's balanced refit, fit.rows), kept where the
     # order rises
     for pool in BALANCED_POOLS:
         lost = np.flatnonzero(unstable & (level >= 0) & (level < order))

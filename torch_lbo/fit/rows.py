@@ -46,8 +46,10 @@ MAX_STABILITY = 1e4
 RESOLVED = 0.3
 
 
-#: the pools (in units of k) of the balanced refits of rows still unstable after the retry
-BALANCED_POOLS = (2, 4, 8)
+#: the pools (in units of k) of the balanced refits of rows still unstable after the retry: the
+#: wide 8k evens out a latitude-longitude sphere's 10-20x anisotropy (max |H - 1| 2.9e-5 at 2,522
+#: vertices against 1.4e-4 with 2k, 4k, 8k; docs/local-fit.md), 16k an open tube's rim
+BALANCED_POOLS = (8, 16)
 
 
 def default_boundary_order(order: int) -> int:
@@ -106,7 +108,7 @@ def fit_operator(
         stencils) are refitted once on this many neighbours before falling back; default
         ``ceil(1.25 k)`` (boundary rows: 1.25 times theirs), never more than ``2 k``. Rows that still
         end below order m as unstable are refitted once more on k vertices spread over the directions
-        around the row, among their 2k, 4k, then 8k nearest (:data:`BALANCED_POOLS`,
+        around the row, among their 8k, then 16k nearest (:data:`BALANCED_POOLS`,
         :func:`torch_lbo.neighbourhoods.surface.balanced_stencil_arrays`: where the nearest vertices
         lie on one curve), kept where that ends at a higher order, or at the same order without the
         curvature scale's wide stencil. 0 disables both.
@@ -215,7 +217,7 @@ def fit_operator(
             parts.append(new)
         # still unstable at order m (k nearest on one curve, where every order's fit is singular:
         # the rings next to a latitude-longitude sphere's poles): refitted on k vertices spread
-        # over 2, 4, then 8 times as many nearest (wider, for stronger anisotropy), each kept where
+        # over 8, then 16 times as many nearest (wider, for stronger anisotropy), each kept where
         # it ends at a higher order, or at the same order on this local stencil instead of the
         # curvature scale's wide one (which is for surfaces the mesh does not resolve)
         for pool in BALANCED_POOLS if k_retry else ():

@@ -134,7 +134,7 @@ def stencil_arrays(graph, rows, k, min_normal_dot=0.0, candidate_factor=1.5, max
     return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
 
-def balanced_stencil_arrays(graph, rows, k, min_normal_dot=0.0, pool=4):
+def balanced_stencil_arrays(graph, rows, k, min_normal_dot=0.0, pool=8):
     """Stencils of k vertices spread evenly over a neighbourhood of each row: the same dense (R, k)
     arrays as :func:`stencil_arrays` (sorted columns, n and inf in empty slots).
 
@@ -147,7 +147,7 @@ def balanced_stencil_arrays(graph, rows, k, min_normal_dot=0.0, pool=4):
     stronger the anisotropy it evens out).
     """
     n = graph.n
-    cols, dist = stencil_arrays(graph, rows, pool * k, min_normal_dot)
+    cols, dist = stencil_arrays(graph, rows, int(np.ceil(pool * k)), min_normal_dot)
     filled = cols < n
     pts = np.where(filled[..., None], graph.vertices[np.where(filled, cols, 0)] - graph.vertices[rows][:, None, :], 0.0)
     slots = farthest_points(pts, filled, k, np.empty((rows.size, k), dtype=np.int64))
