@@ -26,8 +26,9 @@ __all__ = ["MIN_PIVOT", "curvature_norm", "fit_weights", "orders_agree", "singul
 #: sphere; boundary rows at order 6 included): singular fits 1e-15 - 3e-11 at degrees 2-3 (a conic
 #: and one rim point of weight ~1e-4) and <= 1e-14 at degrees 4-6; working fits >= 7e-4 at degree
 #: 2, 4e-4 at 3, 2e-6 at 4, 2e-8 at 5, 2e-10 at 6. The fallback is a stencil spread over the
-#: directions (:func:`torch_lbo.neighbourhoods.surface.balanced_stencil_arrays`)
-MIN_PIVOT = (1.0, 1e-8, 1e-8, 1e-8, 1e-10, 1e-11, 1e-11)
+#: directions (:func:`torch_lbo.neighbourhoods.surface.balanced_stencil_arrays`). The constant's
+#: pivot is 1 (+ the ridge) by the scaling; 0 where every weight is 0
+MIN_PIVOT = (0.5, 1e-8, 1e-8, 1e-8, 1e-10, 1e-11, 1e-11)
 
 
 @njit(cache=True)
