@@ -32,21 +32,50 @@ MIN_PIVOT = (0.5, 1e-8, 1e-8, 1e-8, 1e-10, 1e-11, 1e-11)
 
 
 @njit(cache=True)
-def _fit_rows(pmat, wt, z, nm, nm_low, out, info, info_low):  # pragma: no cover - compiled
-    rows, _, k = pmat.shape
-    # the leading nm monomials are those of degree <= deg in the order of monomial_exponents
-    # (u^(d-b) v^b, d = 0..deg, b = 0..d): nm = (deg + 1)(deg + 2) / 2 (checked by fit_weights)
-    deg = 0
-    while (deg + 1) * (deg + 2) // 2 < nm:
-        deg += 1
-    top = 2 * deg
+def _exponents(nm):  # pragma: no cover - compiled
+    """(a, b) of the leading nm monomials u^a v^b in the order of monomial_exponents (u^(d-b) v^b,
+    d = 0, 1, ..., b = 0..d), and the degree of the last."""
     ea = np.empty(nm, dtype=np.int64)
     eb = np.empty(nm, dtype=np.int64)
-    c = 0
-    for d in range(deg + 1):
+    c, d = 0, 0
+    while c < nm:
         for b in range(d + 1):
-            ea[c], eb[c] = d - b, b
-            c += 1
+            if c < nm:
+                ea[c], eb[c] = d - b, b
+                c += 1
+        d += 1
+    return ea, eb, d - 1
+
+
+@njit(cache=True)
+def _cholesky(m, nm, ea, eb):  # pragma: no cover - compiled
+    """In place: M = L L^T of the Jacobi-scaled normal matrix (its lower triangle), stopped at the
+    first pivot <= MIN_PIVOT of its monomial's degree; returns how many columns were factorised (nm:
+    not singular)."""
+    for j in range(nm):
+        s = m[j, j]
+        for q in range(j):
+            s -= m[j, q] * m[j, q]
+        if not s > MIN_PIVOT[ea[j] + eb[j]]:  # NaN too
+            return j
+        ljj = np.sqrt(s)
+        m[j, j] = ljj
+        il = 1.0 / ljj
+        for i in range(j + 1, nm):
+            s = m[i, j]
+            for q in range(j):
+                s -= m[i, q] * m[j, q]
+            m[i, j] = s * il
+    return nm
+
+
+@njit(cache=True)
+def _fit_rows(pmat, wt, z, nm, nm_low, out, info, info_low):  # pragma: no cover - compiled
+    rows, _, k = pmat.shape
+    # the leading nm monomials are those of degree <= deg (nm = (deg + 1)(deg + 2) / 2, checked by
+    # fit_weights); their normal matrix needs the moments up to degree 2 deg
+    ea, eb, deg = _exponents(nm)
+    top = 2 * deg
     m = np.empty((nm, nm))
     dg = np.empty(nm)
     inv = np.empty(nm)
@@ -103,22 +132,7 @@ def _fit_rows(pmat, wt, z, nm, nm_low, out, info, info_low):  # pragma: no cover
         # Cholesky M = L L^T in the lower triangle, stopped at the first pivot <= MIN_PIVOT[degree]; the
         # leading nm_low x nm_low block of L is the factor of the order-low fit (monomials are
         # degree-ordered), so the low fit costs two small solves, not a second factorisation
-        done = nm
-        for j in range(nm):
-            s = m[j, j]
-            for q in range(j):
-                s -= m[j, q] * m[j, q]
-            if not s > MIN_PIVOT[ea[j] + eb[j]]:
-                done = j
-                break
-            ljj = np.sqrt(s)
-            m[j, j] = ljj
-            il = 1.0 / ljj
-            for i in range(j + 1, nm):
-                s = m[i, j]
-                for q in range(j):
-                    s -= m[i, q] * m[j, q]
-                m[i, j] = s * il
+        done = _cholesky(m, nm, ea, eb)
         # D^-1 P^T Phi z, shared by both fits
         for i in range(nm):
             rhs[i] = 0.0
@@ -256,31 +270,11 @@ def fit_weights(pmat: np.ndarray, wt: np.ndarray, z: np.ndarray, nm: int, nm_low
 @njit(cache=True)
 def _singular(ms, out):  # pragma: no cover - compiled
     rows, nm, _ = ms.shape
-    degree = np.empty(nm, dtype=np.int64)
-    c = 0
-    d = 0
-    while c < nm:
-        for _ in range(d + 1):
-            if c < nm:
-                degree[c] = d
-                c += 1
-        d += 1
-    low = np.empty((nm, nm))
+    ea, eb, _ = _exponents(nm)
+    work = np.empty((nm, nm))
     for r in range(rows):
-        out[r] = False
-        for j in range(nm):
-            s = ms[r, j, j]
-            for q in range(j):
-                s -= low[j, q] * low[j, q]
-            if not s > MIN_PIVOT[degree[j]]:  # NaN too
-                out[r] = True
-                break
-            low[j, j] = np.sqrt(s)
-            for i in range(j + 1, nm):
-                t = ms[r, i, j]
-                for q in range(j):
-                    t -= low[i, q] * low[j, q]
-                low[i, j] = t / low[j, j]
+        work[:, :] = ms[r]
+        out[r] = _cholesky(work, nm, ea, eb) < nm
 
 
 def singular_normal_matrices(ms: np.ndarray) -> np.ndarray:

@@ -30,8 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..mesh.geometry import monomial_exponents
-from ..neighbourhoods._kernels import farthest_points
-from ..neighbourhoods.surface import stencil_arrays
+from ..neighbourhoods.surface import farthest_point_stencils, stencil_arrays
 from ._kernels import curvature_norm, fit_weights, frames_design, orders_agree
 
 __all__ = ["curvature_scale_rows", "fails_resolution", "smooth_remainder"]
@@ -182,11 +181,9 @@ def _scale_block(
     hi_ok &= curvature_norm(mid) <= MAX_UNRESOLVED_CURVATURE
     level = np.where(hi_ok, order, 2).astype(np.int8)
     # m points within the radius, spread out; the fit on them
-    slots = farthest_points(pts, keep & (dist <= radius[:, None]), k, np.empty((rows.size, k), dtype=np.int64))
-    taken = slots >= 0
-    slots0 = np.where(taken, slots, 0)
-    sel_cols = np.where(taken, np.take_along_axis(cols_b, slots0, axis=1), n)
-    sel_dist = np.where(taken, np.take_along_axis(dist, slots0, axis=1), np.inf)
+    sel_cols, sel_dist, slots0, taken = farthest_point_stencils(
+        cols_b, dist, pts, keep & (dist <= radius[:, None]), k, n
+    )
     sel_pts = np.take_along_axis(pts, slots0[:, :, None], axis=1)
     eps = support * radius
     offd = taken & (sel_cols != rows[:, None])

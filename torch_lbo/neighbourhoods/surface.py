@@ -15,7 +15,7 @@ from ..mesh.checks import check_arrays, check_rows
 from ..mesh.geometry import edge_uses, vertex_normals
 from ._kernels import farthest_points, stencil_columns
 
-__all__ = ["SurfaceGraph", "balanced_stencil_arrays", "stencil_arrays", "surface_neighbours"]
+__all__ = ["SurfaceGraph", "balanced_stencil_arrays", "farthest_point_stencils", "stencil_arrays", "surface_neighbours"]
 
 
 def _adjacency(n: int, faces: np.ndarray) -> sp.csr_matrix:
@@ -134,26 +134,44 @@ def stencil_arrays(graph, rows, k, min_normal_dot=0.0, candidate_factor=1.5, max
     return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
 
+def farthest_point_stencils(cols, dist, pts, inside, k, n):
+    """Of each row's candidates, k chosen by farthest-point sampling from the row's own vertex
+    (:func:`torch_lbo.neighbourhoods._kernels.farthest_points`), in the order chosen.
+
+    Parameters
+    ----------
+    cols, dist : (R, K) candidate columns and distances; pts : (R, K, 3) their offsets from the row's
+        vertex; inside : (R, K) bool, the candidates that may be chosen; k : stencil size; n : the
+        vertex count (the column of an empty slot)
+
+    Returns
+    -------
+    columns (R, k) (n in empty slots), distances (R, k) (inf there), the chosen candidates' slots
+    (R, k) (0 in empty slots) and the (R, k) mask of filled slots
+    """
+    slots = farthest_points(pts, inside, k, np.empty((cols.shape[0], k), dtype=np.int64))
+    taken = slots >= 0
+    slots = np.where(taken, slots, 0)
+    out_c = np.where(taken, np.take_along_axis(cols, slots, 1), n)
+    out_d = np.where(taken, np.take_along_axis(dist, slots, 1), np.inf)
+    return out_c, out_d, slots, taken
+
+
 def balanced_stencil_arrays(graph, rows, k, min_normal_dot=0.0, pool=8):
     """Stencils of k vertices spread evenly over a neighbourhood of each row: the same dense (R, k)
     arrays as :func:`stencil_arrays` (sorted columns, n and inf in empty slots).
 
     Of the ``pool * k`` nearest admissible vertices (:func:`stencil_arrays`), k chosen by
-    farthest-point sampling from the row's own vertex
-    (:func:`torch_lbo.neighbourhoods._kernels.farthest_points`). Where the k nearest vertices lie on
-    one curve (the rings of a latitude-longitude sphere next to its poles, 10-20x closer to each
-    other than to the next ring) every polynomial fit on them is singular; the spread stencil
-    reaches the next rings, at the pool's radius (the larger the pool, the wider the stencil and the
-    stronger the anisotropy it evens out).
+    farthest-point sampling from the row's own vertex (:func:`farthest_point_stencils`). Where the
+    k nearest vertices lie on one curve (the rings of a latitude-longitude sphere next to its poles,
+    10-20x closer to each other than to the next ring) every polynomial fit on them is singular; the
+    spread stencil reaches the next rings, at the pool's radius (the larger the pool, the wider the
+    stencil and the stronger the anisotropy it evens out).
     """
     n = graph.n
     cols, dist = stencil_arrays(graph, rows, int(np.ceil(pool * k)), min_normal_dot)
     filled = cols < n
     pts = np.where(filled[..., None], graph.vertices[np.where(filled, cols, 0)] - graph.vertices[rows][:, None, :], 0.0)
-    slots = farthest_points(pts, filled, k, np.empty((rows.size, k), dtype=np.int64))
-    got = slots >= 0
-    slots = np.where(got, slots, 0)
-    out_c = np.where(got, np.take_along_axis(cols, slots, 1), n)
-    out_d = np.where(got, np.take_along_axis(dist, slots, 1), np.inf)
+    out_c, out_d, _, _ = farthest_point_stencils(cols, dist, pts, filled, k, n)
     back = np.argsort(out_c, axis=1, kind="stable")  # sorted columns, empty slots (n) last
     return np.take_along_axis(out_c, back, 1), np.take_along_axis(out_d, back, 1)
