@@ -300,12 +300,50 @@ def retriangulation_table(quick: bool) -> str:
     return "\n".join(lines)
 
 
+def min_radius_table(multiples: list[float]) -> str:
+    """The bunny and its three retriangulations with ``LocalizedLBO(min_radius=rho)``, rho in mean edge
+    lengths of the original: median (95th percentile) of |dH| / median |H| (docs/local-fit.md)."""
+    v, f = bunny()
+    n0 = len(v)
+    normals = np.asarray(trimesh.Trimesh(v, f, process=False).vertex_normals)
+    edge = float(np.asarray(trimesh.Trimesh(v, f, process=False).edges_unique_length).mean())
+    retri = {
+        "chord": subdivide_jitter(v, f, place="chord"),
+        "hermite": subdivide_jitter(v, f, place="hermite"),
+        "decimated": decimate(v, f),
+    }
+    lines = ["| rho (edges) | chord | Hermite | decimated |", "|---|---|---|---|"]
+    for mult in multiples:
+        kw = {"min_radius": mult * edge} if mult > 0 else {}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            h0 = (LocalizedLBO(v, f, progress=False, **kw)(torch.from_numpy(v)).numpy() / 2 * normals).sum(1)
+            med, cells = np.median(np.abs(h0)), []
+            for vr, fr in retri.values():
+                hr = LocalizedLBO(vr, fr, progress=False, **kw)(torch.from_numpy(vr)).numpy() / 2
+                rel = np.abs((at_original(v, vr, fr, hr, n0) * normals).sum(1) - h0) / med
+                cells.append(f"{np.median(rel):.3g} ({np.percentile(rel, 95):.2f})")
+        lines.append(f"| {mult:g} |" + " | ".join(cells) + " |")
+        print(lines[-1], flush=True)
+    return "\n".join(lines)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smaller thin plate, folded sheet and ellipsoid")
     ap.add_argument("--skip-wild", action="store_true")
     ap.add_argument("--skip-retriangulation", action="store_true")
+    ap.add_argument(
+        "--min-radius-edges",
+        type=float,
+        nargs="+",
+        default=None,
+        help="only the bunny's retriangulations with min_radius at these multiples of its mean edge (0: default)",
+    )
     args = ap.parse_args(argv)
+    if args.min_radius_edges:
+        print("\n" + min_radius_table(args.min_radius_edges))
+        return
     torch.set_num_threads(1)
     if not args.skip_wild:
         print("Wild values: |H| above 10x cotan's 99th percentile of |H| on the same mesh\n")

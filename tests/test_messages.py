@@ -84,7 +84,7 @@ def test_the_default_operator_says_what_it_does_at_a_non_manifold_edge(fin):
 def test_options_a_method_does_not_take_in_the_right_number():
     m = trimesh.creation.icosphere(subdivisions=1)
     with pytest.raises(
-        ValueError, match=r"^`preset` does not apply to method='fit' \(it takes `order` and `referee`\)"
+        ValueError, match=r"^`preset` does not apply to method='fit' \(it takes `order`, `referee` and `min_radius`\)"
     ):
         LocalizedLBO(m, method="fit", preset="regular")
     with pytest.raises(ValueError, match=r"^`t`, `r` and `eta` do not apply to method='intrinsic-delaunay'.*drop them"):

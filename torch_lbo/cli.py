@@ -227,6 +227,13 @@ def _mesh_parser_options(parser: argparse.ArgumentParser, command: str) -> None:
     )
     parser.add_argument("--order", type=int, default=None, choices=[2, 3, 4, 5, 6], help="the local fit's order (4)")
     parser.add_argument("--geodesic", default=None, choices=list(BACKENDS), help="eq. (14)'s distances (exact)")
+    parser.add_argument(
+        "--min-radius",
+        type=float,
+        default=None,
+        help="the local fit's smallest radius, in the mesh's units (e.g. a few mean edge lengths): H of a "
+        "scan at one length, the same on every triangulation of it (default: the mesh's own spacing)",
+    )
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:

@@ -37,6 +37,8 @@ __all__ = [
 
 #: The options of the heat-kernel methods (eq. (14) and its variants) only.
 KERNEL_OPTIONS = ("preset", "beta", "gamma", "t", "r", "eta", "scale", "geodesic")
+#: the options of the local fit (method "fit")
+_FIT_OPTIONS = ("order", "referee", "min_radius")
 # What the heat-kernel methods use for a kernel option left out (docs/operator.md).
 _KERNEL_DEFAULTS = {"preset": "unstructured", "eta": 1e-4, "scale": "auto", "geodesic": "exact"}
 
@@ -101,7 +103,7 @@ METHODS: dict[str, Method] = {
             4,
             "28 (48 on boundary rows, up to 56 on retried ones)",
             56,
-            ("order", "referee"),
+            ("order", "referee", "min_radius"),
             "generalised moving least squares on the surface (Liang & Zhao 2013; Mirzaei 2015); docs/local-fit.md",
         ),
         Method(
@@ -256,6 +258,7 @@ class BuildOptions:
     max_memory: float | None = None
     order: int = 4
     referee: bool | None = None
+    min_radius: float | None = None
     preset: str | None = None
     beta: float | None = None
     gamma: float | None = None
@@ -300,7 +303,7 @@ class BuildOptions:
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise ValueError(f"`method` must be one of {', '.join(map(repr, METHODS))}, got {method!r}{hint}")
         record = METHODS[method]
-        foreign = [k for k in (*KERNEL_OPTIONS, "order", "referee") if k not in record.options and _given(k, options)]
+        foreign = [k for k in (*KERNEL_OPTIONS, *_FIT_OPTIONS) if k not in record.options and _given(k, options)]
         if foreign:
             raise ValueError(_foreign_options_message(foreign, method))
         if "geodesic" in record.options:

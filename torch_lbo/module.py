@@ -126,6 +126,15 @@ class LocalizedLBO(SparseOperator):
         one as one more exactness condition (it stays exact on the polynomials of degree <= 5);
         ``op.row_fallback`` flags those rows (:mod:`torch_lbo.fit.referee`). False builds the
         plain fit.
+    min_radius : float, optional
+        ``"fit"`` only: a length in the mesh's units below which no row is fitted. Every row whose
+        stencil is narrower is refitted at that radius, on k vertices spread within it, at its
+        order where that resolves the surface there, else order 2 (:mod:`torch_lbo.fit.min_radius`;
+        no referee). For scans whose detail the mesh does not resolve: H then agrees across
+        triangulations of the same scan (the bunny of ``tests/data`` retriangulated, 95th
+        percentile of the change of H 0.6-0.7 of its median at 6 mean edge lengths, against 1.8-4.7 by
+        default, docs/local-fit.md), but the operator converges to the surface smoothed at that
+        length, not to the surface. None (default): the mesh's own spacing.
     max_memory : float, optional
         Bytes the build may use at its peak (default: 80% of the memory available). The entries
         are estimated from a sample of rows before any geodesic work; a build that would not fit

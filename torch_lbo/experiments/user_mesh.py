@@ -61,6 +61,8 @@ def _build_options(args) -> dict[str, Any]:
         options["order"] = args.order
     if args.geodesic is not None:
         options["geodesic"] = args.geodesic
+    if getattr(args, "min_radius", None) is not None:
+        options["min_radius"] = args.min_radius
     return options
 
 

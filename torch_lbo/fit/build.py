@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import warnings
 
 import numpy as np
@@ -10,9 +11,16 @@ from ..memory import check_build_memory
 from ..methods import BuildOptions, RowWeights, user_stacklevel
 from ..neighbourhoods import _kernels as stencil_kernels
 from . import _kernels, _qr, scale
+from .group import _ONE_SIDED_STABILITY
+from .min_radius import check_min_radius, refit_at_radius
 from .parallel import fit_rows
 from .referee import referee_rows
-from .rows import SurfaceGraph, default_boundary_order, default_neighbours
+from .rows import MAX_STABILITY, SurfaceGraph, default_boundary_order, default_neighbours, fit_operator
+
+# the fit's own defaults (one home: fit_operator's signature), for the rows refitted at min_radius
+_FIT_DEFAULTS = {
+    name: p.default for name, p in inspect.signature(fit_operator).parameters.items() if p.default is not p.empty
+}
 
 __all__ = ["build_fit", "kernel_compilations"]
 
@@ -39,9 +47,11 @@ def build_fit(
     ----------
     vertices : (V, 3) float64, faces : (F, 3) int64, checked; rows : (R,) int64
     mass : (V,) float64, the lumped mass A(p)/3
-    options : the build's options (``order``, ``referee``, ``workers``, ``progress``, ``max_memory``)
+    options : the build's options (``order``, ``referee``, ``min_radius``, ``workers``, ``progress``,
+        ``max_memory``)
     """
     order = options.order
+    rho = None if options.min_radius is None else check_min_radius(options.min_radius, options.referee)
     # boundary rows get a larger stencil (the next even order): count them for the guard
     graph = SurfaceGraph(vertices, faces)
     if len(graph.non_manifold):
@@ -52,7 +62,20 @@ def build_fit(
     indptr, cols, vals, level, radius, reaches, reason = fit_rows(
         vertices, faces, rows, order, options.workers, options.progress, graph
     )
-    if options.referee is not False:
+    if rho is not None:
+        b_order = default_boundary_order(order)
+
+        def k_of(boundary):
+            if boundary:
+                return b_order, default_neighbours(b_order), MAX_STABILITY * _ONE_SIDED_STABILITY
+            return order, default_neighbours(order), MAX_STABILITY
+
+        fit_options = {name: _FIT_DEFAULTS[name] for name in ("support", "min_normal_dot", "consistency", "resolved")}
+        indptr, cols, vals = refit_at_radius(
+            vertices, graph, rows, indptr, cols, vals, level, reason, radius, reaches,
+            rho, order, k_of, fit_options,
+        )  # fmt: skip
+    elif options.referee is not False:
 
         def refit(sub, m):
             # the referee is the order-m fit at the row's own scale: rows that fail it are not

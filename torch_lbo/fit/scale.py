@@ -121,6 +121,7 @@ def curvature_scale_rows(
     consistency,
     resolved,
     target=1.0,
+    search=_SEARCH_FACTOR,
 ):
     """The rows ``rows`` (R,) at a scale of the surface (module docstring).
 
@@ -135,6 +136,8 @@ def curvature_scale_rows(
     support, min_normal_dot, max_stability, consistency, resolved : the options of
         :func:`torch_lbo.fit.rows.fit_operator` of the same names
     target : c, the value of R |II(R)| at R* (dimensionless)
+    search : the candidates per row, in units of k (the ``search * k`` nearest through the surface);
+        ``stop`` beyond their reach fits at the reach
 
     Returns
     -------
@@ -142,10 +145,11 @@ def curvature_scale_rows(
     radius : (R,) the radius used; level : (R,) int8, ``order`` where resolved at that radius, else 2;
     ok : (R,) bool, False where the fit is not finite or not stable (keep the caller's row there)
     """
-    opts = (support, min_normal_dot, max_stability, consistency, resolved, target)
+    opts = (support, min_normal_dot, max_stability, consistency, resolved, target, search)
+    block = max(16, _BLOCK * _SEARCH_FACTOR // max(search, 1))  # the same memory per block for any search
     parts = [
-        _scale_block(v, graph, rows[b : b + _BLOCK], start[b : b + _BLOCK], stop[b : b + _BLOCK], k, expo_hi, *opts)
-        for b in range(0, rows.size, _BLOCK)
+        _scale_block(v, graph, rows[b : b + block], start[b : b + block], stop[b : b + block], k, expo_hi, *opts)
+        for b in range(0, rows.size, block)
     ]
     if not parts:
         return _scale_block(v, graph, rows, start, stop, k, expo_hi, *opts)
@@ -153,11 +157,24 @@ def curvature_scale_rows(
 
 
 def _scale_block(
-    v, graph, rows, start, stop, k, expo_hi, support, min_normal_dot, max_stability, consistency, resolved, target
+    v,
+    graph,
+    rows,
+    start,
+    stop,
+    k,
+    expo_hi,
+    support,
+    min_normal_dot,
+    max_stability,
+    consistency,
+    resolved,
+    target,
+    search,
 ):
     n = v.shape[0]
     order = int(expo_hi.sum(1).max())
-    cols_b, dist_b = stencil_arrays(graph, rows, _SEARCH_FACTOR * k, min_normal_dot)
+    cols_b, dist_b = stencil_arrays(graph, rows, search * k, min_normal_dot)
     # nearest first (ties by index): each radius's fit then runs over a prefix of the slots only
     by_dist = np.argsort(dist_b, axis=1, kind="stable")
     cols_b, dist_b = np.take_along_axis(cols_b, by_dist, 1), np.take_along_axis(dist_b, by_dist, 1)
