@@ -74,8 +74,13 @@ class BuiltOperator:
     row_fallback: np.ndarray | None = None
 
 
-def _fallback_remedy(method: str, reached: int) -> str:
+def _fallback_remedy(method: str, reached: int, min_radius: float | None = None) -> str:
     """What to do about rows that fell back to degree ``reached`` (the lowest one reached)."""
+    if method == "fit" and reached >= 2 and min_radius is not None:
+        return (
+            f"at min_radius={min_radius:g} those rows' surface is not smooth to that degree over the whole radius "
+            "(a scan's detail): a smaller min_radius keeps more of them, order=2 builds degree 2 on every row"
+        )
     if method == "fit" and reached >= 2:
         return (
             f"pass order={reached} to build that degree on every row without this warning, or use a finer mesh "
@@ -90,7 +95,7 @@ def _fallback_remedy(method: str, reached: int) -> str:
     return "use the default method='fit', or a finer mesh where op.row_order is low"
 
 
-def _warn_fallbacks(row_order: np.ndarray, asked: int, method: str) -> None:
+def _warn_fallbacks(row_order: np.ndarray, asked: int, method: str, min_radius: float | None = None) -> None:
     """One warning, at the caller's line, when many rows reproduce a lower degree than asked."""
     lower = int((row_order < asked).sum())
     if len(row_order) and lower > _FALLBACK_WARN * len(row_order):
@@ -101,7 +106,7 @@ def _warn_fallbacks(row_order: np.ndarray, asked: int, method: str) -> None:
             f"method={method!r}: {lower} of {len(row_order)} rows ({lower / len(row_order):.0%}) fell back below "
             f"degree {asked} ({detail}): the mesh is too coarse or sharp there to resolve degree {asked} "
             f"(op.row_order has each row's degree: a row is exact on the polynomials of its degree). To act on it: "
-            f"{_fallback_remedy(method, reached)}",
+            f"{_fallback_remedy(method, reached, min_radius)}",
             stacklevel=user_stacklevel(),
         )
 
@@ -130,7 +135,7 @@ def build_operator(vertices: Any, faces: Any = None, options: BuildOptions | Non
         mass = np.asarray(built.mass, dtype=np.float64)
     if built.row_order is not None:
         asked = options.order if options.method == "fit" else record.consistency_order
-        _warn_fallbacks(built.row_order, asked, options.method)
+        _warn_fallbacks(built.row_order, asked, options.method, options.min_radius)
     dtype = options.dtype
     values = torch.from_numpy(built.values).to(dtype)
     stiffness = None if built.stiffness is None else torch.from_numpy(built.stiffness).to(dtype)

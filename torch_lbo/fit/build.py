@@ -72,8 +72,8 @@ def build_fit(
 
         fit_options = {name: _FIT_DEFAULTS[name] for name in ("support", "min_normal_dot", "consistency", "resolved")}
         indptr, cols, vals = refit_at_radius(
-            vertices, graph, rows, indptr, cols, vals, level, reason, radius, reaches,
-            rho, order, k_of, fit_options,
+            vertices, graph, rows, indptr, cols, vals, level, reason, radius, reaches, rho, k_of, fit_options,
+            options.progress,
         )  # fmt: skip
     elif options.referee is not False:
 

@@ -33,14 +33,18 @@ import numpy as np
 
 from ..mesh.geometry import monomial_exponents
 from ..methods import user_stacklevel
+from ..progress import progress_bar
 from .reasons import NONE, UNRESOLVED
-from .scale import _SEARCH_FACTOR, curvature_scale_rows
+from .scale import curvature_scale_rows
 
 __all__ = ["check_min_radius", "refit_at_radius"]
 
 #: the candidates searched per row are at most this many times k (memory and time: ~7,000
 #: candidates per row at k = 28, in blocks of 32 rows)
 MAX_SEARCH = 256
+
+#: rows per call of the fit (one progress step)
+_CHUNK = 4096
 
 #: a row whose farthest fitted vertex is nearer than this fraction of ``rho`` did not reach it
 _REACHED = 0.75
@@ -62,7 +66,9 @@ def check_min_radius(value, referee) -> float:
     return float(value)
 
 
-def refit_at_radius(v, graph, rows, indptr, cols, vals, level, reason, radius, reaches, rho, order, k_of, fit_options):
+def refit_at_radius(
+    v, graph, rows, indptr, cols, vals, level, reason, radius, reaches, rho, k_of, fit_options, progress=None
+):
     """The rows narrower than ``rho`` refitted at ``rho`` (module docstring); returns the new CSR
     (indptr, cols, vals) and updates ``level``, ``reason``, ``radius``, ``reaches`` in place.
 
@@ -71,14 +77,16 @@ def refit_at_radius(v, graph, rows, indptr, cols, vals, level, reason, radius, r
     v : (V, 3) float64; graph : the mesh's SurfaceGraph; rows : (R,) int64 the built rows
     indptr, cols, vals : the fit's CSR (R, V), columns sorted per row, the diagonal included
     level, reason, radius, reaches : (R,) the fit's per-row arrays
-    rho : float, the length; order : the interior order m
+    rho : float, the length
     k_of : callable(boundary: bool) -> (order, k, max_stability) of the interior / boundary rows
     fit_options : dict of curvature_scale_rows' other keywords (support, min_normal_dot, consistency,
         resolved)
+    progress : the build's ``progress`` (a tqdm bar over the refitted rows)
     """
     n = v.shape[0]
     taken = []  # (positions, (P, k) columns, values, filled) per group
     short_rows = []
+    bar = progress_bar(int((radius < rho).sum()), f"fit at min_radius={rho:g}", progress)
     for boundary in (False, True):
         m, k, limit = k_of(boundary)
         at = np.flatnonzero((radius < rho) & (graph.on_boundary[rows] == boundary))
@@ -86,20 +94,27 @@ def refit_at_radius(v, graph, rows, indptr, cols, vals, level, reason, radius, r
             continue
         # enough candidates to cover rho: the k nearest cover ~radius^2, rho^2 needs (rho/radius)^2 k
         need = np.percentile((rho / np.maximum(radius[at], 1e-300)) ** 2, 90)
-        search = int(np.clip(np.ceil(2.0 * need), _SEARCH_FACTOR, MAX_SEARCH))
+        search = int(np.clip(np.ceil(2.0 * need), 2, MAX_SEARCH))
         start = np.full(at.size, float(rho))
-        out_cols, out_vals, _, out_level, ok = curvature_scale_rows(
-            v,
-            graph,
-            rows[at],
-            start,
-            start,
-            k,
-            monomial_exponents(m),
-            search=search,
-            max_stability=limit,
-            **fit_options,
-        )
+        parts = []
+        for c0 in range(0, at.size, _CHUNK):  # in chunks, for the progress bar
+            sub = slice(c0, c0 + _CHUNK)
+            parts.append(
+                curvature_scale_rows(
+                    v,
+                    graph,
+                    rows[at[sub]],
+                    start[sub],
+                    start[sub],
+                    k,
+                    monomial_exponents(m),
+                    search=search,
+                    max_stability=limit,
+                    **fit_options,
+                )
+            )
+            bar.update(len(rows[at[sub]]))
+        out_cols, out_vals, _, out_level, ok = (np.concatenate([p[i] for p in parts]) for i in range(5))
         at, out_cols, out_vals, out_level = at[ok], out_cols[ok], out_vals[ok], out_level[ok]
         filled = out_cols < n
         reach = np.linalg.norm(v[np.where(filled, out_cols, 0)] - v[rows[at]][:, None, :], axis=2)
@@ -110,6 +125,7 @@ def refit_at_radius(v, graph, rows, indptr, cols, vals, level, reason, radius, r
         reason[at] = np.where(out_level == m, NONE, UNRESOLVED)
         radius[at] = np.maximum(reach, radius[at])
         reaches[at] = (graph.on_boundary[np.minimum(out_cols, n - 1)] & filled).any(1)
+    bar.close()
     short = np.concatenate(short_rows) if short_rows else np.zeros(0)
     if short.size:
         warnings.warn(

@@ -188,10 +188,13 @@ def _scale_block(
     # per radius: R |II(R)| of an order-2 fit (eps |II| / support, from the eps-scaled fit)
     curv = np.zeros(grid.shape)
     with np.errstate(all="ignore"):
-        for j in range(SCALE_STEPS):
-            _, info, _ = _fit(pts, dist, grid[:, j], nrm, support, 2, _QUADRATIC)
-            curv[:, j] = curvature_norm(info) / support
-        radius = _crossing(grid, np.nan_to_num(curv, nan=0.0), target)
+        if np.all(stop <= start):  # a fixed radius (min_radius): every grid point is the start
+            radius = start.astype(np.float64)
+        else:
+            for j in range(SCALE_STEPS):
+                _, info, _ = _fit(pts, dist, grid[:, j], nrm, support, 2, _QUADRATIC)
+                curv[:, j] = curvature_norm(info) / support
+            radius = _crossing(grid, np.nan_to_num(curv, nan=0.0), target)
         # order m where it resolves the surface at R* (the resolution test of fit_group there)
         _, hi, mid, _ = _fit(pts, dist, radius, nrm, support, 4, expo_hi, 6)
     hi_ok = (hi[:, 3] <= resolved * mid[:, 3]) | smooth_remainder(mid)
