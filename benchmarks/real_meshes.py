@@ -268,14 +268,7 @@ def retriangulation_table(quick: bool) -> str:
         "| default | eq. (14) |",
         "|---|---|---|---|---|---|",
     ]
-    sub = 3 if quick else 4
-    surfaces = {
-        "bunny_small.ply": (bunny(), "hermite"),
-        f"ellipsoid 1 x 0.8 x 0.6 (icosphere {sub})": (ellipsoid(sub), onto_ellipsoid),
-        "torus R 1, r 0.4 (64 x 24 lattice)": (lattice_torus(64, 24, 1.0, 0.4), onto_torus),
-        f"sphere with bumps of frequency 5 (icosphere {sub})": (bumpy_sphere(sub), onto_bumps),
-    }
-    for name, ((v, f), smooth) in surfaces.items():
+    for name, ((v, f), smooth) in retriangulated_surfaces(quick).items():
         normals = np.asarray(trimesh.Trimesh(v, f, process=False).vertex_normals)
         base = {m: (mean_curvature_vectors(m, v, f) * normals).sum(1) for m in METHODS}
         smooth_label = "Hermite edge midpoints" if smooth == "hermite" else "new vertices on the surface"
@@ -300,31 +293,40 @@ def retriangulation_table(quick: bool) -> str:
     return "\n".join(lines)
 
 
-def min_radius_table(multiples: list[float]) -> str:
-    """The bunny and its three retriangulations with ``LocalizedLBO(min_radius=rho)``, rho in mean edge
-    lengths of the original: median (95th percentile) of |dH| / median |H| (docs/local-fit.md)."""
-    v, f = bunny()
-    n0 = len(v)
-    normals = np.asarray(trimesh.Trimesh(v, f, process=False).vertex_normals)
-    edge = float(np.asarray(trimesh.Trimesh(v, f, process=False).edges_unique_length).mean())
-    retri = {
-        "chord": subdivide_jitter(v, f, place="chord"),
-        "hermite": subdivide_jitter(v, f, place="hermite"),
-        "decimated": decimate(v, f),
+def retriangulated_surfaces(quick: bool) -> dict:
+    """name -> ((v, f), where a refinement's new vertices go: "hermite" or a projection)."""
+    sub = 3 if quick else 4
+    return {
+        "bunny_small.ply": (bunny(), "hermite"),
+        f"ellipsoid 1 x 0.8 x 0.6 (icosphere {sub})": (ellipsoid(sub), onto_ellipsoid),
+        "torus R 1, r 0.4 (64 x 24 lattice)": (lattice_torus(64, 24, 1.0, 0.4), onto_torus),
+        f"sphere with bumps of frequency 5 (icosphere {sub})": (bumpy_sphere(sub), onto_bumps),
     }
-    lines = ["| rho (edges) | chord | Hermite | decimated |", "|---|---|---|---|"]
-    for mult in multiples:
-        kw = {"min_radius": mult * edge} if mult > 0 else {}
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            h0 = (LocalizedLBO(v, f, progress=False, **kw)(torch.from_numpy(v)).numpy() / 2 * normals).sum(1)
-            med, cells = np.median(np.abs(h0)), []
-            for vr, fr in retri.values():
-                hr = LocalizedLBO(vr, fr, progress=False, **kw)(torch.from_numpy(vr)).numpy() / 2
-                rel = np.abs((at_original(v, vr, fr, hr, n0) * normals).sum(1) - h0) / med
-                cells.append(f"{np.median(rel):.3g} ({np.percentile(rel, 95):.2f})")
-        lines.append(f"| {mult:g} |" + " | ".join(cells) + " |")
-        print(lines[-1], flush=True)
+
+
+def min_radius_table(multiples: list[float], quick: bool = False) -> str:
+    """The retriangulation table's meshes with ``LocalizedLBO(min_radius=rho)``, rho in mean edge
+    lengths of the original (0: the default): median (95th percentile) of |dH| / median |H| for the
+    chord refinement, the refinement onto the surface (bunny: Hermite) and the decimation
+    (docs/local-fit.md)."""
+    lines = ["| mesh | rho (edges) | chord | onto the surface | decimated |", "|---|---|---|---|---|"]
+    for name, ((v, f), smooth) in retriangulated_surfaces(quick).items():
+        n0 = len(v)
+        normals = np.asarray(trimesh.Trimesh(v, f, process=False).vertex_normals)
+        edge = float(np.asarray(trimesh.Trimesh(v, f, process=False).edges_unique_length).mean())
+        retri = [subdivide_jitter(v, f), subdivide_jitter(v, f, place=smooth), decimate(v, f)]
+        for mult in multiples:
+            kw = {"min_radius": mult * edge} if mult > 0 else {}
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                h0 = (LocalizedLBO(v, f, progress=False, **kw)(torch.from_numpy(v)).numpy() / 2 * normals).sum(1)
+                med, cells = np.median(np.abs(h0)), []
+                for vr, fr in retri:
+                    hr = LocalizedLBO(vr, fr, progress=False, **kw)(torch.from_numpy(vr)).numpy() / 2
+                    rel = np.abs((at_original(v, vr, fr, hr, n0) * normals).sum(1) - h0) / med
+                    cells.append(f"{np.median(rel):.3g} ({np.percentile(rel, 95):.3g})")
+            lines.append(f"| {name} | {mult:g} | " + " | ".join(cells) + " |")
+            print(lines[-1], flush=True)
     return "\n".join(lines)
 
 
@@ -338,11 +340,11 @@ def main(argv=None) -> None:
         type=float,
         nargs="+",
         default=None,
-        help="only the bunny's retriangulations with min_radius at these multiples of its mean edge (0: default)",
+        help="only the retriangulations with min_radius at these multiples of each mesh's mean edge (0: default)",
     )
     args = ap.parse_args(argv)
     if args.min_radius_edges:
-        print("\n" + min_radius_table(args.min_radius_edges))
+        print("\n" + min_radius_table(args.min_radius_edges, args.quick))
         return
     torch.set_num_threads(1)
     if not args.skip_wild:
