@@ -51,6 +51,32 @@ def test_crossing_interpolates_in_log_radius():
     np.testing.assert_allclose(radius, [4.0, 1.0, 4.0, 2.0**0.5], err_msg="last / first / never / halfway")
 
 
+def test_crossing_from_the_minimum_where_noise_falls_below_the_target():
+    grid = np.array([[1.0, 2.0, 4.0, 8.0]] * 4)
+    # noise (falls 4x below 1, then the surface rises), a smooth peak (same curve, Taylor-like
+    # residual), a feature above 1 everywhere, a gentle fall (less than 2x)
+    curv = np.array([[2.0, 0.5, 0.8, 1.6], [2.0, 0.5, 0.8, 1.6], [3.0, 2.0, 1.5, 2.5], [1.2, 0.9, 0.8, 1.1]])
+    noisy = np.array([True, False, True, True])
+    radius = _crossing(grid, curv, 1.0, noisy)
+    halfway = 4.0 * 2.0 ** ((1.0 - 0.8) / (1.6 - 0.8))  # between 4 and 8: linear in curv, in log R
+    np.testing.assert_allclose(radius, [halfway, 1.0, 1.0, 1.0], err_msg="noise / smooth / feature / gentle")
+    np.testing.assert_allclose(_crossing(grid, curv, 1.0), [halfway, halfway, 1.0, 1.0])
+
+
+def test_noisy_sphere_has_no_wild_rows():
+    """Radial noise of 0.2 edge on a 10,242-vertex sphere: the rows whose R |II(R)| is noise at their
+    own radius are measured past it (1,216 rows with |H - 1| > 2 before the rule, 2 after)."""
+    m = trimesh.creation.icosphere(5)
+    e = float(m.edges_unique_length.mean())
+    rng = np.random.default_rng(0)
+    v = m.vertices * (1 + 0.2 * e * rng.standard_normal((len(m.vertices), 1)))
+    lap, level, radius, _ = _operator(v, m.faces)
+    err = np.abs(np.linalg.norm(lap @ v, axis=1) / 2 - 1)
+    assert (err > 2).sum() <= 20, (err > 2).sum()
+    assert np.percentile(err, 99) < 0.5, np.percentile(err, 99)
+    assert np.median(err) < 0.1, np.median(err)
+
+
 def _signed_h(lap, v, normals, n):
     return ((lap @ v)[:n] * normals).sum(1) / 2
 

@@ -87,7 +87,12 @@ def test_load_errors(tmp_path):
 
 
 def test_scanned_bunny_against_cotan():
-    """A real scan: finite curvature everywhere, and the same signs and ranking as cotan."""
+    """A real scan: finite curvature everywhere, and mostly the same signs and ranking as cotan.
+
+    Cotan is no truth on a scan (it measures the scan's noise at the one-ring: on a sphere with noise
+    of 0.2 edge its median error is 6); the default measures the noisiest rows at the surface's
+    curvature scale (fit.scale), which moved its Spearman correlation with cotan from 0.745 to 0.695
+    and with eq. (14) from 0.743 to 0.695 (2026-12-25; sign agreement 0.916 -> 0.898)."""
     from scipy.stats import spearmanr
 
     from torch_lbo.baselines import CotanLaplacian
@@ -102,8 +107,8 @@ def test_scanned_bunny_against_cotan():
     rho = spearmanr(h, h_cot).statistic
     strong = np.abs(h_cot) > np.quantile(np.abs(h_cot), 0.5)
     sign_agreement = np.mean(np.sign(h[strong]) == np.sign(h_cot[strong]))
-    assert rho > 0.7, rho
-    assert sign_agreement > 0.9, sign_agreement
+    assert rho > 0.65, rho
+    assert sign_agreement > 0.85, sign_agreement
     assert np.median(h) > 0  # mostly convex with outward faces
     op = LocalizedLBO(v, f, method="eq14")
     assert op.shape == (1241, 1241)
