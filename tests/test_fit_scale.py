@@ -53,14 +53,15 @@ def test_crossing_interpolates_in_log_radius():
 
 def test_crossing_from_the_minimum_where_noise_falls_below_the_target():
     grid = np.array([[1.0, 2.0, 4.0, 8.0]] * 4)
-    # noise (falls 4x below 1, then the surface rises), a smooth peak (same curve, Taylor-like
-    # residual), a feature above 1 everywhere, a gentle fall (less than 2x)
-    curv = np.array([[2.0, 0.5, 0.8, 1.6], [2.0, 0.5, 0.8, 1.6], [3.0, 2.0, 1.5, 2.5], [1.2, 0.9, 0.8, 1.1]])
+    # noise (falls below 1, then the surface rises), a smooth peak (same curve, Taylor-like
+    # residual), a feature above 1 everywhere, noise that never rises back to 1
+    curv = np.array([[2.0, 0.5, 0.8, 1.6], [2.0, 0.5, 0.8, 1.6], [3.0, 2.0, 1.5, 2.5], [2.0, 0.9, 0.7, 0.6]])
     noisy = np.array([True, False, True, True])
     radius = _crossing(grid, curv, 1.0, noisy)
     halfway = 4.0 * 2.0 ** ((1.0 - 0.8) / (1.6 - 0.8))  # between 4 and 8: linear in curv, in log R
-    np.testing.assert_allclose(radius, [halfway, 1.0, 1.0, 1.0], err_msg="noise / smooth / feature / gentle")
-    np.testing.assert_allclose(_crossing(grid, curv, 1.0), [halfway, halfway, 1.0, 1.0])
+    np.testing.assert_allclose(radius, [halfway, 1.0, 1.0, 8.0], err_msg="noise / smooth / feature / no rise")
+    # without the noise flags: every row from its start (the first radius, already above 1)
+    np.testing.assert_allclose(_crossing(grid, curv, 1.0), [1.0, 1.0, 1.0, 1.0])
 
 
 def test_noisy_sphere_has_no_wild_rows():

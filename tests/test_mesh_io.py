@@ -91,8 +91,8 @@ def test_scanned_bunny_against_cotan():
 
     Cotan is no truth on a scan (it measures the scan's noise at the one-ring: on a sphere with noise
     of 0.2 edge its median error is 6); the default measures the noisiest rows at the surface's
-    curvature scale (fit.scale), which moved its Spearman correlation with cotan from 0.745 to 0.695
-    and with eq. (14) from 0.743 to 0.695 (2026-12-25; sign agreement 0.916 -> 0.898)."""
+    curvature scale (fit.scale), which moved its Spearman correlation with cotan from 0.745 to 0.681
+    and with eq. (14) from 0.743 to 0.673 (2026-12-25; sign agreement 0.916 -> 0.884)."""
     from scipy.stats import spearmanr
 
     from torch_lbo.baselines import CotanLaplacian

@@ -99,7 +99,7 @@ def test_plane_is_exact_on_quadratics():
 def test_bunny_retriangulation_agrees_at_one_length():
     """The reason for the option: on the scan of tests/data, a 1-to-4 refinement (chord midpoints:
     the same polyhedron) changes H at the old vertices by several times its median by default
-    (the stencil halves), far less at one length (measured 95th percentile 4.7 / 0.63 with jitter,
+    (the stencil halves), far less at one length (measured 95th percentile 5.1 / 0.67 with jitter,
     benchmarks/real_meshes.py)."""
     mesh = load_mesh(BUNNY)
     v, f = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)

@@ -132,7 +132,7 @@ class LocalizedLBO(SparseOperator):
         order where that resolves the surface there, else order 2 (:mod:`torch_lbo.fit.min_radius`;
         no referee). For scans whose detail the mesh does not resolve: H then agrees across
         triangulations of the same scan (the bunny of ``tests/data`` retriangulated, 95th
-        percentile of the change of H 0.6-0.7 of its median at 6 mean edge lengths, against 1.8-4.7 by
+        percentile of the change of H 0.7-0.8 of its median at 6 mean edge lengths, against 2.2-5.1 by
         default, docs/local-fit.md), but the operator converges to the surface smoothed at that
         length, not to the surface. None (default): the mesh's own spacing.
     max_memory : float, optional

@@ -5,7 +5,7 @@ curvature scale R* only where the mesh does not resolve the surface. On a scan w
 mesh does not resolve, every such choice is tied to the triangulation: R* starts at the row's own
 stencil radius, so at the rows whose curvature radius is below the mesh's spacing (features
 of the scan's size) a 1-to-4 refinement of the same scan measures at half the length, and H there
-changes by several times its median (the bunny of ``tests/data``: 95th percentile 4.7 / 4.0 of
+changes by several times its median (the bunny of ``tests/data``: 95th percentile 5.1 / 4.5 of
 the median |H|, docs/local-fit.md). A length given in the mesh's units is the same on every
 triangulation of the surface:
 

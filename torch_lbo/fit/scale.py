@@ -14,7 +14,7 @@ the mesh:
 order-2 height fit over the vertices within R (weights (1 - d/eps)^2, eps = support R), searched on
 5 radii from rho to 4x the k-nearest radius (geometric) and interpolated in log R; where R |II|
 stays below c, R* is the largest; where noise makes R |II| fall below c first, R* is searched from
-its minimum (``_NOISE_FALL``). Measured on the bunny of ``tests/data`` (1,241 vertices): at a
+its minimum (:func:`_crossing`). Measured on the bunny of ``tests/data`` (1,241 vertices): at a
 given R, |II(R)| agrees across the mesh, its 1-to-4 refinements and its decimation to half (median
 R|II| 0.90 / 0.88 / 0.89 at R = 3 edges), and so does R* (median ratio 0.98-1.18 between meshes).
 
@@ -235,32 +235,20 @@ def _scale_block(
     return np.take_along_axis(sel_cols, order_, 1), np.take_along_axis(w, order_, 1), radius, level, ok
 
 
-#: R |II(R)| falling by at least this factor from the row's own radius to its minimum, below the
-#: target, with an order-2 residual there that is no smooth Taylor remainder (:func:`smooth_remainder`),
-#: is noise's signature (the curvature an order-2 fit sees in noise falls like 1 / R^3; a smooth
-#: narrow peak's like 1 / R^2 and leaves a Taylor-sized residual: Table 1's F6): the search starts at
-#: the minimum there. Rows with |H - 1| > 2 on a 10,242-vertex sphere with radial noise of 0.2 edge:
-#: 1,216 without the rule, 2 / 88 / 359 with 2 / 3 / 4; rms error of H on noisy ellipsoids and tori
-#: (0.1-0.3 edge, normal noise) 1.2-4.8x lower with 2 (docs/local-fit.md, "Noise").
-_NOISE_FALL = 2.0
-
-
 def _crossing(grid, curv, target, noisy=None):
-    """(R,) the first radius of ``grid`` (R, J) where ``curv`` reaches ``target``, searched from the
-    minimum of ``curv`` where that is below ``target`` (else from the start), interpolated linearly in
-    log R between grid points; the first radius searched if already there, the last if never.
+    """(R,) the first radius of ``grid`` (R, J) where ``curv`` reaches ``target``, interpolated
+    linearly in log R between grid points; the first radius searched if already there, the last if
+    never. Searched from the start, or from the minimum of ``curv`` on the rows ``noisy`` (R,) bool
+    where that minimum is below ``target``.
 
-    From the minimum on, not from the start: noise makes R |II(R)| *fall* with R (an order-2 fit's
-    curvature of noise sigma over a stencil of radius R ~ sigma h / R^3) before the surface's own
-    curvature makes it rise, so a noisy row is above the target at its own stencil and would be
-    measured there, on its noise (a sphere with radial noise of 0.2 edge: 12% of the rows with |H|
-    3-14 times the exact 1)."""
-    # only where it falls below the target after the start (a feature above it at every radius,
-    # e.g. a scan's ear, keeps the row's own radius, as before)
-    low = curv.min(1)
-    dip = (low < target) & (curv[:, 0] >= _NOISE_FALL * low)
-    if noisy is not None:
-        dip &= noisy
+    Why from the minimum there: noise makes R |II(R)| *fall* with R (an order-2 fit over radius R
+    sees noise sigma as curvature ~ sigma h / R^3) before the surface's own curvature makes it
+    rise, so a noisy row is above the target at its own stencil and was measured there, on its noise
+    (a sphere with radial noise of 0.2 edge: 1,216 of 10,242 rows with |H - 1| > 2; docs/local-fit.md,
+    "Noise"). ``noisy``: the order-2 residual at the first radius is no smooth Taylor remainder
+    (:func:`smooth_remainder`); a smooth narrow peak (Table 1's F6) falls too, and keeps the start.
+    A feature above the target at every radius (a scan's ear) keeps the start as well."""
+    dip = (curv.min(1) < target) & (False if noisy is None else noisy)
     j_min = np.where(dip, np.argmin(curv, axis=1), 0)
     after = np.arange(grid.shape[1])[None, :] >= j_min[:, None]
     above = (curv >= target) & after
