@@ -84,7 +84,8 @@ def _fallback_remedy(method: str, reached: int, min_radius: float | None = None)
     if method == "fit" and reached >= 2:
         return (
             f"pass order={reached} to build that degree on every row without this warning, or use a finer mesh "
-            "of the surface where op.row_order is low to keep the higher degree"
+            "of the surface where op.row_order is low to keep the higher degree; on a scan, min_radius= a few "
+            "mean edge lengths measures every row at that length of the surface, the same on any triangulation"
         )
     if method == "fit":
         return "use a finer or repaired mesh where op.row_order is 0 (positive kernels there, exact on constants only)"
