@@ -96,6 +96,7 @@ def refit_at_radius(
         need = np.percentile((rho / np.maximum(radius[at], 1e-300)) ** 2, 90)
         search = int(np.clip(np.ceil(2.0 * need), 2, MAX_SEARCH))
         start = np.full(at.size, float(rho))
+        expo = monomial_exponents(m)
         parts = []
         for c0 in range(0, at.size, _CHUNK):  # in chunks, for the progress bar
             sub = slice(c0, c0 + _CHUNK)
@@ -107,13 +108,13 @@ def refit_at_radius(
                     start[sub],
                     start[sub],
                     k,
-                    monomial_exponents(m),
+                    expo,
                     search=search,
                     max_stability=limit,
                     **fit_options,
                 )
             )
-            bar.update(len(rows[at[sub]]))
+            bar.update(len(at[sub]))
         out_cols, out_vals, _, out_level, ok = (np.concatenate([p[i] for p in parts]) for i in range(5))
         at, out_cols, out_vals, out_level = at[ok], out_cols[ok], out_vals[ok], out_level[ok]
         filled = out_cols < n

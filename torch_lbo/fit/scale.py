@@ -149,30 +149,17 @@ def curvature_scale_rows(
     opts = (support, min_normal_dot, max_stability, consistency, resolved, target, search)
     block = max(16, _BLOCK * _SEARCH_FACTOR // max(search, 1))  # the same memory per block for any search
     parts = [
-        _scale_block(v, graph, rows[b : b + block], start[b : b + block], stop[b : b + block], k, expo_hi, *opts)
+        _scale_block(v, graph, rows[b : b + block], start[b : b + block], stop[b : b + block], k, expo_hi, opts)
         for b in range(0, rows.size, block)
     ]
     if not parts:
-        return _scale_block(v, graph, rows, start, stop, k, expo_hi, *opts)
+        return _scale_block(v, graph, rows, start, stop, k, expo_hi, opts)
     return tuple(np.concatenate([p[i] for p in parts]) for i in range(5))
 
 
-def _scale_block(
-    v,
-    graph,
-    rows,
-    start,
-    stop,
-    k,
-    expo_hi,
-    support,
-    min_normal_dot,
-    max_stability,
-    consistency,
-    resolved,
-    target,
-    search,
-):
+def _scale_block(v, graph, rows, start, stop, k, expo_hi, opts):
+    """One block of :func:`curvature_scale_rows` (``opts``: its keyword options, in its order)."""
+    support, min_normal_dot, max_stability, consistency, resolved, target, search = opts
     n = v.shape[0]
     order = int(expo_hi.sum(1).max())
     cols_b, dist_b = stencil_arrays(graph, rows, search * k, min_normal_dot)
